@@ -1,0 +1,122 @@
+"""Aggregation jobs and their state machine: queued -> running -> succeeded | failed."""
+
+from __future__ import annotations
+
+import hashlib
+import uuid
+from collections.abc import Sequence
+from datetime import datetime
+
+from sqlalchemy import or_, select, update
+from sqlalchemy.orm import Session
+
+from app.store.models import AggregationJobRow, JobStatus
+
+ALL_SEGMENTS_KEY = "all"
+
+
+def scope_key(segment_ids: Sequence[str] | None) -> str:
+    """Identifies the set of segments a job covers (order and duplicates do not matter)."""
+    if segment_ids is None:
+        return ALL_SEGMENTS_KEY
+    digest = hashlib.sha256("\n".join(sorted(set(segment_ids))).encode("utf-8"))
+    return digest.hexdigest()
+
+
+def get(session: Session, job_id: str) -> AggregationJobRow | None:
+    return session.get(AggregationJobRow, job_id)
+
+
+def find_active(session: Session, key: str) -> AggregationJobRow | None:
+    stmt = (
+        select(AggregationJobRow)
+        .where(AggregationJobRow.scope_key == key, AggregationJobRow.status.in_(JobStatus.ACTIVE))
+        .order_by(AggregationJobRow.created_at)
+        .limit(1)
+    )
+    return session.scalars(stmt).first()
+
+
+def create(
+    session: Session, segment_ids: Sequence[str] | None, n_segments: int, now: datetime
+) -> AggregationJobRow:
+    job = AggregationJobRow(
+        job_id=uuid.uuid4().hex,
+        status=JobStatus.QUEUED,
+        scope_key=scope_key(segment_ids),
+        segment_ids=None if segment_ids is None else sorted(set(segment_ids)),
+        n_segments=n_segments,
+        n_done=0,
+        n_updated=0,
+        error=None,
+        lease_until=None,
+        created_at=now,
+        updated_at=now,
+    )
+    session.add(job)
+    session.flush()
+    return job
+
+
+def start(session: Session, job_id: str, now: datetime, lease_until: datetime) -> bool:
+    """queued (or running with an expired lease) -> running; False if someone else runs it."""
+    result = session.execute(
+        update(AggregationJobRow)
+        .where(
+            AggregationJobRow.job_id == job_id,
+            or_(
+                AggregationJobRow.status == JobStatus.QUEUED,
+                (AggregationJobRow.status == JobStatus.RUNNING)
+                & (AggregationJobRow.lease_until < now),
+            ),
+        )
+        .values(status=JobStatus.RUNNING, started_at=now, updated_at=now, lease_until=lease_until)
+        .execution_options(synchronize_session=False)
+    )
+    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
+
+
+def progress(
+    session: Session, job_id: str, n_done: int, n_updated: int, now: datetime,
+    lease_until: datetime,
+) -> None:
+    session.execute(
+        update(AggregationJobRow)
+        .where(AggregationJobRow.job_id == job_id)
+        .values(n_done=n_done, n_updated=n_updated, updated_at=now, lease_until=lease_until)
+        .execution_options(synchronize_session=False)
+    )
+
+
+def finish(
+    session: Session, job_id: str, status: str, now: datetime, error: str | None = None
+) -> None:
+    session.execute(
+        update(AggregationJobRow)
+        .where(AggregationJobRow.job_id == job_id)
+        .values(status=status, finished_at=now, updated_at=now, error=error, lease_until=None)
+        .execution_options(synchronize_session=False)
+    )
+
+
+def stale_job_ids(session: Session, now: datetime, queued_before: datetime) -> list[str]:
+    stmt = select(AggregationJobRow.job_id).where(
+        or_(
+            (AggregationJobRow.status == JobStatus.QUEUED)
+            & (AggregationJobRow.updated_at < queued_before),
+            (AggregationJobRow.status == JobStatus.RUNNING)
+            & (AggregationJobRow.lease_until < now),
+        )
+    )
+    return list(session.scalars(stmt))
+
+
+def touch(session: Session, job_ids: Sequence[str], now: datetime) -> None:
+    if not job_ids:
+        return
+    session.execute(
+        update(AggregationJobRow)
+        .where(AggregationJobRow.job_id.in_(list(job_ids)))
+        .values(updated_at=now)
+        .execution_options(synchronize_session=False)
+    )

@@ -1,0 +1,249 @@
+"""Typed SQLAlchemy 2 models. The Alembic migrations in migrations/ create exactly these tables.
+
+Results are keyed by (trip_id, algorithm_version) so that a trip can be reprocessed with a new
+algorithm without losing the old results; profiles are compact array blobs (see `codec`).
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+import shapely
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, deferred, mapped_column
+
+from app.store.types import LineStringType, UTCDateTime
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+# SQLite only auto-increments INTEGER PRIMARY KEY, not BIGINT.
+BigId = BigInteger().with_variant(Integer(), "sqlite")
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class TripStatus:
+    QUEUED = "queued"
+    PROCESSING = "processing"
+    PROCESSED = "processed"
+    REJECTED = "rejected"
+    ALL = (QUEUED, PROCESSING, PROCESSED, REJECTED)
+    FINAL = (PROCESSED, REJECTED)
+
+
+class JobStatus:
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    ACTIVE = (QUEUED, RUNNING)
+
+
+class Device(Base):
+    """A phone (or fleet gateway) allowed to upload; its bearer token is stored as sha256 hex."""
+
+    __tablename__ = "devices"
+
+    device_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    label: Mapped[str] = mapped_column(String(200))
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+
+class TripRow(Base):
+    """An uploaded trip: the raw body (gzip) and its processing state."""
+
+    __tablename__ = "trips"
+
+    trip_id: Mapped[str] = mapped_column(String(128), primary_key=True)
+    device_id: Mapped[str] = mapped_column(ForeignKey("devices.device_id"), index=True)
+    reported_device_id: Mapped[str] = mapped_column(String(128))
+    vehicle_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    content_type: Mapped[str] = mapped_column(String(100))
+    # gzip of the body as decoded from the transfer (the decompressed bytes hash to raw_sha256)
+    raw_gzip: Mapped[bytes] = deferred(mapped_column(LargeBinary(), nullable=False))
+    raw_sha256: Mapped[str] = mapped_column(String(64))
+    raw_size_bytes: Mapped[int] = mapped_column(BigInteger())
+    status: Mapped[str] = mapped_column(String(16))
+    reason: Mapped[str | None] = mapped_column(Text(), nullable=True)
+    summary: Mapped[dict[str, Any] | None] = mapped_column(JSON(), nullable=True)
+    attempts: Mapped[int] = mapped_column(Integer(), default=0)
+    lease_token: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    lease_until: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    algorithm_version: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    processed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+    __table_args__ = (Index("ix_trips_status_updated_at", "status", "updated_at"),)
+
+
+class TripResultRow(Base):
+    """The per-trip stage's outcome for one algorithm version."""
+
+    __tablename__ = "trip_results"
+
+    trip_id: Mapped[str] = mapped_column(
+        ForeignKey("trips.trip_id", ondelete="CASCADE"), primary_key=True
+    )
+    algorithm_version: Mapped[str] = mapped_column(String(32), primary_key=True)
+    status: Mapped[str] = mapped_column(String(16))
+    reason: Mapped[str | None] = mapped_column(Text(), nullable=True)
+    source_id: Mapped[str] = mapped_column(String(300))
+    offset_deg: Mapped[float] = mapped_column(Float())
+    offset_method: Mapped[str] = mapped_column(String(32))
+    n_passes: Mapped[int] = mapped_column(Integer())
+    summary: Mapped[dict[str, Any]] = mapped_column(JSON())
+    processed_at: Mapped[datetime] = mapped_column(UTCDateTime())
+
+
+class PassRow(Base):
+    """One trip's traversal of one segment (`PassProduct`), arrays as float32 blobs."""
+
+    __tablename__ = "passes"
+
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    trip_id: Mapped[str] = mapped_column(ForeignKey("trips.trip_id", ondelete="CASCADE"))
+    algorithm_version: Mapped[str] = mapped_column(String(32))
+    pass_index: Mapped[int] = mapped_column(Integer())
+    segment_id: Mapped[str] = mapped_column(String(128))
+    source_id: Mapped[str] = mapped_column(String(300))
+    direction: Mapped[int] = mapped_column(Integer())
+    profile_i0: Mapped[int] = mapped_column(Integer())
+    profile_step_m: Mapped[float] = mapped_column(Float())
+    anchor_i0: Mapped[int] = mapped_column(Integer())
+    anchor_step_m: Mapped[float] = mapped_column(Float())
+    t_start_s: Mapped[float] = mapped_column(Float())
+    t_end_s: Mapped[float] = mapped_column(Float())
+    gyro_deg: Mapped[bytes] = mapped_column(LargeBinary())
+    time_s: Mapped[bytes] = mapped_column(LargeBinary())
+    indiv_deg: Mapped[bytes] = mapped_column(LargeBinary())
+    anchor_deg: Mapped[bytes] = mapped_column(LargeBinary())
+    dem_grade_deg: Mapped[bytes] = mapped_column(LargeBinary())
+    similarity: Mapped[bytes] = mapped_column(LargeBinary())
+
+    __table_args__ = (
+        UniqueConstraint("trip_id", "algorithm_version", "pass_index"),
+        Index("ix_passes_segment_id_algorithm_version", "segment_id", "algorithm_version"),
+    )
+
+
+class RoadImportRow(Base):
+    """One road network upload; the latest import id is the network's revision."""
+
+    __tablename__ = "road_imports"
+
+    import_id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    source_format: Mapped[str] = mapped_column(String(16))
+    n_features: Mapped[int] = mapped_column(Integer())
+    n_segments: Mapped[int] = mapped_column(Integer())
+    n_new: Mapped[int] = mapped_column(Integer())
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+
+
+class SegmentRow(Base):
+    """A road segment (between intersections), with its dirty flag for the aggregation.
+
+    `dirty_gen` counts the changes to the segment's passes; the aggregation records in
+    `clean_gen` the generation it read, so a pass written during an aggregation leaves the
+    segment dirty for the next run instead of being lost.
+    """
+
+    __tablename__ = "segments"
+
+    segment_id: Mapped[str] = mapped_column(String(128), primary_key=True)
+    road_id: Mapped[str] = mapped_column(String(128))
+    length_m: Mapped[float] = mapped_column(Float())
+    oneway: Mapped[bool] = mapped_column(Boolean())
+    properties: Mapped[dict[str, Any]] = mapped_column(JSON())
+    geom: Mapped[shapely.LineString] = mapped_column(LineStringType())
+    min_lon: Mapped[float] = mapped_column(Float())
+    min_lat: Mapped[float] = mapped_column(Float())
+    max_lon: Mapped[float] = mapped_column(Float())
+    max_lat: Mapped[float] = mapped_column(Float())
+    import_id: Mapped[int] = mapped_column(ForeignKey("road_imports.import_id"))
+    dirty: Mapped[bool] = mapped_column(Boolean(), default=False)
+    dirty_gen: Mapped[int] = mapped_column(Integer(), default=0)
+    clean_gen: Mapped[int] = mapped_column(Integer(), default=0)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
+
+    __table_args__ = (
+        Index("ix_segments_bbox", "min_lon", "max_lon", "min_lat", "max_lat"),
+        Index("ix_segments_dirty", "dirty"),
+        # GiST index for the bbox queries; SQLite has the min/max columns instead.
+        Index("ix_segments_geom", "geom", postgresql_using="gist").ddl_if(dialect="postgresql"),
+    )
+
+
+class SegmentEstimateRow(Base):
+    """The aggregated profile of one segment (`SegmentEstimate`), arrays as float32 blobs.
+
+    `n_devices` counts the distinct *registered* devices (tokens) behind the passes; it is what
+    the k-anonymity threshold (settings.min_devices) is applied to when reading.
+    """
+
+    __tablename__ = "segment_estimates"
+
+    segment_id: Mapped[str] = mapped_column(
+        ForeignKey("segments.segment_id", ondelete="CASCADE"), primary_key=True
+    )
+    algorithm_version: Mapped[str] = mapped_column(String(32))
+    method: Mapped[str] = mapped_column(String(16))
+    length_m: Mapped[float] = mapped_column(Float())
+    step_m: Mapped[float] = mapped_column(Float())
+    grade_deg: Mapped[bytes] = mapped_column(LargeBinary())
+    spread_deg: Mapped[bytes] = mapped_column(LargeBinary())
+    n_obs: Mapped[bytes] = mapped_column(LargeBinary())
+    anchors_deg: Mapped[bytes] = mapped_column(LargeBinary())
+    n_trips: Mapped[int] = mapped_column(Integer())
+    n_sources: Mapped[int] = mapped_column(Integer())
+    n_devices: Mapped[int] = mapped_column(Integer(), index=True)
+    coverage: Mapped[float] = mapped_column(Float())
+    source_weights: Mapped[dict[str, float]] = mapped_column(JSON())
+    input_digest: Mapped[str] = mapped_column(String(64))
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
+
+
+class AggregationJobRow(Base):
+    """An operator's aggregation request: queued -> running -> succeeded | failed."""
+
+    __tablename__ = "aggregation_jobs"
+
+    job_id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    status: Mapped[str] = mapped_column(String(16))
+    scope_key: Mapped[str] = mapped_column(String(64))
+    segment_ids: Mapped[list[str] | None] = mapped_column(JSON(), nullable=True)
+    n_segments: Mapped[int] = mapped_column(Integer(), default=0)
+    n_done: Mapped[int] = mapped_column(Integer(), default=0)
+    n_updated: Mapped[int] = mapped_column(Integer(), default=0)
+    error: Mapped[str | None] = mapped_column(Text(), nullable=True)
+    lease_until: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+    __table_args__ = (Index("ix_aggregation_jobs_scope_key_status", "scope_key", "status"),)

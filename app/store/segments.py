@@ -1,0 +1,406 @@
+"""Road segments, their dirty flags, the aggregation's inputs and the published estimates."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any, Protocol
+
+import numpy as np
+import shapely
+from sqlalchemy import case, delete, func, select, text, update
+from sqlalchemy.orm import Session
+
+from app.estimation.products import PassProduct, SegmentEstimate
+from app.store.codec import decode_f32, encode_f32
+from app.store.models import (
+    PassRow,
+    RoadImportRow,
+    SegmentEstimateRow,
+    SegmentRow,
+    TripResultRow,
+    TripRow,
+    TripStatus,
+)
+from app.store.trips import row_to_pass
+from app.store.types import SRID_WGS84
+
+
+class SegmentLike(Protocol):
+    """What the store needs of a road network segment (app.roads.Segment fits)."""
+
+    segment_id: str
+    road_id: str
+    coords_lonlat: np.ndarray
+    length_m: float
+    oneway: bool
+    properties: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class BBox:
+    min_lon: float
+    min_lat: float
+    max_lon: float
+    max_lat: float
+
+    @property
+    def area_deg2(self) -> float:
+        return (self.max_lon - self.min_lon) * (self.max_lat - self.min_lat)
+
+
+# --- network -------------------------------------------------------------------------------
+
+
+def add_import(
+    session: Session, source_format: str, n_features: int, n_segments: int, now: datetime
+) -> RoadImportRow:
+    row = RoadImportRow(
+        source_format=source_format,
+        n_features=n_features,
+        n_segments=n_segments,
+        n_new=0,
+        created_at=now,
+    )
+    session.add(row)
+    session.flush()
+    return row
+
+
+def upsert_segments(
+    session: Session, segments: Iterable[SegmentLike], road_import: RoadImportRow, now: datetime
+) -> tuple[int, int]:
+    """Insert new segments and update the geometry of known ones (ids are stable).
+
+    A segment whose geometry changed is marked dirty: its passes are re-aggregated (matching
+    against the new geometry happens when its trips are reprocessed). Returns (new, updated).
+    """
+    items = list(segments)
+    existing: dict[str, SegmentRow] = {}
+    ids = [s.segment_id for s in items]
+    for chunk_start in range(0, len(ids), 500):
+        chunk = ids[chunk_start : chunk_start + 500]
+        for row in session.scalars(select(SegmentRow).where(SegmentRow.segment_id.in_(chunk))):
+            existing[row.segment_id] = row
+    n_new = n_updated = 0
+    for seg in items:
+        coords = np.asarray(seg.coords_lonlat, dtype=np.float64)
+        geom = shapely.LineString(coords)
+        lon_min, lat_min = coords.min(axis=0)
+        lon_max, lat_max = coords.max(axis=0)
+        row = existing.get(seg.segment_id)
+        if row is None:
+            row = SegmentRow(
+                segment_id=seg.segment_id,
+                dirty=False,
+                dirty_gen=0,
+                clean_gen=0,
+            )
+            session.add(row)
+            n_new += 1
+        else:
+            if not shapely.equals_exact(row.geom, geom, 1e-9):
+                row.dirty = True
+                row.dirty_gen = row.dirty_gen + 1
+            n_updated += 1
+        row.road_id = str(seg.road_id)
+        row.length_m = float(seg.length_m)
+        row.oneway = bool(seg.oneway)
+        row.properties = dict(seg.properties or {})
+        row.geom = geom
+        row.min_lon, row.min_lat = float(lon_min), float(lat_min)
+        row.max_lon, row.max_lat = float(lon_max), float(lat_max)
+        row.import_id = road_import.import_id
+        row.updated_at = now
+    road_import.n_new = n_new
+    session.flush()
+    return n_new, n_updated
+
+
+def network_revision(session: Session) -> int | None:
+    """Changes whenever a road network is imported (the in-memory network cache key)."""
+    value = session.scalar(select(func.max(RoadImportRow.import_id)))
+    return None if value is None else int(value)
+
+
+def network_rows(
+    session: Session,
+) -> Iterator[tuple[str, str, np.ndarray, bool, dict[str, Any]]]:
+    """(segment_id, road_id, coords_lonlat (n, 2), oneway, properties) for every segment."""
+    stmt = select(
+        SegmentRow.segment_id,
+        SegmentRow.road_id,
+        SegmentRow.geom,
+        SegmentRow.oneway,
+        SegmentRow.properties,
+    ).order_by(SegmentRow.segment_id)
+    for seg_id, road_id, geom, oneway, props in session.execute(stmt):
+        yield seg_id, road_id, shapely.get_coordinates(geom), bool(oneway), dict(props or {})
+
+
+def get(session: Session, segment_id: str) -> SegmentRow | None:
+    return session.get(SegmentRow, segment_id)
+
+
+def count(session: Session) -> int:
+    return int(session.scalar(select(func.count()).select_from(SegmentRow)) or 0)
+
+
+def existing_ids(session: Session, segment_ids: Sequence[str]) -> list[str]:
+    found: list[str] = []
+    ids = list(dict.fromkeys(segment_ids))
+    for start in range(0, len(ids), 500):
+        chunk = ids[start : start + 500]
+        found.extend(
+            session.scalars(select(SegmentRow.segment_id).where(SegmentRow.segment_id.in_(chunk)))
+        )
+    return sorted(found)
+
+
+def all_ids(session: Session) -> list[str]:
+    return list(session.scalars(select(SegmentRow.segment_id).order_by(SegmentRow.segment_id)))
+
+
+# --- dirty flags and locks -----------------------------------------------------------------
+
+
+def mark_dirty(session: Session, segment_ids: Iterable[str]) -> None:
+    ids = sorted(set(segment_ids))
+    for start in range(0, len(ids), 500):
+        session.execute(
+            update(SegmentRow)
+            .where(SegmentRow.segment_id.in_(ids[start : start + 500]))
+            .values(dirty=True, dirty_gen=SegmentRow.dirty_gen + 1)
+            .execution_options(synchronize_session=False)
+        )
+
+
+def dirty_ids(session: Session, limit: int | None = None) -> list[str]:
+    stmt = select(SegmentRow.segment_id).where(SegmentRow.dirty.is_(True))
+    stmt = stmt.order_by(SegmentRow.segment_id)
+    if limit is not None:
+        stmt = stmt.limit(limit)
+    return list(session.scalars(stmt))
+
+
+def count_dirty(session: Session) -> int:
+    stmt = select(func.count()).select_from(SegmentRow).where(SegmentRow.dirty.is_(True))
+    return int(session.scalar(stmt) or 0)
+
+
+def clear_dirty(session: Session, segment_id: str, generation: int) -> None:
+    """Record that the estimate reflects `generation`; newer changes keep the segment dirty."""
+    session.execute(
+        update(SegmentRow)
+        .where(SegmentRow.segment_id == segment_id)
+        .values(
+            clean_gen=generation,
+            dirty=case((SegmentRow.dirty_gen > generation, True), else_=False),
+        )
+        .execution_options(synchronize_session=False)
+    )
+
+
+def try_lock_segment(session: Session, segment_id: str) -> bool:
+    """Take the segment's aggregation lock for the current transaction, without waiting.
+
+    PostgreSQL: a transaction-level advisory lock (released at commit or rollback, and when a
+    killed worker's connection drops). SQLite: the write session's BEGIN IMMEDIATE already makes
+    this transaction the only writer, so there is nothing more to take.
+    """
+    bind = session.get_bind()
+    if bind.dialect.name != "postgresql":
+        return True
+    got = session.scalar(
+        text("SELECT pg_try_advisory_xact_lock(hashtextextended(:key, 0))"),
+        {"key": f"roadgrade.segment:{segment_id}"},
+    )
+    return bool(got)
+
+
+# --- aggregation inputs --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AggregationInput:
+    passes: list[PassProduct]
+    offsets_deg: dict[str, float]
+    devices: set[str]
+    pass_ids: list[int]
+
+
+def aggregation_input(session: Session, segment_id: str, version: str) -> AggregationInput:
+    """The segment's passes of processed trips for `version`, with the trips' offsets."""
+    stmt = (
+        select(PassRow, TripResultRow.offset_deg, TripRow.device_id)
+        .join(
+            TripResultRow,
+            (TripResultRow.trip_id == PassRow.trip_id)
+            & (TripResultRow.algorithm_version == PassRow.algorithm_version),
+        )
+        .join(TripRow, TripRow.trip_id == PassRow.trip_id)
+        .where(
+            PassRow.segment_id == segment_id,
+            PassRow.algorithm_version == version,
+            TripResultRow.status == TripStatus.PROCESSED,
+        )
+        .order_by(PassRow.id)
+    )
+    passes: list[PassProduct] = []
+    offsets: dict[str, float] = {}
+    devices: set[str] = set()
+    ids: list[int] = []
+    for row, offset, device_id in session.execute(stmt):
+        passes.append(row_to_pass(row))
+        offsets[row.trip_id] = float(offset)
+        devices.add(device_id)
+        ids.append(int(row.id))
+    return AggregationInput(passes=passes, offsets_deg=offsets, devices=devices, pass_ids=ids)
+
+
+def get_estimate(session: Session, segment_id: str) -> SegmentEstimateRow | None:
+    return session.get(SegmentEstimateRow, segment_id)
+
+
+def save_estimate(
+    session: Session,
+    est: SegmentEstimate,
+    *,
+    n_devices: int,
+    version: str,
+    digest: str,
+    now: datetime,
+) -> None:
+    row = session.get(SegmentEstimateRow, est.segment_id)
+    if row is None:
+        row = SegmentEstimateRow(segment_id=est.segment_id)
+        session.add(row)
+    row.algorithm_version = version
+    row.method = est.method
+    row.length_m = float(est.length_m)
+    row.step_m = float(est.step_m)
+    row.grade_deg = encode_f32(est.grade_deg)
+    row.spread_deg = encode_f32(est.spread_deg)
+    row.n_obs = encode_f32(est.n_obs)
+    row.anchors_deg = encode_f32(est.anchors_deg)
+    row.n_trips = int(est.n_trips)
+    row.n_sources = int(est.n_sources)
+    row.n_devices = int(n_devices)
+    row.coverage = float(est.coverage)
+    row.source_weights = {str(k): float(v) for k, v in est.source_weights.items()}
+    row.input_digest = digest
+    row.updated_at = now
+    session.flush()
+
+
+def delete_estimate(session: Session, segment_id: str) -> None:
+    session.execute(delete(SegmentEstimateRow).where(SegmentEstimateRow.segment_id == segment_id))
+
+
+def set_estimate_digest(session: Session, segment_id: str, digest: str) -> None:
+    session.execute(
+        update(SegmentEstimateRow)
+        .where(SegmentEstimateRow.segment_id == segment_id)
+        .values(input_digest=digest)
+        .execution_options(synchronize_session=False)
+    )
+
+
+# --- published reads ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PublishedSegment:
+    segment: SegmentRow
+    estimate: SegmentEstimateRow
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        e = self.estimate
+        return {
+            "grade_deg": decode_f32(e.grade_deg),
+            "spread_deg": decode_f32(e.spread_deg),
+            "n_obs": decode_f32(e.n_obs),
+        }
+
+
+def _published(min_devices: int) -> Any:
+    return (
+        select(SegmentRow, SegmentEstimateRow)
+        .join(SegmentEstimateRow, SegmentEstimateRow.segment_id == SegmentRow.segment_id)
+        .where(SegmentEstimateRow.n_devices >= min_devices)
+    )
+
+
+def get_published(session: Session, segment_id: str, min_devices: int) -> PublishedSegment | None:
+    row = session.execute(
+        _published(min_devices).where(SegmentRow.segment_id == segment_id)
+    ).one_or_none()
+    return None if row is None else PublishedSegment(row[0], row[1])
+
+
+def _bbox_filter(session: Session, stmt: Any, bbox: BBox) -> Any:
+    if session.get_bind().dialect.name == "postgresql":
+        envelope = func.ST_MakeEnvelope(
+            bbox.min_lon, bbox.min_lat, bbox.max_lon, bbox.max_lat, SRID_WGS84
+        )
+        # `&&` is answered by the GiST index; ST_Intersects then checks the line itself.
+        return stmt.where(SegmentRow.geom.op("&&")(envelope), func.ST_Intersects(
+            SegmentRow.geom, envelope
+        ))
+    return stmt.where(
+        SegmentRow.max_lon >= bbox.min_lon,
+        SegmentRow.min_lon <= bbox.max_lon,
+        SegmentRow.max_lat >= bbox.min_lat,
+        SegmentRow.min_lat <= bbox.max_lat,
+    )
+
+
+def published_in_bbox(
+    session: Session,
+    bbox: BBox,
+    *,
+    min_devices: int,
+    after: str | None,
+    limit: int,
+) -> tuple[list[PublishedSegment], str | None]:
+    """One page of published segments intersecting `bbox`, in segment_id order.
+
+    Returns the page and the cursor of the next page (None on the last page). On SQLite the
+    SQL filter is the bounding-box overlap; the exact line/box test is done here so that both
+    databases answer the same.
+    """
+    stmt = _bbox_filter(session, _published(min_devices), bbox)
+    if after is not None:
+        stmt = stmt.where(SegmentRow.segment_id > after)
+    stmt = stmt.order_by(SegmentRow.segment_id).limit(limit + 1)
+    rows = [PublishedSegment(s, e) for s, e in session.execute(stmt)]
+    more = len(rows) > limit
+    rows = rows[:limit]
+    next_cursor = rows[-1].segment.segment_id if more and rows else None
+    if session.get_bind().dialect.name != "postgresql":
+        box = shapely.box(bbox.min_lon, bbox.min_lat, bbox.max_lon, bbox.max_lat)
+        rows = [r for r in rows if shapely.intersects(r.segment.geom, box)]
+    return rows, next_cursor
+
+
+def published_near(
+    session: Session, lon: float, lat: float, radius_deg_lon: float, radius_deg_lat: float,
+    *, min_devices: int, limit: int = 50,
+) -> list[PublishedSegment]:
+    """Published segments whose bounding box is within the given degrees of the point."""
+    bbox = BBox(lon - radius_deg_lon, lat - radius_deg_lat, lon + radius_deg_lon,
+                lat + radius_deg_lat)
+    stmt = _bbox_filter(session, _published(min_devices), bbox).limit(limit)
+    return [PublishedSegment(s, e) for s, e in session.execute(stmt)]
+
+
+def estimate_counts(session: Session, min_devices: int) -> tuple[int, int]:
+    """(segments with an estimate, of which published)."""
+    total = session.scalar(select(func.count()).select_from(SegmentEstimateRow)) or 0
+    published = session.scalar(
+        select(func.count())
+        .select_from(SegmentEstimateRow)
+        .where(SegmentEstimateRow.n_devices >= min_devices)
+    ) or 0
+    return int(total), int(published)
