@@ -31,69 +31,82 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="ROADGRADE_", extra="ignore")
 
     environment: Literal["development", "production"] = Field(
-        "development",
+        default="development",
         description="'production' refuses weak operator tokens and the development defaults.",
     )
-    data_dir: Path = Field(Path("var"), description="Embedded database and demo files.")
+    data_dir: Path = Field(default=Path("var"), description="Embedded database and demo files.")
     database_url: str | None = Field(
-        None, description="SQLAlchemy URL, e.g. postgresql+psycopg://user@host/db. "
-        "Default: sqlite:///<data_dir>/roadgrade.db."
+        default=None,
+        description="SQLAlchemy URL, e.g. postgresql+psycopg://user@host/db. "
+        "Default: sqlite:///<data_dir>/roadgrade.db.",
     )
     redis_url: str | None = Field(
-        None, description="Celery broker and result backend. Unset: in-process worker."
+        default=None, description="Celery broker and result backend. Unset: in-process worker."
     )
     worker: Literal["auto", "inprocess", "celery", "none"] = Field(
-        "auto",
+        default="auto",
         description="Who processes uploads: 'celery' (needs redis_url), 'inprocess' (a thread "
         "of the API process), 'none' (only enqueue), 'auto' = celery when redis_url is set.",
     )
-    dem: Path | None = Field(None, description="GeoTIFF or .hgt file, or a folder of them.")
+    dem: Path | None = Field(default=None, description="GeoTIFF or .hgt file, or a folder of them.")
     params_file: Path | None = Field(
-        None, description="JSON file of estimation parameters (EstimationParams.from_dict)."
+        default=None, description="JSON file of estimation parameters (EstimationParams.from_dict)."
     )
     operator_tokens: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="Comma-separated operator bearer tokens."
     )
 
-    max_upload_bytes: int = Field(64 << 20, gt=0, description="Cap on the request body (bytes).")
-    max_decompressed_bytes: int = Field(
-        512 << 20, gt=0, description="Cap on a trip after gzip decompression (bytes)."
+    max_upload_bytes: int = Field(
+        default=64 << 20, gt=0, description="Cap on the request body (bytes)."
     )
-    max_roads_bytes: int = Field(256 << 20, gt=0, description="Cap on a road network upload.")
-    max_bbox_deg2: float = Field(1.0, gt=0, description="Largest bbox area for /v1/segments.")
-    page_size: int = Field(100, ge=1, le=10000, description="Default page of /v1/segments.")
-    max_page_size: int = Field(1000, ge=1, le=100000, description="Largest page allowed.")
+    max_decompressed_bytes: int = Field(
+        default=512 << 20, gt=0, description="Cap on a trip after gzip decompression (bytes)."
+    )
+    max_roads_bytes: int = Field(
+        default=256 << 20, gt=0, description="Cap on a road network upload."
+    )
+    max_bbox_deg2: float = Field(
+        default=1.0, gt=0, description="Largest bbox area for /v1/segments."
+    )
+    page_size: int = Field(default=100, ge=1, le=10000, description="Default page of /v1/segments.")
+    max_page_size: int = Field(default=1000, ge=1, le=100000, description="Largest page allowed.")
     grade_search_radius_m: float = Field(
-        30.0, gt=0, description="/v1/grade: largest distance from the point to a segment."
+        default=30.0, gt=0, description="/v1/grade: largest distance from the point to a segment."
     )
 
     min_devices: int = Field(
-        3, ge=1, description="k-anonymity: publish a segment only when this many devices "
-        "contributed to it."
+        default=3,
+        ge=1,
+        description="k-anonymity: publish a segment only when this many devices contributed to it.",
     )
     trim_m: float = Field(
-        200.0, ge=0, description="The first and last metres of a trip never contribute."
+        default=200.0, ge=0, description="The first and last metres of a trip never contribute."
     )
 
     aggregation_interval_s: float = Field(
-        60.0, gt=0, description="Period of the aggregation of dirty segments."
+        default=60.0, gt=0, description="Period of the aggregation of dirty segments."
     )
-    sweep_interval_s: float = Field(60.0, gt=0, description="Period of the sweeper.")
+    sweep_interval_s: float = Field(default=60.0, gt=0, description="Period of the sweeper.")
     sweep_age_s: float = Field(
-        300.0, gt=0, description="A trip queued this long without being picked up is requeued."
+        default=300.0,
+        gt=0,
+        description="A trip queued this long without being picked up is requeued.",
     )
     task_time_limit_s: int = Field(
-        900, ge=10, description="Hard time limit of one task; a claimed trip's lease."
+        default=900, ge=10, description="Hard time limit of one task; a claimed trip's lease."
     )
     visibility_timeout_s: int | None = Field(
-        None, description="Redis visibility timeout; must exceed task_time_limit_s "
-        "(default: task_time_limit_s + 300)."
+        default=None,
+        description="Redis visibility timeout; must exceed task_time_limit_s "
+        "(default: task_time_limit_s + 300).",
     )
     max_attempts: int = Field(
-        5, ge=1, description="A trip whose processing failed this often is rejected."
+        default=5, ge=1, description="A trip whose processing failed this often is rejected."
     )
-    inprocess_threads: int = Field(1, ge=1, le=16, description="Threads of the in-process worker.")
-    log_level: str = Field("INFO", description="Python logging level.")
+    inprocess_threads: int = Field(
+        default=1, ge=1, le=16, description="Threads of the in-process worker."
+    )
+    log_level: str = Field(default="INFO", description="Python logging level.")
 
     @field_validator("operator_tokens", mode="before")
     @classmethod

@@ -7,7 +7,7 @@ import uuid
 from collections.abc import Sequence
 from datetime import datetime
 
-from sqlalchemy import or_, select, update
+from sqlalchemy import or_, select, text, update
 from sqlalchemy.orm import Session
 
 from app.store.models import AggregationJobRow, JobStatus
@@ -77,7 +77,11 @@ def start(session: Session, job_id: str, now: datetime, lease_until: datetime) -
 
 
 def progress(
-    session: Session, job_id: str, n_done: int, n_updated: int, now: datetime,
+    session: Session,
+    job_id: str,
+    n_done: int,
+    n_updated: int,
+    now: datetime,
     lease_until: datetime,
 ) -> None:
     session.execute(
@@ -104,8 +108,7 @@ def stale_job_ids(session: Session, now: datetime, queued_before: datetime) -> l
         or_(
             (AggregationJobRow.status == JobStatus.QUEUED)
             & (AggregationJobRow.updated_at < queued_before),
-            (AggregationJobRow.status == JobStatus.RUNNING)
-            & (AggregationJobRow.lease_until < now),
+            (AggregationJobRow.status == JobStatus.RUNNING) & (AggregationJobRow.lease_until < now),
         )
     )
     return list(session.scalars(stmt))
@@ -120,3 +123,13 @@ def touch(session: Session, job_ids: Sequence[str], now: datetime) -> None:
         .values(updated_at=now)
         .execution_options(synchronize_session=False)
     )
+
+
+def lock_scope(session: Session, key: str) -> None:
+    """Serialise job creation for one scope until the transaction ends (PostgreSQL); on SQLite
+    the write session's BEGIN IMMEDIATE already does."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(
+            text("SELECT pg_advisory_xact_lock(hashtextextended(:key, 0))"),
+            {"key": f"roadgrade.jobscope:{key}"},
+        )

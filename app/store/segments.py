@@ -30,12 +30,18 @@ from app.store.types import SRID_WGS84
 class SegmentLike(Protocol):
     """What the store needs of a road network segment (app.roads.Segment fits)."""
 
-    segment_id: str
-    road_id: str
-    coords_lonlat: np.ndarray
-    length_m: float
-    oneway: bool
-    properties: dict[str, Any]
+    @property
+    def segment_id(self) -> str: ...
+    @property
+    def road_id(self) -> str: ...
+    @property
+    def coords_lonlat(self) -> np.ndarray: ...
+    @property
+    def length_m(self) -> float: ...
+    @property
+    def oneway(self) -> int: ...
+    @property
+    def properties(self) -> dict[str, Any]: ...
 
 
 @dataclass(frozen=True)
@@ -81,8 +87,8 @@ def upsert_segments(
     ids = [s.segment_id for s in items]
     for chunk_start in range(0, len(ids), 500):
         chunk = ids[chunk_start : chunk_start + 500]
-        for row in session.scalars(select(SegmentRow).where(SegmentRow.segment_id.in_(chunk))):
-            existing[row.segment_id] = row
+        for found in session.scalars(select(SegmentRow).where(SegmentRow.segment_id.in_(chunk))):
+            existing[found.segment_id] = found
     n_new = n_updated = 0
     for seg in items:
         coords = np.asarray(seg.coords_lonlat, dtype=np.float64)
@@ -106,7 +112,7 @@ def upsert_segments(
             n_updated += 1
         row.road_id = str(seg.road_id)
         row.length_m = float(seg.length_m)
-        row.oneway = bool(seg.oneway)
+        row.oneway = int(seg.oneway)
         row.properties = dict(seg.properties or {})
         row.geom = geom
         row.min_lon, row.min_lat = float(lon_min), float(lat_min)
@@ -126,7 +132,7 @@ def network_revision(session: Session) -> int | None:
 
 def network_rows(
     session: Session,
-) -> Iterator[tuple[str, str, np.ndarray, bool, dict[str, Any]]]:
+) -> Iterator[tuple[str, str, np.ndarray, int, dict[str, Any]]]:
     """(segment_id, road_id, coords_lonlat (n, 2), oneway, properties) for every segment."""
     stmt = select(
         SegmentRow.segment_id,
@@ -136,7 +142,7 @@ def network_rows(
         SegmentRow.properties,
     ).order_by(SegmentRow.segment_id)
     for seg_id, road_id, geom, oneway, props in session.execute(stmt):
-        yield seg_id, road_id, shapely.get_coordinates(geom), bool(oneway), dict(props or {})
+        yield seg_id, road_id, shapely.get_coordinates(geom), int(oneway), dict(props or {})
 
 
 def get(session: Session, segment_id: str) -> SegmentRow | None:
@@ -345,9 +351,9 @@ def _bbox_filter(session: Session, stmt: Any, bbox: BBox) -> Any:
             bbox.min_lon, bbox.min_lat, bbox.max_lon, bbox.max_lat, SRID_WGS84
         )
         # `&&` is answered by the GiST index; ST_Intersects then checks the line itself.
-        return stmt.where(SegmentRow.geom.op("&&")(envelope), func.ST_Intersects(
-            SegmentRow.geom, envelope
-        ))
+        return stmt.where(
+            SegmentRow.geom.op("&&")(envelope), func.ST_Intersects(SegmentRow.geom, envelope)
+        )
     return stmt.where(
         SegmentRow.max_lon >= bbox.min_lon,
         SegmentRow.min_lon <= bbox.max_lon,
@@ -385,12 +391,19 @@ def published_in_bbox(
 
 
 def published_near(
-    session: Session, lon: float, lat: float, radius_deg_lon: float, radius_deg_lat: float,
-    *, min_devices: int, limit: int = 50,
+    session: Session,
+    lon: float,
+    lat: float,
+    radius_deg_lon: float,
+    radius_deg_lat: float,
+    *,
+    min_devices: int,
+    limit: int = 50,
 ) -> list[PublishedSegment]:
     """Published segments whose bounding box is within the given degrees of the point."""
-    bbox = BBox(lon - radius_deg_lon, lat - radius_deg_lat, lon + radius_deg_lon,
-                lat + radius_deg_lat)
+    bbox = BBox(
+        lon - radius_deg_lon, lat - radius_deg_lat, lon + radius_deg_lon, lat + radius_deg_lat
+    )
     stmt = _bbox_filter(session, _published(min_devices), bbox).limit(limit)
     return [PublishedSegment(s, e) for s, e in session.execute(stmt)]
 
@@ -398,9 +411,12 @@ def published_near(
 def estimate_counts(session: Session, min_devices: int) -> tuple[int, int]:
     """(segments with an estimate, of which published)."""
     total = session.scalar(select(func.count()).select_from(SegmentEstimateRow)) or 0
-    published = session.scalar(
-        select(func.count())
-        .select_from(SegmentEstimateRow)
-        .where(SegmentEstimateRow.n_devices >= min_devices)
-    ) or 0
+    published = (
+        session.scalar(
+            select(func.count())
+            .select_from(SegmentEstimateRow)
+            .where(SegmentEstimateRow.n_devices >= min_devices)
+        )
+        or 0
+    )
     return int(total), int(published)

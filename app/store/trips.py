@@ -31,9 +31,7 @@ def add(session: Session, row: TripRow) -> None:
     session.flush()
 
 
-def claim(
-    session: Session, trip_id: str, token: str, now: datetime, lease_until: datetime
-) -> bool:
+def claim(session: Session, trip_id: str, token: str, now: datetime, lease_until: datetime) -> bool:
     """Take the processing lease of a trip unless another live worker holds it.
 
     One conditional UPDATE, so two workers racing for the same trip cannot both win.

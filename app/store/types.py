@@ -26,7 +26,7 @@ class LineStringType(TypeDecorator[shapely.LineString]):
     cache_ok = True
     # Read by GeoAlchemy2's DDL listeners, which look through TypeDecorators.
     spatial_index = False
-    use_N_D_index = False
+    use_N_D_index = False  # noqa: N815  (GeoAlchemy2 attribute name)
 
     def load_dialect_impl(self, dialect: Dialect) -> TypeEngine[Any]:
         # GeoAlchemy2's DDL listeners call this with dialect=None.
@@ -37,10 +37,11 @@ class LineStringType(TypeDecorator[shapely.LineString]):
     def process_bind_param(self, value: Any, dialect: Dialect) -> Any:
         if value is None:
             return None
-        wkb = shapely.to_wkb(value)
         if dialect.name == "postgresql":
-            return WKBElement(wkb, srid=SRID_WGS84)
-        return wkb
+            # Extended WKB goes to PostGIS as hex EWKB: exact, where WKT text would round.
+            ewkb = shapely.to_wkb(shapely.set_srid(value, SRID_WGS84), include_srid=True)
+            return WKBElement(ewkb, srid=SRID_WGS84, extended=True)
+        return shapely.to_wkb(value)
 
     def process_result_value(self, value: Any, dialect: Dialect) -> shapely.LineString | None:
         if value is None:

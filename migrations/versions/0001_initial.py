@@ -78,7 +78,9 @@ def upgrade() -> None:
         sa.Column("summary", sa.JSON(), nullable=False),
         sa.Column("processed_at", UTCDateTime(), nullable=False),
         sa.ForeignKeyConstraint(
-            ["trip_id"], ["trips.trip_id"], name="fk_trip_results_trip_id_trips",
+            ["trip_id"],
+            ["trips.trip_id"],
+            name="fk_trip_results_trip_id_trips",
             ondelete="CASCADE",
         ),
         sa.PrimaryKeyConstraint("trip_id", "algorithm_version", name="pk_trip_results"),
@@ -110,7 +112,9 @@ def upgrade() -> None:
         ),
         sa.PrimaryKeyConstraint("id", name="pk_passes"),
         sa.UniqueConstraint(
-            "trip_id", "algorithm_version", "pass_index",
+            "trip_id",
+            "algorithm_version",
+            "pass_index",
             name="uq_passes_trip_id_algorithm_version_pass_index",
         ),
     )
@@ -134,7 +138,7 @@ def upgrade() -> None:
         sa.Column("segment_id", sa.String(128), nullable=False),
         sa.Column("road_id", sa.String(128), nullable=False),
         sa.Column("length_m", sa.Float(), nullable=False),
-        sa.Column("oneway", sa.Boolean(), nullable=False),
+        sa.Column("oneway", sa.Integer(), nullable=False),
         sa.Column("properties", sa.JSON(), nullable=False),
         sa.Column("geom", LineStringType(), nullable=False),
         sa.Column("min_lon", sa.Float(), nullable=False),
@@ -151,9 +155,7 @@ def upgrade() -> None:
         ),
         sa.PrimaryKeyConstraint("segment_id", name="pk_segments"),
     )
-    op.create_index(
-        "ix_segments_bbox", "segments", ["min_lon", "max_lon", "min_lat", "max_lat"]
-    )
+    op.create_index("ix_segments_bbox", "segments", ["min_lon", "max_lon", "min_lat", "max_lat"])
     op.create_index("ix_segments_dirty", "segments", ["dirty"])
     if postgres:
         op.create_index("ix_segments_geom", "segments", ["geom"], postgresql_using="gist")
@@ -177,8 +179,10 @@ def upgrade() -> None:
         sa.Column("input_digest", sa.String(64), nullable=False),
         sa.Column("updated_at", UTCDateTime(), nullable=False),
         sa.ForeignKeyConstraint(
-            ["segment_id"], ["segments.segment_id"],
-            name="fk_segment_estimates_segment_id_segments", ondelete="CASCADE",
+            ["segment_id"],
+            ["segments.segment_id"],
+            name="fk_segment_estimates_segment_id_segments",
+            ondelete="CASCADE",
         ),
         sa.PrimaryKeyConstraint("segment_id", name="pk_segment_estimates"),
     )

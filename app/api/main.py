@@ -1,0 +1,80 @@
+"""The FastAPI application factory. `uvicorn --factory app.api.main:create_app` reads the
+settings from the environment; `roadgrade serve` passes its own."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from app.api import errors
+from app.api.routers import admin, health, segments, trips
+from app.processing.context import ProcessingConfig, ProcessingContext
+from app.processing.queue import CeleryTaskQueue, InProcessWorker, NullQueue, TaskQueue
+from app.settings import Settings
+from app.store import Database
+
+log = logging.getLogger("app.api")
+
+DESCRIPTION = """
+Road grade from crowd-sourced smartphone traces.
+
+* Devices upload trips (`POST /v1/trips`, device token) and read their status.
+* Anyone reads the published grade profiles (`/v1/segments`, `/v1/grade`).
+* Operators register devices, import road networks and start aggregations (`/v1/admin/...`).
+
+Authenticate with `Authorization: Bearer <token>`.
+"""
+
+
+def build_queue(settings: Settings, ctx: ProcessingContext) -> TaskQueue:
+    mode = settings.resolved_worker
+    if mode == "celery":
+        assert settings.redis_url is not None
+        return CeleryTaskQueue(
+            settings.redis_url, visibility_timeout_s=settings.resolved_visibility_timeout_s
+        )
+    if mode == "inprocess":
+        return InProcessWorker(
+            ctx,
+            threads=settings.inprocess_threads,
+            aggregation_interval_s=settings.aggregation_interval_s,
+            sweep_interval_s=settings.sweep_interval_s,
+        )
+    return NullQueue()
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings if settings is not None else Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        db = Database(settings.resolved_database_url)
+        ctx = ProcessingContext(db, ProcessingConfig.from_settings(settings))
+        queue = build_queue(settings, ctx)
+        app.state.settings = settings
+        app.state.db = db
+        app.state.ctx = ctx
+        app.state.queue = queue
+        queue.start()
+        log.info("roadgrade API up: database %s, worker %s", db.dialect, settings.resolved_worker)
+        try:
+            yield
+        finally:
+            queue.stop()
+            db.dispose()
+
+    app = FastAPI(
+        title="roadgrade",
+        version="0.1.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    errors.install(app)
+    app.include_router(trips.router)
+    app.include_router(segments.router)
+    app.include_router(admin.router)
+    app.include_router(health.router)
+    return app

@@ -1,0 +1,179 @@
+"""Operator endpoints: devices, road networks, aggregations, reprocessing, counts."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+
+from app.api.body import read_body_capped
+from app.api.deps import DatabaseDep, OperatorDep, QueueDep, SessionDep, SettingsDep
+from app.api.errors import InvalidParameterError, NotFoundError
+from app.api.responses import FastJSONResponse
+from app.api.routers.trips import enqueue_quietly
+from app.api.schemas import (
+    AggregationCreate,
+    AggregationJobPublic,
+    DeviceCreate,
+    DeviceIssued,
+    DevicePublic,
+    ReprocessAccepted,
+    RoadImportPublic,
+    StatsPublic,
+)
+from app.processing.decode import content_encoding_of, gunzip_capped
+from app.processing.names import AGGREGATE_SEGMENTS, PROCESS_TRIP
+from app.processing.roads import ROAD_MEDIA_TYPES, import_roads, road_media_type
+from app.store import TripStatus, utcnow
+from app.store import devices as store_devices
+from app.store import jobs as store_jobs
+from app.store import segments as store_segments
+from app.store import trips as store_trips
+from app.version import ALGORITHM_VERSION
+
+router = APIRouter(prefix="/v1/admin", tags=["admin"])
+
+
+@router.post("/devices", status_code=status.HTTP_201_CREATED, response_model=DeviceIssued)
+def create_device(body: DeviceCreate, _: OperatorDep, session: SessionDep) -> DeviceIssued:
+    """Register a device; its token is in this answer only (the store keeps a hash)."""
+    device, token = store_devices.create_device(session, body.label, utcnow())
+    session.commit()
+    return DeviceIssued(
+        device_id=device.device_id, label=device.label, token=token, created_at=device.created_at
+    )
+
+
+@router.get("/devices", response_model=list[DevicePublic])
+def list_devices(_: OperatorDep, session: SessionDep) -> list[DevicePublic]:
+    return [DevicePublic.model_validate(d) for d in store_devices.list_devices(session)]
+
+
+@router.delete(
+    "/devices/{device_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    responses={404: {"description": "Unknown device"}},
+)
+def revoke_device(device_id: str, _: OperatorDep, session: SessionDep) -> Response:
+    """Revoke a device token: it is refused (401) from the next request on."""
+    if store_devices.revoke(session, device_id, utcnow()) is None:
+        raise NotFoundError(f"no device {device_id!r}")
+    session.commit()
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post(
+    "/roads",
+    status_code=status.HTTP_201_CREATED,
+    response_model=RoadImportPublic,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "description": "GeoJSON FeatureCollection of LineStrings (CONTRACT.md section 2), "
+            "or OSM XML / PBF.",
+            "content": {
+                m: {"schema": {"type": "string", "format": "binary"}} for m in ROAD_MEDIA_TYPES
+            },
+        }
+    },
+    responses={
+        413: {"description": "Too large"},
+        415: {"description": "Unknown type"},
+        422: {"description": "Not a usable road network"},
+    },
+)
+async def import_road_network(
+    request: Request, _: OperatorDep, settings: SettingsDep, db: DatabaseDep
+) -> FastJSONResponse:
+    """Import (or update) the road network; segment ids are stable across re-imports."""
+    media_type = road_media_type(request.headers.get("content-type"))
+    encoding = content_encoding_of(request.headers.get("content-encoding"))
+    payload = await read_body_capped(request, settings.max_roads_bytes)
+    if encoding == "gzip":
+        payload = await run_in_threadpool(gunzip_capped, payload, settings.max_roads_bytes)
+    stats = await run_in_threadpool(import_roads, db, payload, media_type)
+    return FastJSONResponse(
+        RoadImportPublic(**stats.__dict__).model_dump(), status_code=status.HTTP_201_CREATED
+    )
+
+
+@router.post(
+    "/aggregations",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=AggregationJobPublic,
+    responses={422: {"description": "Unknown segment ids"}},
+)
+def start_aggregation(
+    _: OperatorDep, session: SessionDep, queue: QueueDep, body: AggregationCreate | None = None
+) -> AggregationJobPublic:
+    """Re-aggregate all segments, or some; a job already queued or running for the same
+    segments is returned instead of a new one."""
+    ids = None if body is None or body.segment_ids is None else sorted(set(body.segment_ids))
+    if ids is not None:
+        known = store_segments.existing_ids(session, ids)
+        unknown = sorted(set(ids) - set(known))
+        if unknown:
+            raise InvalidParameterError(
+                ["body", "segment_ids"],
+                f"{len(unknown)} unknown segment ids, e.g. {', '.join(unknown[:5])}",
+            )
+        n = len(ids)
+    else:
+        n = store_segments.count(session)
+    key = store_jobs.scope_key(ids)
+    store_jobs.lock_scope(session, key)
+    job = store_jobs.find_active(session, key)
+    created = job is None
+    if job is None:
+        job = store_jobs.create(session, ids, n, utcnow())
+    session.commit()
+    if created:
+        enqueue_quietly(queue, AGGREGATE_SEGMENTS, job_id=job.job_id)
+    return AggregationJobPublic.model_validate(job)
+
+
+@router.get(
+    "/aggregations/{job_id}",
+    response_model=AggregationJobPublic,
+    responses={404: {"description": "Unknown job"}},
+)
+def get_aggregation(job_id: str, _: OperatorDep, session: SessionDep) -> AggregationJobPublic:
+    job = store_jobs.get(session, job_id)
+    if job is None:
+        raise NotFoundError(f"no aggregation job {job_id!r}")
+    return AggregationJobPublic.model_validate(job)
+
+
+@router.post(
+    "/trips/{trip_id}/reprocess",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=ReprocessAccepted,
+    responses={404: {"description": "Unknown trip"}},
+)
+def reprocess_trip(
+    trip_id: str, _: OperatorDep, session: SessionDep, queue: QueueDep
+) -> ReprocessAccepted:
+    """Run the per-trip stage again (e.g. after an algorithm or road network change)."""
+    row = store_trips.get(session, trip_id)
+    if row is None:
+        raise NotFoundError(f"no trip {trip_id!r}")
+    requeued = store_trips.requeue(session, trip_id, utcnow(), reset_attempts=True)
+    session.commit()
+    enqueue_quietly(queue, PROCESS_TRIP, trip_id=trip_id, force=True)
+    return ReprocessAccepted(
+        trip_id=trip_id, status=TripStatus.QUEUED if requeued else TripStatus.PROCESSING
+    )
+
+
+@router.get("/stats", response_model=StatsPublic)
+def stats(_: OperatorDep, session: SessionDep, settings: SettingsDep) -> StatsPublic:
+    """Counts for dashboards and the demo's progress bar."""
+    total, published = store_segments.estimate_counts(session, settings.min_devices)
+    return StatsPublic(
+        trips=store_trips.status_counts(session),
+        segments=store_segments.count(session),
+        dirty_segments=store_segments.count_dirty(session),
+        estimates=total,
+        published_segments=published,
+        min_devices=settings.min_devices,
+        algorithm_version=ALGORITHM_VERSION,
+    )

@@ -1,0 +1,113 @@
+"""Trip upload (devices) and trip status (the uploading device or an operator)."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import APIRouter, Request, status
+from fastapi.concurrency import run_in_threadpool
+
+from app.api.body import read_body_capped
+from app.api.deps import DatabaseDep, DeviceDep, PrincipalDep, QueueDep, SessionDep, SettingsDep
+from app.api.errors import NotFoundError
+from app.api.responses import FastJSONResponse
+from app.api.schemas import TripAccepted, TripPublic
+from app.processing.decode import (
+    accepted_media_types,
+    content_encoding_of,
+    decode_upload,
+    gzip_bytes,
+    media_type_of,
+)
+from app.processing.names import PROCESS_TRIP
+from app.processing.uploads import accept_trip
+from app.store import trips as store_trips
+from app.trips.parse import TripLimits
+
+log = logging.getLogger(__name__)
+router = APIRouter(prefix="/v1/trips", tags=["trips"])
+
+_UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "description": "A roadgrade.trip/v1 document (CONTRACT.md section 1); "
+        "`Content-Encoding: gzip` allowed.",
+        "content": {
+            "application/json": {
+                "schema": {
+                    "type": "object",
+                    "required": ["schema", "trip_id", "device_id", "streams"],
+                    "properties": {
+                        "schema": {"type": "string", "enum": ["roadgrade.trip/v1"]},
+                        "trip_id": {"type": "string"},
+                        "device_id": {"type": "string"},
+                        "vehicle_id": {"type": "string"},
+                        "phone_model": {"type": "string"},
+                        "streams": {"type": "object"},
+                    },
+                }
+            }
+        },
+    }
+}
+
+
+def enqueue_quietly(queue: object, name: str, **kwargs: object) -> None:
+    """Publish after the commit; if the broker is down the row stays queued for the sweeper."""
+    try:
+        queue.send(name, **kwargs)  # type: ignore[attr-defined]
+    except Exception:
+        log.exception("could not enqueue %s %s; the sweeper will requeue it", name, kwargs)
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=TripAccepted,
+    openapi_extra=_UPLOAD_BODY,
+    responses={
+        400: {"description": "Corrupt gzip or invalid JSON"},
+        401: {"description": "No or invalid token"},
+        403: {"description": "Not a device token"},
+        409: {"description": "The trip_id exists with other content"},
+        413: {"description": "Body, or decompressed body, above the cap"},
+        415: {
+            "description": f"Content-Type not one of {accepted_media_types()}, or a "
+            "Content-Encoding other than gzip/identity"
+        },
+        422: {"description": "Schema error; detail[0].loc names the failing field"},
+    },
+)
+async def upload_trip(
+    request: Request,
+    device: DeviceDep,
+    settings: SettingsDep,
+    db: DatabaseDep,
+    queue: QueueDep,
+) -> FastJSONResponse:
+    """Upload a trip. The raw body is committed before the 202; processing is in background."""
+    media_type = media_type_of(request.headers.get("content-type"))
+    encoding = content_encoding_of(request.headers.get("content-encoding"))
+    payload = await read_body_capped(request, settings.max_upload_bytes)
+    limits = TripLimits(max_decompressed_bytes=settings.max_decompressed_bytes)
+    upload = await run_in_threadpool(decode_upload, payload, media_type, encoding, limits)
+    # A gzip upload is stored as sent (its decompressed bytes are what raw_sha256 hashes).
+    raw_gzip = payload if encoding == "gzip" else await run_in_threadpool(gzip_bytes, upload.body)
+    assert device.device_id is not None
+    accepted = await run_in_threadpool(accept_trip, db, device.device_id, upload, raw_gzip)
+    if accepted.created:
+        await run_in_threadpool(enqueue_quietly, queue, PROCESS_TRIP, trip_id=accepted.trip_id)
+    body = TripAccepted(
+        trip_id=accepted.trip_id, status=accepted.status, duplicate=not accepted.created
+    )
+    return FastJSONResponse(body.model_dump(), status_code=status.HTTP_202_ACCEPTED)
+
+
+@router.get("/{trip_id}", response_model=TripPublic, responses={404: {"description": "Unknown"}})
+def get_trip(trip_id: str, principal: PrincipalDep, session: SessionDep) -> TripPublic:
+    """Status of a trip: queued | processing | processed | rejected (with the reason)."""
+    row = store_trips.get(session, trip_id)
+    # Another device's trip is indistinguishable from a missing one.
+    if row is None or (principal.kind == "device" and row.device_id != principal.device_id):
+        raise NotFoundError(f"no trip {trip_id!r}")
+    return TripPublic.model_validate(row)

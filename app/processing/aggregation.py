@@ -1,0 +1,169 @@
+"""Per-segment orchestration of the core's cross-trip aggregation (CRH, Sec. 4.3).
+
+A segment's estimate is a pure function of its stored passes (and the trips' offsets), so a
+recompute is idempotent: two overlapping jobs or two beat instances cannot double count. Each
+segment is aggregated in its own transaction under a per-segment lock, and skipped without any
+write when the digest of its inputs has not changed since the stored estimate.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import timedelta
+from typing import Literal
+
+from app.processing.context import ProcessingContext
+from app.store import JobStatus, utcnow
+from app.store import jobs as store_jobs
+from app.store import segments as store_segments
+from app.version import ALGORITHM_VERSION
+
+log = logging.getLogger(__name__)
+
+SegmentOutcome = Literal["updated", "unchanged", "empty", "locked", "missing"]
+
+
+@dataclass
+class AggregationStats:
+    done: int = 0
+    updated: int = 0
+    unchanged: int = 0
+    empty: int = 0
+    locked: int = 0
+    missing: int = 0
+
+    def add(self, outcome: SegmentOutcome) -> None:
+        self.done += 1
+        setattr(self, outcome, getattr(self, outcome) + 1)
+
+
+def _digest(ctx: ProcessingContext, inp: store_segments.AggregationInput) -> str:
+    h = hashlib.sha256()
+    h.update(f"{ALGORITHM_VERSION}|{ctx.config.params_fingerprint}".encode())
+    for pass_id in inp.pass_ids:
+        h.update(f"|{pass_id}".encode())
+    for trip_id in sorted(inp.offsets_deg):
+        h.update(f"|{trip_id}={inp.offsets_deg[trip_id]:.9g}".encode())
+    return h.hexdigest()
+
+
+def aggregate_one(ctx: ProcessingContext, segment_id: str) -> SegmentOutcome:
+    """Re-aggregate one segment (CRH over its passes) and store the estimate."""
+    from app.aggregation.segment import aggregate_segment
+
+    with ctx.db.unit_of_work() as session:
+        seg = store_segments.get(session, segment_id)
+        if seg is None:
+            return "missing"
+        if not store_segments.try_lock_segment(session, segment_id):
+            return "locked"  # another worker is aggregating it right now
+        generation = seg.dirty_gen
+        inp = store_segments.aggregation_input(session, segment_id, ALGORITHM_VERSION)
+        digest = _digest(ctx, inp)
+        existing = store_segments.get_estimate(session, segment_id)
+        if existing is not None and existing.input_digest == digest:
+            store_segments.clear_dirty(session, segment_id, generation)
+            return "unchanged"
+        estimate = None
+        if inp.passes:
+            estimate = aggregate_segment(
+                segment_id, seg.length_m, inp.passes, inp.offsets_deg, ctx.params
+            )
+        if estimate is None:
+            if existing is not None:
+                store_segments.delete_estimate(session, segment_id)
+            store_segments.clear_dirty(session, segment_id, generation)
+            return "empty"
+        store_segments.save_estimate(
+            session,
+            estimate,
+            n_devices=len(inp.devices),
+            version=ALGORITHM_VERSION,
+            digest=digest,
+            now=utcnow(),
+        )
+        store_segments.clear_dirty(session, segment_id, generation)
+        return "updated"
+
+
+def aggregate_segments(
+    ctx: ProcessingContext,
+    segment_ids: Sequence[str],
+    *,
+    on_progress: Callable[[AggregationStats], None] | None = None,
+    progress_every_s: float = 2.0,
+) -> AggregationStats:
+    stats = AggregationStats()
+    last = time.monotonic()
+    for segment_id in segment_ids:
+        stats.add(aggregate_one(ctx, segment_id))
+        if on_progress is not None and time.monotonic() - last >= progress_every_s:
+            on_progress(stats)
+            last = time.monotonic()
+    return stats
+
+
+def aggregate_dirty(ctx: ProcessingContext, *, batch: int = 500) -> AggregationStats:
+    """Aggregate every segment marked dirty (the periodic job); each at most once per call."""
+    stats = AggregationStats()
+    seen: set[str] = set()
+    while True:
+        with ctx.db.unit_of_work(write=False) as session:
+            ids = [
+                i
+                for i in store_segments.dirty_ids(session, limit=batch + len(seen))
+                if i not in seen
+            ]
+        if not ids:
+            break
+        for segment_id in ids[:batch]:
+            seen.add(segment_id)
+            stats.add(aggregate_one(ctx, segment_id))
+    if stats.done:
+        log.info("aggregated dirty segments: %s", stats)
+    return stats
+
+
+JobOutcome = Literal["succeeded", "failed", "missing", "busy"]
+
+
+def run_job(ctx: ProcessingContext, job_id: str) -> JobOutcome:
+    """Run an operator's aggregation job through its state machine."""
+    lease = timedelta(seconds=ctx.config.lease_s)
+    now = utcnow()
+    with ctx.db.unit_of_work() as session:
+        job = store_jobs.get(session, job_id)
+        if job is None:
+            return "missing"
+        if not store_jobs.start(session, job_id, now, now + lease):
+            return "busy"  # running elsewhere, or already finished
+        segment_ids = job.segment_ids
+        if segment_ids is None:
+            segment_ids = store_segments.all_ids(session)
+        else:
+            segment_ids = store_segments.existing_ids(session, segment_ids)
+
+    def progress(stats: AggregationStats) -> None:
+        t = utcnow()
+        with ctx.db.unit_of_work() as s:
+            store_jobs.progress(s, job_id, stats.done, stats.updated, t, t + lease)
+
+    try:
+        stats = aggregate_segments(ctx, segment_ids, on_progress=progress)
+    except Exception as exc:
+        log.exception("aggregation job %s failed", job_id)
+        with ctx.db.unit_of_work() as session:
+            store_jobs.finish(
+                session, job_id, JobStatus.FAILED, utcnow(), error=f"{type(exc).__name__}"
+            )
+        return "failed"
+    with ctx.db.unit_of_work() as session:
+        t = utcnow()
+        store_jobs.progress(session, job_id, stats.done, stats.updated, t, t + lease)
+        store_jobs.finish(session, job_id, JobStatus.SUCCEEDED, t)
+    log.info("aggregation job %s succeeded: %s", job_id, stats)
+    return "succeeded"

@@ -1,0 +1,153 @@
+"""Per-trip orchestration: claim the trip, run the core's per-trip stage, store the results.
+
+Idempotent: results are upserted under (trip_id, ALGORITHM_VERSION), so a redelivered message,
+a sweeper's requeue or an operator's reprocess replace the results instead of adding to them.
+A trip is claimed with a lease (one conditional UPDATE) so that two workers never process it at
+the same time; a worker killed mid-task leaves an expired lease the sweeper requeues.
+"""
+
+from __future__ import annotations
+
+import logging
+import uuid
+from datetime import timedelta
+from typing import Literal
+
+from app.processing.context import ProcessingContext
+from app.processing.decode import (
+    MalformedBodyError,
+    UnsupportedBodyError,
+    decode_trip,
+    gunzip_capped,
+)
+from app.store import TripStatus, utcnow
+from app.store import segments as store_segments
+from app.store import trips as store_trips
+from app.trips import TripError
+from app.version import ALGORITHM_VERSION
+
+log = logging.getLogger(__name__)
+
+TripOutcome = Literal[
+    "processed",
+    "rejected",
+    "missing",
+    "already_done",
+    "leased",
+    "superseded",
+    "failed",
+    "gave_up",
+]
+
+
+def _reject_reason_after(attempts: int) -> str:
+    return (
+        f"processing failed {attempts} times (an internal error or an interrupted worker); "
+        "an operator can reprocess the trip"
+    )
+
+
+def process_trip(ctx: ProcessingContext, trip_id: str, *, force: bool = False) -> TripOutcome:
+    """Process one stored trip. Returns what happened; never raises for bad trip data."""
+    from app.estimation.pipeline import process_trip as core_process_trip
+
+    now = utcnow()
+    token = uuid.uuid4().hex
+    with ctx.db.unit_of_work() as session:
+        row = store_trips.get(session, trip_id)
+        if row is None:
+            return "missing"
+        if (
+            not force
+            and row.status in TripStatus.FINAL
+            and row.algorithm_version == ALGORITHM_VERSION
+        ):
+            return "already_done"
+        if not force and row.attempts >= ctx.config.max_attempts:
+            # Claim just to be allowed to write the rejection.
+            if store_trips.claim(session, trip_id, token, now, now):
+                store_trips.release(
+                    session,
+                    trip_id,
+                    token,
+                    now,
+                    reject_reason=_reject_reason_after(row.attempts),
+                )
+            return "gave_up"
+        lease_until = now + timedelta(seconds=ctx.config.lease_s)
+        if not store_trips.claim(session, trip_id, token, now, lease_until):
+            return "leased"
+        session.expire_all()
+        row = store_trips.get_with_raw(session, trip_id)
+        assert row is not None
+        raw_gzip, media_type, attempts = row.raw_gzip, row.content_type, row.attempts
+
+    # The core runs outside any transaction: no lock is held while it computes.
+    try:
+        reason: str | None = None
+        try:
+            body = gunzip_capped(raw_gzip, ctx.config.trip_limits.max_decompressed_bytes)
+            trip = decode_trip(body, media_type, ctx.config.trip_limits)
+        except TripError as exc:
+            trip, reason = None, f"{exc.field}: {exc.message}"
+        except (MalformedBodyError, UnsupportedBodyError) as exc:
+            trip, reason = None, str(exc)
+        result = None
+        if trip is not None:
+            result = core_process_trip(trip, ctx.network(), ctx.dem(), ctx.params)
+    except Exception:
+        log.exception("processing trip %s failed (attempt %d)", trip_id, attempts)
+        with ctx.db.unit_of_work() as session:
+            give_up = attempts >= ctx.config.max_attempts
+            store_trips.release(
+                session,
+                trip_id,
+                token,
+                utcnow(),
+                reject_reason=_reject_reason_after(attempts) if give_up else None,
+            )
+        return "failed"
+
+    done = utcnow()
+    if result is None:
+        fields = store_trips.ResultFields(
+            status=TripStatus.REJECTED,
+            reason=reason,
+            source_id="",
+            offset_deg=0.0,
+            offset_method="none",
+            summary={"status": TripStatus.REJECTED, "reason": reason},
+        )
+        passes = []
+    else:
+        summary = result.summary()
+        fields = store_trips.ResultFields(
+            status=result.status,
+            reason=result.reason,
+            source_id=result.source_id,
+            offset_deg=float(result.offset_deg),
+            offset_method=result.offset_method,
+            summary=summary,
+        )
+        passes = list(result.passes) if result.status == TripStatus.PROCESSED else []
+    with ctx.db.unit_of_work() as session:
+        owned = store_trips.finish(
+            session,
+            trip_id,
+            token,
+            status=fields.status,
+            reason=fields.reason,
+            summary=fields.summary,
+            algorithm_version=ALGORITHM_VERSION,
+            now=done,
+        )
+        if not owned:
+            # Our lease expired and another run took the trip over: its results win.
+            session.rollback()
+            return "superseded"
+        changed = store_trips.replace_results(
+            session, trip_id, ALGORITHM_VERSION, fields, passes, done
+        )
+        store_segments.mark_dirty(session, changed)
+    log.info("trip %s %s: %d passes", trip_id, fields.status, len(passes))
+    return "processed" if fields.status == TripStatus.PROCESSED else "rejected"
