@@ -1,0 +1,82 @@
+"""`roadgrade admin ...`: operator commands that talk to the database directly."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from app.cli import app
+
+admin = typer.Typer(
+    help="Operator commands (database migrations, devices, reprocessing).", no_args_is_help=True
+)
+app.add_typer(admin, name="admin")
+
+
+@admin.command("migrate")
+def migrate_cmd(
+    revision: Annotated[str, typer.Argument(help="Alembic revision.")] = "head",
+) -> None:
+    """Apply the database migrations (run this before starting the API in production)."""
+    from app.settings import Settings
+    from app.store import migrate
+
+    settings = Settings()
+    migrate.upgrade(settings.resolved_database_url, revision)
+    typer.echo(f"database at revision {revision}")
+
+
+@admin.command("create-device")
+def create_device_cmd(label: Annotated[str, typer.Argument(help="A name for the device.")]) -> None:
+    """Register a device and print its token (shown only once)."""
+    from app.settings import Settings
+    from app.store import Database, utcnow
+    from app.store import devices as store_devices
+
+    settings = Settings()
+    db = Database(settings.resolved_database_url)
+    try:
+        with db.unit_of_work() as session:
+            device, token = store_devices.create_device(session, label, utcnow())
+            device_id = device.device_id
+    finally:
+        db.dispose()
+    typer.echo(f"device_id: {device_id}\ntoken:     {token}")
+
+
+@admin.command("reprocess")
+def reprocess_cmd(
+    trip_ids: Annotated[list[str] | None, typer.Argument(help="Trips to reprocess.")] = None,
+    all_trips: Annotated[
+        bool, typer.Option("--all", help="Every trip (after an upgrade).")
+    ] = False,
+) -> None:
+    """Queue trips for processing again (needs the Celery broker, ROADGRADE_REDIS_URL)."""
+    from app.processing.names import PROCESS_TRIP
+    from app.processing.queue import CeleryTaskQueue
+    from app.settings import Settings
+    from app.store import Database, utcnow
+    from app.store import trips as store_trips
+
+    settings = Settings()
+    if not settings.redis_url:
+        raise typer.BadParameter(
+            "ROADGRADE_REDIS_URL is not set; on the embedded default use "
+            "POST /v1/admin/trips/{id}/reprocess"
+        )
+    db = Database(settings.resolved_database_url)
+    try:
+        with db.unit_of_work() as session:
+            ids = store_trips.trip_ids(session) if all_trips else list(trip_ids or [])
+            now = utcnow()
+            ids = [i for i in ids if store_trips.requeue(session, i, now, reset_attempts=True)]
+    finally:
+        db.dispose()
+    queue = CeleryTaskQueue(
+        settings.redis_url, visibility_timeout_s=settings.resolved_visibility_timeout_s
+    )
+    for trip_id in ids:
+        queue.send(PROCESS_TRIP, trip_id=trip_id, force=True)
+    queue.stop()
+    typer.echo(f"{len(ids)} trips queued")

@@ -1,0 +1,54 @@
+"""`roadgrade serve`: run the HTTP API (embedded default: SQLite + in-process worker)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from app.cli import app
+
+
+def configure_logging(level: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+@app.command("serve")
+def serve(
+    host: Annotated[str, typer.Option(help="Interface to listen on.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port.")] = 8000,
+    data_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--data-dir", help="Embedded database folder [default: ROADGRADE_DATA_DIR or ./var]."
+        ),
+    ] = None,
+    migrate: Annotated[
+        bool, typer.Option(help="Apply the database migrations first (always when embedded).")
+    ] = True,
+) -> None:
+    """Run the API. Without ROADGRADE_DATABASE_URL / ROADGRADE_REDIS_URL it uses SQLite under
+    the data dir and processes uploads on an in-process worker. Settings: docs/service.md."""
+    import uvicorn
+
+    from app.api.main import create_app
+    from app.settings import Settings
+    from app.store import migrate as store_migrate
+
+    overrides = {} if data_dir is None else {"data_dir": data_dir}
+    settings = Settings(**overrides)  # type: ignore[arg-type]
+    configure_logging(settings.log_level)
+    if migrate or settings.is_embedded_database:
+        store_migrate.upgrade(settings.resolved_database_url)
+    log = logging.getLogger("app.cli")
+    if settings.is_embedded_database:
+        log.info("embedded database: %s", settings.resolved_database_url)
+    if not settings.operator_tokens:
+        log.warning("ROADGRADE_OPERATOR_TOKENS is empty: the admin endpoints refuse everyone")
+    typer.echo(f"roadgrade API on http://{host}:{port}  (docs: http://{host}:{port}/docs)")
+    uvicorn.run(create_app(settings), host=host, port=port, log_level="info", access_log=False)

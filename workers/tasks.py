@@ -1,0 +1,79 @@
+"""Celery tasks: thin shells over app.processing, with explicit dotted names.
+
+Each task takes primitive ids, runs the same orchestration as the in-process worker (which opens
+its own sessions and commits), and returns quietly when the row is gone. Only transient database
+errors are retried.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+from celery import Task, signals
+from sqlalchemy.exc import OperationalError
+
+from app.processing import aggregation, sweep, trips
+from app.processing.context import ProcessingContext
+from app.processing.names import AGGREGATE_DIRTY, AGGREGATE_SEGMENTS, PROCESS_TRIP, SWEEP
+from app.processing.queue import CeleryTaskQueue
+from workers.celery_app import app
+
+log = logging.getLogger(__name__)
+
+_ctx: ProcessingContext | None = None
+_ctx_lock = threading.Lock()
+
+
+def context() -> ProcessingContext:
+    """This worker process's context (engine, caches), created on first use after the fork."""
+    global _ctx
+    if _ctx is None:
+        with _ctx_lock:
+            if _ctx is None:
+                _ctx = ProcessingContext.from_settings(app.conf.roadgrade_settings)
+    return _ctx
+
+
+@signals.worker_process_init.connect
+def _reset_after_fork(**_: Any) -> None:
+    # A pool child must not reuse the parent's connections.
+    global _ctx
+    _ctx = None
+
+
+_TRANSIENT = (OperationalError,)
+_RETRY = {
+    "autoretry_for": _TRANSIENT,
+    "retry_backoff": True,
+    "retry_backoff_max": 60,
+    "max_retries": 5,
+}
+
+
+@app.task(name=PROCESS_TRIP, bind=True, **_RETRY)
+def process_trip(self: Task, trip_id: str, force: bool = False) -> str:
+    outcome = trips.process_trip(context(), trip_id, force=force)
+    log.info("process_trip %s: %s", trip_id, outcome)
+    return outcome
+
+
+@app.task(name=AGGREGATE_SEGMENTS, bind=True, **_RETRY)
+def aggregate_segments(self: Task, job_id: str) -> str:
+    outcome = aggregation.run_job(context(), job_id)
+    log.info("aggregate_segments %s: %s", job_id, outcome)
+    return outcome
+
+
+@app.task(name=AGGREGATE_DIRTY, bind=True, **_RETRY)
+def aggregate_dirty(self: Task) -> dict[str, int]:
+    return aggregation.aggregate_dirty(context()).__dict__
+
+
+@app.task(name=SWEEP, bind=True, **_RETRY)
+def sweep_stale(self: Task) -> dict[str, int]:
+    return sweep.sweep(context(), CeleryTaskQueue.from_app(app)).__dict__
+
+
+__all__ = ["aggregate_dirty", "aggregate_segments", "process_trip", "sweep_stale"]
