@@ -1,0 +1,228 @@
+"""Fixtures of the service tests: real SQLite, PostgreSQL/PostGIS, Redis and HTTP servers.
+
+PostgreSQL: a fresh database per test session on ROADGRADE_TEST_DATABASE_URL's server (default
+postgresql+psycopg://postgres@127.0.0.1:5432/test), migrated with `alembic upgrade head` and
+dropped at the end. Redis: ROADGRADE_TEST_REDIS_URL (default redis://127.0.0.1:6379/15).
+A service that cannot be reached skips its tests locally and FAILS them when CI=true.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import sqlalchemy as sa
+import uvicorn
+from sqlalchemy.engine import make_url
+
+from app.api.main import create_app
+from app.settings import Settings
+from app.store import Database, migrate
+from app.store.models import Base
+
+OPERATOR_TOKEN = "op-test-token-0123456789abcdef"
+DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+DEFAULT_REDIS_URL = "redis://127.0.0.1:6379/15"
+
+
+def service_missing(what: str) -> None:
+    """Skip locally; fail when CI=true (a CI run must not pass by skipping its servers)."""
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"{what} is required when CI=true", pytrace=False)
+    pytest.skip(f"{what} not available")
+
+
+# --- PostgreSQL -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def pg_url() -> Iterator[str]:
+    base = os.environ.get("ROADGRADE_TEST_DATABASE_URL", DEFAULT_PG_URL)
+    admin_engine = sa.create_engine(base, isolation_level="AUTOCOMMIT")
+    try:
+        with admin_engine.connect() as conn:
+            conn.execute(sa.text("SELECT 1"))
+            has_postgis = conn.execute(
+                sa.text("SELECT count(*) FROM pg_available_extensions WHERE name = 'postgis'")
+            ).scalar()
+    except sa.exc.OperationalError as exc:
+        admin_engine.dispose()
+        service_missing(f"PostgreSQL at {base} ({exc.orig})")
+    if not has_postgis:
+        admin_engine.dispose()
+        service_missing("the PostGIS extension (apt-get install postgresql-15-postgis-3)")
+    name = f"roadgrade_test_{os.getpid()}_{uuid.uuid4().hex[:6]}"
+    with admin_engine.connect() as conn:
+        conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    url = make_url(base).set(database=name).render_as_string(hide_password=False)
+    try:
+        migrate.upgrade(url)
+        yield url
+    finally:
+        with admin_engine.connect() as conn:
+            conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin_engine.dispose()
+
+
+def _truncate_all(url: str) -> None:
+    engine = sa.create_engine(url)
+    tables = ", ".join(t.name for t in Base.metadata.sorted_tables)
+    with engine.begin() as conn:
+        conn.execute(sa.text(f"TRUNCATE {tables} RESTART IDENTITY CASCADE"))
+    engine.dispose()
+
+
+@pytest.fixture
+def pg_clean_url(pg_url: str) -> str:
+    """The session's PostgreSQL database, emptied for this test."""
+    _truncate_all(pg_url)
+    return pg_url
+
+
+# --- SQLite ---------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def sqlite_url(tmp_path: Path) -> str:
+    url = f"sqlite:///{tmp_path / 'roadgrade.db'}"
+    migrate.upgrade(url)
+    return url
+
+
+@pytest.fixture(
+    params=["sqlite", pytest.param("postgis", marks=pytest.mark.postgis)],
+)
+def db_url(request: pytest.FixtureRequest) -> str:
+    """A migrated, empty database: SQLite in tmp_path, or the PostGIS test database."""
+    if request.param == "sqlite":
+        return str(request.getfixturevalue("sqlite_url"))
+    return str(request.getfixturevalue("pg_clean_url"))
+
+
+@pytest.fixture
+def db(db_url: str) -> Iterator[Database]:
+    database = Database(db_url)
+    yield database
+    database.dispose()
+
+
+# --- Redis ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def redis_url() -> str:
+    import redis
+
+    url = os.environ.get("ROADGRADE_TEST_REDIS_URL", DEFAULT_REDIS_URL)
+    client = redis.Redis.from_url(url, socket_connect_timeout=2)
+    try:
+        client.ping()
+    except redis.RedisError as exc:
+        service_missing(f"Redis at {url} ({exc})")
+    finally:
+        client.close()
+    return url
+
+
+@pytest.fixture
+def redis_clean_url(redis_url: str) -> str:
+    import redis
+
+    client = redis.Redis.from_url(redis_url)
+    client.flushdb()
+    client.close()
+    return redis_url
+
+
+# --- HTTP servers ---------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class LiveServer:
+    url: str
+    settings: Settings
+    server: uvicorn.Server
+    thread: threading.Thread
+
+    def client(self, token: str | None = None, **kwargs: Any) -> httpx.Client:
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=60.0, **kwargs)
+
+    @property
+    def operator(self) -> httpx.Client:
+        return self.client(OPERATOR_TOKEN)
+
+    def new_device(self, label: str = "phone") -> tuple[str, str]:
+        with self.operator as c:
+            r = c.post("/v1/admin/devices", json={"label": label})
+            assert r.status_code == 201, r.text
+            body = r.json()
+            return body["device_id"], body["token"]
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(30)
+
+
+def start_server(settings: Settings) -> LiveServer:
+    """uvicorn on a free port in a thread, serving create_app(settings)."""
+    port = free_port()
+    config = uvicorn.Config(
+        create_app(settings), host="127.0.0.1", port=port, log_level="warning", lifespan="on"
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name=f"uvicorn-{port}", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.02)
+    return LiveServer(f"http://127.0.0.1:{port}", settings, server, thread)
+
+
+def make_settings(database_url: str, tmp_path: Path, **overrides: Any) -> Settings:
+    values: dict[str, Any] = {
+        "data_dir": tmp_path,
+        "database_url": database_url,
+        "operator_tokens": [OPERATOR_TOKEN],
+        "worker": "none",
+        "redis_url": None,
+    }
+    values.update(overrides)
+    return Settings(**values)
+
+
+@pytest.fixture
+def server_factory(tmp_path: Path) -> Iterator[Callable[..., LiveServer]]:
+    started: list[LiveServer] = []
+
+    def factory(database_url: str, **overrides: Any) -> LiveServer:
+        srv = start_server(make_settings(database_url, tmp_path, **overrides))
+        started.append(srv)
+        return srv
+
+    yield factory
+    for srv in started:
+        srv.stop()
+
+
+@pytest.fixture
+def server(server_factory: Callable[..., LiveServer], sqlite_url: str) -> LiveServer:
+    """The API on the embedded SQLite database, enqueuing nothing (no worker)."""
+    return server_factory(sqlite_url)
