@@ -45,8 +45,10 @@ class AnchorParams:
     acc_thresh_mps2: float = 0.7  # paper's best setting (Table 1)
     jerk_thresh_mps3: float = 0.15
     bin_m: float = 2.0  # bin_acc
-    min_speed_mps: float = 2.0  # below this the speed derivative is dominated by noise
+    min_speed_mps: float = 0.0  # stops are anchors too: at rest the accelerometer sees only gravity
     min_samples_per_bin: int = 5
+    max_yaw_rate_rps: float = float("inf")  # not in the paper: optional turn rejection
+    jerk_cutoff_hz: float = 0.5  # smoothing of the acceleration before differencing to jerk
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,14 @@ class MatchParams:
     transition_beta_m: float = 5.0
     max_candidates: int = 8
     min_pass_m: float = 10.0
+    min_sigma_m: float = 2.0  # a fix's reported accuracy is clipped to [min_sigma_m, max_sigma_m]
+    max_sigma_m: float = 25.0
+    max_backtrack_m: float = 5.0  # GNSS noise tolerated backwards along a segment between fixes
+    max_transition_cost: float = 20.0  # |route - odometer| beyond this many beta: impossible
+    odometer_rel_tolerance: float = 0.02  # odometer scale uncertainty, widens beta per metre
+    odometer_knot_m: float = 500.0  # knot spacing of the route-vs-odometer fit
+    odometer_slope_sd: float = 0.05  # prior sd of that fit's slope around 1
+    odometer_slope_change_sd: float = 0.002  # prior sd of the slope change from knot to knot
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ class PassProduct:
     t_end_s: float = 0.0
     profile_step_m: float = 0.2
     anchor_step_m: float = 2.0
+    offset_deg: float = 0.0  # Sec. 4.2 offset to subtract from this pass's anchors
 
     _ARRAYS = ("gyro_deg", "time_s", "indiv_deg", "anchor_deg", "dem_grade_deg", "similarity")
 
@@ -89,6 +90,7 @@ class PassProduct:
                 "t_end_s",
                 "profile_step_m",
                 "anchor_step_m",
+                "offset_deg",
             )
         }
         for k in self._ARRAYS:

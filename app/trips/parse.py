@@ -130,6 +130,13 @@ def _array(obj: Mapping[str, Any], key: str, path: str, limits: TripLimits) -> n
     if key not in obj or obj[key] is None:
         raise TripError(f"{path}.{key}", "required array is missing")
     raw = obj[key]
+    if isinstance(raw, np.ndarray):  # in-memory documents (simulator, importers)
+        if raw.ndim != 1 or raw.size > limits.max_samples_per_stream:
+            raise TripError(f"{path}.{key}", "must be a flat array of numbers within the size limit")
+        try:
+            return raw.astype(np.float64)
+        except (TypeError, ValueError) as exc:
+            raise TripError(f"{path}.{key}", "must be a flat array of numbers") from exc
     if not isinstance(raw, list):
         raise TripError(f"{path}.{key}", f"must be an array of numbers, got {type(raw).__name__}")
     if len(raw) > limits.max_samples_per_stream:

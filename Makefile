@@ -1,0 +1,48 @@
+# roadgrade: every target creates ./.venv first if it is missing.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: venv test test-fast lint format typecheck demo serve evaluate bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)  ## create ./.venv with the project and its dev tools
+
+test: $(STAMP)  ## the whole test suite (needs PostgreSQL/PostGIS, Redis, Chromium for the server tests)
+	$(BIN)/pytest $(PYTEST_ARGS)
+
+test-fast: $(STAMP)  ## only the tests that need no server
+	$(BIN)/pytest -m "not postgis and not redis and not celery and not browser and not slow" $(PYTEST_ARGS)
+
+lint: $(STAMP)  ## ruff lint + format check, import contracts
+	$(BIN)/ruff check app workers tests bench
+	$(BIN)/ruff format --check app workers tests bench
+	$(BIN)/lint-imports
+
+format: $(STAMP)
+	$(BIN)/ruff format app workers tests bench
+	$(BIN)/ruff check --fix app workers tests bench
+
+typecheck: $(STAMP)  ## mypy on app/ and workers/
+	$(BIN)/mypy app workers
+
+demo: $(STAMP)  ## simulate a world, serve it on the embedded default, upload a fleet over HTTP
+	$(BIN)/roadgrade demo
+
+serve: $(STAMP)
+	$(BIN)/roadgrade serve
+
+evaluate: $(STAMP)  ## the paper's evaluation on held-out seeds, report in out/eval-paper/
+	$(BIN)/roadgrade evaluate --scenario paper --seeds 11,12,13 --out out/eval-paper
+
+bench: $(STAMP)  ## benchmarks under bench/
+	$(BIN)/python bench/run_all.py
+
+clean:
+	rm -rf $(VENV) var out .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,62 @@
+"""The `roadgrade` command line (typer). Each command group lives in its own module."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import typer
+
+app = typer.Typer(
+    name="roadgrade",
+    help=(
+        "Road grade from crowd-sourced smartphone traces.\n\n"
+        "Examples:\n\n"
+        "  roadgrade simulate --scenario paper --seed 1 --out world/\n\n"
+        "  roadgrade estimate --roads world/roads.geojson --dem world/dem.tif "
+        "--out grades.geojson world/trips/*.json.gz\n\n"
+        "  roadgrade serve --port 8000"
+    ),
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+_DEBUG = False
+
+
+@app.callback()
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show full tracebacks on errors."),
+) -> None:
+    global _DEBUG
+    _DEBUG = debug
+
+
+def _register() -> None:
+    # Command modules register themselves on `app` when imported.
+    from app.cli import commands  # noqa: F401
+
+
+def main() -> None:
+    """Console-script entry point: errors are one clear line unless --debug is given."""
+    _register()
+    try:
+        app(standalone_mode=False)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        sys.exit(130)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except Exception as exc:  # the CLI's single place that turns errors into messages
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        if _DEBUG or "--debug" in sys.argv or os.environ.get("ROADGRADE_DEBUG"):
+            raise
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(1)

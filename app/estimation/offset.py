@@ -1,0 +1,141 @@
+"""Sec. 4.2: the offset of the anchor snapshots, and its correction from a DEM.
+
+Anchors inherit a constant offset from the calibration (z_u measured on a sloped parking lot,
+y_u measured under squat): Fig. 7a shows ~2 deg. The paper finds road stretches where the DEM's
+grade has the same shape as the gyroscope's (similarity s = 1 / 2^var(P - Q) over windows of
+d_sim, averaged over trips, above s_thresh) and takes offset = mean(A - G) there (Eq. 8).
+
+`elevation_offset` goes further: the offset is one number per trip, and a DEM's elevation
+*differences* over kilometres are far more accurate than its grades over tens of metres (metres
+of error over kilometres of road). It integrates the trip's drift-corrected grade to an
+elevation profile and fits its slope against the DEM's elevation (robust, weighted by the
+shape similarity so that bridges and overpasses do not count).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from app.estimation.params import OffsetParams
+
+
+def similarity(dem_grade_deg: np.ndarray, gyro_grade_deg: np.ndarray, step_m: float, d_sim_m: float) -> np.ndarray:
+    """Shape similarity s = 1 / 2^var(P - Q) over centred windows of `d_sim_m` (Sec. 4.2).
+
+    Inputs are on one grid of `step_m`; NaN where either is unknown. var is in deg^2; s is NaN
+    where the window holds fewer than a third of its samples.
+    """
+    diff = dem_grade_deg - gyro_grade_deg
+    ok = np.isfinite(diff)
+    x = np.where(ok, diff, 0.0)
+    win = max(int(round(d_sim_m / step_m)), 3)
+    cnt = ndimage.uniform_filter1d(ok.astype(float), win, mode="constant")
+    m1 = ndimage.uniform_filter1d(x, win, mode="constant")
+    m2 = ndimage.uniform_filter1d(x * x, win, mode="constant")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = m1 / cnt
+        var = np.clip(m2 / cnt - mean * mean, 0.0, None)
+    s = np.power(2.0, -var)
+    s[cnt < 1.0 / 3.0] = np.nan
+    return s
+
+
+def high_similarity_regions(sim: np.ndarray, step_m: float, params: OffsetParams) -> list[tuple[int, int]]:
+    """Runs of bins with similarity above s_thresh, at least `min_region_m` long: [start, end)."""
+    hi = np.nan_to_num(sim, nan=0.0) > params.s_thresh
+    d = np.diff(np.concatenate(([0], hi.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    min_bins = int(np.ceil(params.min_region_m / step_m))
+    return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True) if b - a >= min_bins]
+
+
+def paper_offset(anchor_deg: np.ndarray, dem_grade_deg: np.ndarray) -> float | None:
+    """Eq. 8, offset = mean(A - G) over the anchors of a high-similarity region.
+
+    (The paper writes mean(diff(A - G)); the text defines the offset as the shift between the
+    anchors and the DEM grade, i.e. the mean of their differences.)
+    """
+    ok = np.isfinite(anchor_deg) & np.isfinite(dem_grade_deg)
+    if ok.sum() < 3:
+        return None
+    return float(np.mean(anchor_deg[ok] - dem_grade_deg[ok]))
+
+
+@dataclass
+class ElevationFit:
+    offset_deg: float
+    used_m: float  # length of road that carried weight in the fit
+    span_m: float  # distance between the first and last point used
+    residual_m: float  # robust residual scale of elevation (m)
+
+
+def elevation_offset(
+    distance_m: np.ndarray, grade_deg: np.ndarray, dem_elevation_m: np.ndarray, weight: np.ndarray,
+    step_m: float, params: OffsetParams, max_gap_m: float = 40.0,
+) -> ElevationFit | None:
+    """Fit the per-trip grade offset from the DEM's elevation along the trip.
+
+    Parameters
+    ----------
+    distance_m : (n,) trip distance of each bin (uniform step `step_m`).
+    grade_deg : (n,) the trip's drift-corrected grade (anchors not offset-corrected), NaN gaps.
+    dem_elevation_m : (n,) DEM elevation at the bins' positions, NaN where void/outside.
+    weight : (n,) in [0, 1] trust in the DEM at each bin (e.g. shape similarity).
+
+    The model h(s) - E(s) = c_chain + b s, with h the integrated grade, is solved by iteratively
+    reweighted least squares (Tukey biweight on a MAD scale); the grade offset is b in degrees.
+    """
+    g = np.asarray(grade_deg, float)
+    finite = np.isfinite(g)
+    if finite.sum() < 10:
+        return None
+    # chains: runs of known grade; short holes are bridged by interpolation
+    idx = np.arange(g.size)
+    filled = g.copy()
+    filled[~finite] = np.interp(idx[~finite], idx[finite], g[finite])
+    hole = ~finite
+    d = np.diff(np.concatenate(([0], hole.astype(np.int8), [0])))
+    chain_break = np.zeros(g.size, dtype=bool)
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        if (b - a) * step_m > max_gap_m:
+            chain_break[a:b] = True
+    chain = np.cumsum(np.concatenate(([0], np.diff(chain_break.astype(np.int8)) == -1))) 
+    h = np.cumsum(np.sin(np.radians(filled))) * step_m
+    use = ~chain_break & np.isfinite(dem_elevation_m) & (weight > 0)
+    if use.sum() < 20:
+        return None
+    s = distance_m[use]
+    y = h[use] - dem_elevation_m[use]
+    ch = chain[use]
+    chains, ch_idx = np.unique(ch, return_inverse=True)
+    w0 = np.clip(weight[use], 0.0, 1.0)
+    # design: one intercept per chain and the common slope
+    X = np.zeros((s.size, chains.size + 1))
+    X[np.arange(s.size), ch_idx] = 1.0
+    X[:, -1] = (s - s.mean()) / 1000.0  # km, for conditioning
+    w = w0.copy()
+    beta = np.zeros(X.shape[1])
+    scale = 1.0
+    for _ in range(12):
+        sw = np.sqrt(w)
+        beta, *_ = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)
+        r = y - X @ beta
+        scale = max(1.4826 * float(np.median(np.abs(r[w > 0] - np.median(r[w > 0])))), 0.3)
+        u = r / (4.685 * scale)
+        w = w0 * np.where(np.abs(u) < 1.0, (1 - u * u) ** 2, 0.0)
+        if w.sum() < 10:
+            return None
+    slope = beta[-1] / 1000.0  # m per m
+    used = s[w > 0.05]
+    if used.size < 10:
+        return None
+    span = float(used.max() - used.min())
+    if span < 3 * params.min_region_m:
+        return None
+    off = float(np.degrees(np.arctan(slope)))
+    if abs(off) > params.max_offset_deg:
+        return None
+    return ElevationFit(off, float((w > 0.05).sum() * step_m), span, scale)

@@ -1,0 +1,74 @@
+"""Sec. 3.2: vehicle pitch from the gyroscope (Eq. 1) and from the accelerometer (Eq. 2-5).
+
+Frames: vehicle x right, y forward, z up (the paper's X_c, Y_c, Z_c). Pitch > 0 nose up; roll
+> 0 right side down.
+
+Eq. 1 integrates the pitch rate. A rolled car that turns sees part of its yaw rate on its
+pitch axis (a 90 deg turn with 1.5 deg of roll would add 2.4 deg of spurious pitch), so the pitch
+rate is taken from the Euler-angle kinematics, dP/dt = w_x cos R + w_z sin R, with the roll R
+from a complementary filter (accelerometer roll with lateral compensation, gyro roll rate).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.estimation.preprocess import lowpass
+
+
+@dataclass
+class VehicleSignals:
+    """Signals in the vehicle frame on the uniform timeline (n samples).
+
+    f : (n, 3) specific force, m/s^2. w : (n, 3) bias-corrected angular rate, rad/s.
+    speed_mps, accel_mps2 : longitudinal speed and acceleration (OBD-II or GNSS).
+    lateral_mps2 : Eq. 3's lateral acceleration, V * yaw rate, > 0 to the right.
+    """
+
+    t_s: np.ndarray
+    rate_hz: float
+    f: np.ndarray
+    w: np.ndarray
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+    lateral_mps2: np.ndarray
+    stationary: np.ndarray
+
+
+def to_vehicle_frame(
+    t_s: np.ndarray, rate_hz: float, acc: np.ndarray, gyro: np.ndarray, gyro_bias: np.ndarray,
+    rotation: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray, stationary: np.ndarray,
+) -> VehicleSignals:
+    f = acc @ rotation.T
+    w = (gyro - gyro_bias) @ rotation.T
+    # zero-rate update: a stationary vehicle does not rotate
+    w[stationary] = 0.0
+    yaw_rate = -w[:, 2]  # heading rate, clockwise positive
+    lateral = speed_mps * yaw_rate  # Eq. 3
+    return VehicleSignals(t_s, rate_hz, f, w, speed_mps, accel_mps2, lateral, stationary)
+
+
+def roll_estimate(sig: VehicleSignals, time_constant_s: float = 2.0) -> np.ndarray:
+    """Body roll (rad): accelerometer roll (lateral acceleration removed) at low frequency,
+    integrated gyro roll rate at high frequency."""
+    acc_roll = np.arctan2(-(sig.f[:, 0] - sig.lateral_mps2), sig.f[:, 2])
+    gyro_roll = np.cumsum(sig.w[:, 1]) / sig.rate_hz
+    cutoff = 1.0 / (2 * np.pi * time_constant_s)
+    return gyro_roll + lowpass(acc_roll - gyro_roll, cutoff, sig.rate_hz)
+
+
+def gyro_pitch(sig: VehicleSignals, roll_rad: np.ndarray) -> np.ndarray:
+    """Eq. 1 with roll coupling: integrated pitch (deg) from the first sample (arbitrary level)."""
+    rate = sig.w[:, 0] * np.cos(roll_rad) + sig.w[:, 2] * np.sin(roll_rad)
+    return np.degrees(np.cumsum(rate) / sig.rate_hz)
+
+
+def accel_pitch(sig: VehicleSignals) -> np.ndarray:
+    """Eq. 2-5: pitch (deg) of the gravity vector left after removing the longitudinal
+    (Eq. 2) and lateral (Eq. 3) accelerations (Eq. 4), in the y_u-z_u plane (Eq. 5)."""
+    gx = sig.f[:, 0] - sig.lateral_mps2
+    gy = sig.f[:, 1] - sig.accel_mps2
+    gz = sig.f[:, 2]
+    return np.degrees(np.arctan2(gy, np.hypot(gx, gz)))

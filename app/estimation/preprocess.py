@@ -1,0 +1,161 @@
+"""Sec. 3.1.1: one uniform timeline, zero-phase low-pass filtering, speed on the timeline,
+and the OBD-to-phone clock offset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from app.estimation.params import PreprocessParams
+from app.trips.model import GpsSeries, SpeedSeries, Trip, Vector3Series
+
+
+@dataclass
+class Timeline:
+    """IMU signals on a uniform timeline.
+
+    Attributes
+    ----------
+    t_s : (n,) seconds on the trip clock, step 1 / rate_hz.
+    acc : (n, 3) accelerometer, m/s^2, phone axes, low-passed.
+    gyro : (n, 3) gyroscope, rad/s, phone axes, low-passed.
+    valid : (n,) False inside gaps of the raw streams longer than `max_gap_s`.
+    """
+
+    t_s: np.ndarray
+    rate_hz: float
+    acc: np.ndarray
+    gyro: np.ndarray
+    valid: np.ndarray
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def lowpass(x: np.ndarray, cutoff_hz: float, rate_hz: float, order: int = 2, axis: int = 0) -> np.ndarray:
+    """Zero-phase Butterworth low-pass (forward-backward, so the phase is exactly zero).
+
+    Parameters
+    ----------
+    x : array, filtered along `axis`.
+    cutoff_hz : -3 dB frequency of the designed filter (the forward-backward pass makes it -6 dB).
+    """
+    if x.shape[axis] < 16:
+        return np.array(x, dtype=float)
+    nyq = 0.5 * rate_hz
+    wn = min(cutoff_hz / nyq, 0.99)
+    sos = signal.butter(order, wn, btype="low", output="sos")
+    padlen = min(x.shape[axis] - 1, int(3 * rate_hz / max(cutoff_hz, 1e-3)))
+    return signal.sosfiltfilt(sos, x, axis=axis, padlen=padlen)
+
+
+def _resample_vector(series: Vector3Series, t: np.ndarray) -> np.ndarray:
+    out = np.empty((t.size, 3))
+    for k in range(3):
+        out[:, k] = np.interp(t, series.t_s, series.xyz[:, k])
+    return out
+
+
+def _gap_mask(src_t: np.ndarray, t: np.ndarray, max_gap_s: float) -> np.ndarray:
+    """True where the uniform sample lies within a raw-stream interval no longer than max_gap_s."""
+    gaps = np.flatnonzero(np.diff(src_t) > max_gap_s)
+    ok = np.ones(t.size, dtype=bool)
+    for g in gaps:
+        ok[(t > src_t[g]) & (t < src_t[g + 1])] = False
+    return ok
+
+
+def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
+    """Resample accelerometer and gyroscope onto one uniform timeline and low-pass them."""
+    acc, gyro = trip.accelerometer, trip.gyroscope
+    t0 = max(acc.t_s[0], gyro.t_s[0])
+    t1 = min(acc.t_s[-1], gyro.t_s[-1])
+    dt = 1.0 / params.rate_hz
+    t = t0 + np.arange(int(np.floor((t1 - t0) / dt)) + 1) * dt
+    a = _resample_vector(acc, t)
+    g = _resample_vector(gyro, t)
+    valid = _gap_mask(acc.t_s, t, params.max_gap_s) & _gap_mask(gyro.t_s, t, params.max_gap_s)
+    a = lowpass(a, params.lowpass_cutoff_hz, params.rate_hz)
+    g = lowpass(g, params.lowpass_cutoff_hz, params.rate_hz)
+    return Timeline(t, params.rate_hz, a, g, valid)
+
+
+def gps_speed(gps: GpsSeries) -> tuple[np.ndarray, np.ndarray]:
+    """GNSS speed (m/s) per fix: Doppler speed where reported, else from positions."""
+    v = gps.speed_mps.copy()
+    missing = ~np.isfinite(v)
+    if missing.any():
+        lat0 = np.radians(np.nanmedian(gps.lat_deg))
+        x = np.radians(gps.lon_deg) * np.cos(lat0) * 6_371_000.0
+        y = np.radians(gps.lat_deg) * 6_371_000.0
+        step = np.hypot(np.diff(x), np.diff(y))
+        dt = np.maximum(np.diff(gps.t_s), 1e-3)
+        v_pos = np.concatenate(([0.0], step / dt))
+        v_pos = np.convolve(v_pos, np.ones(3) / 3, mode="same")
+        v[missing] = v_pos[missing]
+    return gps.t_s, np.clip(v, 0.0, 90.0)
+
+
+def speed_on_timeline(t_src: np.ndarray, v_src: np.ndarray, t: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
+    """Interpolate a speed stream onto the timeline and smooth it (zero phase)."""
+    v = np.interp(t, t_src, v_src, left=v_src[0], right=v_src[-1])
+    return np.clip(lowpass(v, cutoff_hz, rate_hz), 0.0, None)
+
+
+def _xcorr_lag(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[int, float]:
+    """Lag (in samples) that best aligns b to a: a[i] ~ b[i + lag]. Returns (lag, corr)."""
+    a = (a - a.mean()) / (a.std() + 1e-12)
+    b = (b - b.mean()) / (b.std() + 1e-12)
+    n = a.size
+    corr = signal.correlate(b, a, mode="full", method="fft") / n
+    lags = np.arange(-n + 1, n)
+    sel = np.abs(lags) <= max_lag
+    i = int(np.argmax(corr[sel]))
+    return int(lags[sel][i]), float(corr[sel][i])
+
+
+def estimate_obd_offset_from_gps(obd: SpeedSeries, gps: GpsSeries, max_offset_s: float) -> tuple[float, float]:
+    """Clock offset (s) to ADD to OBD time stamps so OBD speed lines up with GNSS speed.
+
+    Cross-correlates the two speeds' derivatives at 10 Hz (derivatives give a sharp peak;
+    speeds themselves a broad one). GNSS Doppler speed is time-stamped on the phone clock.
+    Returns (offset_s, peak correlation).
+    """
+    t_g, v_g = gps_speed(gps)
+    lo = max(obd.t_s[0], t_g[0])
+    hi = min(obd.t_s[-1], t_g[-1])
+    if hi - lo < 60.0:
+        return 0.0, 0.0
+    rate = 10.0
+    t = np.arange(lo - max_offset_s, hi + max_offset_s, 1.0 / rate)
+    vg = np.interp(t, t_g, v_g)
+    vo = np.interp(t, obd.t_s, obd.speed_mps)
+    ag = np.gradient(lowpass(vg, 0.3, rate), 1.0 / rate)
+    ao = np.gradient(lowpass(vo, 0.3, rate), 1.0 / rate)
+    lag, corr = _xcorr_lag(ag, ao, int(max_offset_s * rate))
+    # ao[i + lag] ~ ag[i]: OBD events appear `lag` samples later -> subtract that time
+    return -lag / rate, corr
+
+
+def refine_offset_with_accelerometer(
+    t: np.ndarray, forward_acc: np.ndarray, obd_t: np.ndarray, obd_v: np.ndarray, coarse_s: float,
+    search_s: float, rate_hz: float, speed_cutoff_hz: float,
+) -> tuple[float, float]:
+    """Refine the OBD clock offset by cross-correlating OBD-derived acceleration with the
+    accelerometer's forward component (both high-passed to drop the grade's contribution)."""
+    dec = max(int(rate_hz // 50), 1)
+    tt = t[::dec]
+    r = rate_hz / dec
+    fwd = forward_acc[::dec]
+    v = np.interp(tt, obd_t + coarse_s, obd_v)
+    a_obd = np.gradient(lowpass(v, speed_cutoff_hz, r), 1.0 / r)
+    f = lowpass(fwd, speed_cutoff_hz, r)
+    sos = signal.butter(2, 0.05 / (0.5 * r), btype="high", output="sos")
+    a_obd = signal.sosfiltfilt(sos, a_obd)
+    f = signal.sosfiltfilt(sos, f)
+    lag, corr = _xcorr_lag(f, a_obd, int(search_s * r))
+    return coarse_s - lag / r, corr

@@ -1,0 +1,138 @@
+"""Dive and squat: body pitch = road grade + k * F(a), F the suspension's pitch mode.
+
+Braking pitches the nose down and pulling away pitches it up, by a few tenths of a degree per
+m/s^2 through a ~1-1.5 Hz damped mode (Sec. 4.1.1 names the effect; Sec. 4.2 blames it for
+y_u errors). Every trip brakes at the same stops, so an estimator that ignores it is biased the
+same way in every trip near intersections and aggregation cannot remove it. k, the mode's
+frequency and damping are estimated per trip by regressing the gyroscope pitch rate on the rate
+of change of the modelled response, over a small grid of modes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from app.estimation.params import SuspensionParams
+from app.estimation.preprocess import lowpass
+
+
+@dataclass
+class SuspensionFit:
+    k_deg_per_mps2: float
+    freq_hz: float
+    damping: float
+    correlation: float
+
+    def pitch_deg(self, accel_mps2: np.ndarray, rate_hz: float) -> np.ndarray:
+        """Modelled suspension pitch (deg) on the timeline."""
+        return self.k_deg_per_mps2 * mode_response(accel_mps2, self.freq_hz, self.damping, rate_hz)
+
+
+def mode_response(x: np.ndarray, freq_hz: float, damping: float, rate_hz: float) -> np.ndarray:
+    """Causal unit-gain response of a damped 2nd-order mode (bilinear transform)."""
+    w = 2 * np.pi * freq_hz
+    b, a = signal.bilinear([w * w], [1.0, 2 * damping * w, w * w], fs=rate_hz)
+    zi = signal.lfilter_zi(b, a) * (x[0] if x.size else 0.0)
+    y, _ = signal.lfilter(b, a, x, zi=zi)
+    return y
+
+
+def _event_windows(speed_mps: np.ndarray, stops: list[tuple[int, int]], rate_hz: float, v_max_mps: float = 3.5) -> list[slice]:
+    """Sample windows around arrivals at and departures from stops, while slower than v_max.
+
+    In those windows the car moves a few metres, so the road grade under it barely changes.
+    """
+    out: list[slice] = []
+    n = speed_mps.size
+    settle = int(1.5 * rate_hz)
+    for s0, s1 in stops:
+        if s1 - s0 < 1.0 * rate_hz:
+            continue
+        i = s0
+        while i > 0 and speed_mps[i] < v_max_mps and s0 - i < 10 * rate_hz:
+            i -= 1
+        if s0 - i > 0.8 * rate_hz:
+            out.append(slice(i, min(s0 + settle, n)))
+        j = s1
+        while j < n - 1 and speed_mps[j] < v_max_mps and j - s1 < 10 * rate_hz:
+            j += 1
+        if j - s1 > 0.8 * rate_hz:
+            out.append(slice(max(s1 - int(1.0 * rate_hz), 0), j))
+    return out
+
+
+def _event_fit(
+    pitch_deg: np.ndarray, accel_mps2: np.ndarray, speed_mps: np.ndarray,
+    stops: list[tuple[int, int]], rate_hz: float,
+) -> SuspensionFit | None:
+    """k and the mode from the body's pitch while arriving at and leaving stops.
+
+    theta_gyro(t) = c_event + k F(a)(t) inside each window (per-window level removed), fitted
+    by least squares for each mode on a small grid; the best-fitting mode wins.
+    """
+    wins = _event_windows(speed_mps, stops, rate_hz)
+    if len(wins) < 3:
+        return None
+    best: SuspensionFit | None = None
+    best_score = -np.inf
+    for f in (0.9, 1.1, 1.3, 1.5, 1.8):
+        for z in (0.3, 0.45, 0.65):
+            resp = mode_response(accel_mps2, f, z, rate_hz)
+            xs, ys = [], []
+            for w in wins:
+                x = resp[w]
+                y = pitch_deg[w]
+                xs.append(x - x.mean())
+                ys.append(y - y.mean())
+            x = np.concatenate(xs)
+            y = np.concatenate(ys)
+            xx = float((x * x).sum())
+            if xx <= 0:
+                continue
+            k = float((x * y).sum() / xx)
+            score = 1.0 - float(((y - k * x) ** 2).sum()) / max(float((y * y).sum()), 1e-12)
+            if score > best_score:
+                best_score = score
+                best = SuspensionFit(k, f, z, float(np.sqrt(max(score, 0.0))))
+    return best
+
+
+def estimate_suspension(
+    pitch_gyro_deg: np.ndarray, accel_mps2: np.ndarray, stationary: np.ndarray, rate_hz: float,
+    params: SuspensionParams, stops: list[tuple[int, int]] | None = None,
+    speed_mps: np.ndarray | None = None,
+) -> SuspensionFit:
+    """Fit k (deg per m/s^2) from the gyroscope pitch and the longitudinal acceleration.
+
+    Uses the pitch while arriving at and leaving stops when the trip has at least three such
+    moments, else a
+    regression of the pitch rate on the rate of the modelled response in 0.15-0.8 Hz (where the
+    speed-derived acceleration is trustworthy).
+    """
+    default = SuspensionFit(0.0, params.natural_frequency_hz, params.damping_ratio, 0.0)
+    if not params.enabled or pitch_gyro_deg.size < 10 * rate_hz:
+        return default
+    if stops and speed_mps is not None:
+        fit = _event_fit(pitch_gyro_deg, accel_mps2, speed_mps, stops, rate_hz)
+        if fit is not None:
+            fit.k_deg_per_mps2 = float(np.clip(fit.k_deg_per_mps2, 0.0, params.max_k_deg_per_mps2))
+            return fit
+    dec = max(int(round(rate_hz / 20.0)), 1)
+    r = rate_hz / dec
+    p = lowpass(pitch_gyro_deg, 4.0, rate_hz)[::dec]
+    a = accel_mps2[::dec]
+    moving = ~stationary[::dec]
+    p_rate = np.gradient(p, 1.0 / r)
+    band = signal.butter(2, [0.15 / (0.5 * r), 0.8 / (0.5 * r)], btype="band", output="sos")
+    y = signal.sosfiltfilt(band, p_rate)
+    u = np.gradient(mode_response(a, params.natural_frequency_hz, params.damping_ratio, r), 1.0 / r)
+    u = signal.sosfiltfilt(band, u)
+    uu = float((u[moving] ** 2).sum())
+    if uu <= 0:
+        return default
+    k = float((y[moving] * u[moving]).sum() / uu)
+    corr = float(np.corrcoef(y[moving], u[moving])[0, 1])
+    return SuspensionFit(float(np.clip(k, 0.0, params.max_k_deg_per_mps2)), params.natural_frequency_hz, params.damping_ratio, corr)
