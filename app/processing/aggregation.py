@@ -46,6 +46,10 @@ def _digest(ctx: ProcessingContext, inp: store_segments.AggregationInput) -> str
     h.update(f"{ALGORITHM_VERSION}|{ctx.config.params_fingerprint}".encode())
     for pass_id in inp.pass_ids:
         h.update(f"|{pass_id}".encode())
+    # Pass rows are rewritten (new ids) whenever a trip is reprocessed; the offsets are stored
+    # with the passes, but a trip-level offset change is folded in too.
+    for p in inp.passes:
+        h.update(f"|{p.offset_deg:.9g}".encode())
     for trip_id in sorted(inp.offsets_deg):
         h.update(f"|{trip_id}={inp.offsets_deg[trip_id]:.9g}".encode())
     return h.hexdigest()
@@ -70,9 +74,11 @@ def aggregate_one(ctx: ProcessingContext, segment_id: str) -> SegmentOutcome:
             return "unchanged"
         estimate = None
         if inp.passes:
-            estimate = aggregate_segment(
-                segment_id, seg.length_m, inp.passes, inp.offsets_deg, ctx.params
-            )
+            # offsets_deg=None: each pass carries its own Sec. 4.2 offset (per pass for the
+            # paper's method, the trip's for the DEM method).
+            result = aggregate_segment(segment_id, seg.length_m, inp.passes, None, ctx.params)
+            assert not isinstance(result, tuple)
+            estimate = result
         if estimate is None:
             if existing is not None:
                 store_segments.delete_estimate(session, segment_id)

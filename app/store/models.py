@@ -138,6 +138,7 @@ class PassRow(Base):
     anchor_step_m: Mapped[float] = mapped_column(Float())
     t_start_s: Mapped[float] = mapped_column(Float())
     t_end_s: Mapped[float] = mapped_column(Float())
+    offset_deg: Mapped[float] = mapped_column(Float())  # Sec. 4.2 offset of this pass
     gyro_deg: Mapped[bytes] = mapped_column(LargeBinary())
     time_s: Mapped[bytes] = mapped_column(LargeBinary())
     indiv_deg: Mapped[bytes] = mapped_column(LargeBinary())

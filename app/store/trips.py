@@ -193,6 +193,7 @@ def pass_to_row(p: PassProduct, trip_id: str, version: str, index: int) -> PassR
         anchor_step_m=float(p.anchor_step_m),
         t_start_s=float(p.t_start_s),
         t_end_s=float(p.t_end_s),
+        offset_deg=float(p.offset_deg),
         gyro_deg=encode_f32(p.gyro_deg),
         time_s=encode_f32(p.time_s),
         indiv_deg=encode_f32(p.indiv_deg),
@@ -220,6 +221,7 @@ def row_to_pass(row: PassRow) -> PassProduct:
         t_end_s=row.t_end_s,
         profile_step_m=row.profile_step_m,
         anchor_step_m=row.anchor_step_m,
+        offset_deg=row.offset_deg,
     )
 
 

@@ -101,6 +101,7 @@ def upgrade() -> None:
         sa.Column("anchor_step_m", sa.Float(), nullable=False),
         sa.Column("t_start_s", sa.Float(), nullable=False),
         sa.Column("t_end_s", sa.Float(), nullable=False),
+        sa.Column("offset_deg", sa.Float(), nullable=False),
         sa.Column("gyro_deg", sa.LargeBinary(), nullable=False),
         sa.Column("time_s", sa.LargeBinary(), nullable=False),
         sa.Column("indiv_deg", sa.LargeBinary(), nullable=False),

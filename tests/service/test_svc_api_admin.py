@@ -17,7 +17,7 @@ GEOJSON = {"Content-Type": "application/geo+json"}
 
 
 def test_auth_kinds(server: LiveServer) -> None:
-    device_id, token = server.new_device()
+    _, token = server.new_device()
     body = trip_bytes(trip_doc("auth"))
     with server.client() as anon:
         r = anon.post("/v1/trips", content=body, headers=JSON)
