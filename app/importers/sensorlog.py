@@ -46,7 +46,12 @@ from app.importers.result import (
     vector_stream,
 )
 from app.importers.tables import Table, decode_text, parse_csv
-from app.importers.timebase import infer_utc_offset_s, parse_local_times, sort_unique
+from app.importers.timebase import (
+    infer_utc_offset_s,
+    note_gaps,
+    parse_local_times,
+    sort_unique,
+)
 from app.trips.model import GRAVITY_MPS2
 
 LOGGING_TIME = "loggingTime(txt)"
@@ -244,6 +249,7 @@ def _series(
 ) -> dict[str, np.ndarray] | None:
     ok = np.isfinite(t_s) & np.isfinite(xyz).all(axis=1)
     t_s, (xyz,) = sort_unique(t_s[ok], [xyz[ok]], label, notes)
+    note_gaps(t_s, label, notes)
     return vector_stream(t_s, xyz) if t_s.size else None
 
 

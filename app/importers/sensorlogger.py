@@ -51,7 +51,7 @@ from app.importers.result import (
     vector_stream,
 )
 from app.importers.tables import Table, decode_text, parse_csv, records_to_table
-from app.importers.timebase import epoch_s_from_ns, sort_unique
+from app.importers.timebase import epoch_s_from_ns, note_gaps, sort_unique
 from app.trips.model import GRAVITY_MPS2
 
 # The only files read from an export; everything else in it (audio, camera frames, other
@@ -267,25 +267,19 @@ def convert(
     notes = list(data.notes)
     plat = resolve_platform(data, platform, notes)
     standardised = data.metadata.get("standardisation", "").strip().lower() == "true"
-    vectors: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for name in SENSOR_FILES:
-        table = data.tables.get(name)
-        if table is None or name in ("Location", "Metadata"):
-            continue
-        series = _vector_series(table, name, notes, stale_by_gap)
-        if series is not None:
-            vectors[name] = series
+    vectors = _Vectors(data.tables, notes, stale_by_gap)
     streams: dict[str, dict[str, np.ndarray]] = {}
     acc = _acceleration_with_gravity(vectors, plat, standardised, notes)
     if acc is not None:
         streams["accelerometer"] = vector_stream(*acc)
-    if "Gyroscope" in vectors:
-        streams["gyroscope"] = vector_stream(*vectors["Gyroscope"])
-    elif "GyroscopeUncalibrated" in vectors:
+    gyro = vectors.get("Gyroscope")
+    if gyro is None and (gyro := vectors.get("GyroscopeUncalibrated")) is not None:
         notes.append("gyroscope: only GyroscopeUncalibrated was recorded; its bias is not removed")
-        streams["gyroscope"] = vector_stream(*vectors["GyroscopeUncalibrated"])
-    if "Magnetometer" in vectors:
-        streams["magnetometer"] = vector_stream(*vectors["Magnetometer"])
+    if gyro is not None:
+        streams["gyroscope"] = vector_stream(*gyro)
+    mag = vectors.get("Magnetometer")
+    if mag is not None:
+        streams["magnetometer"] = vector_stream(*mag)
     loc = data.tables.get("Location")
     if loc is not None:
         gps = _location(loc, plat, notes, stale_by_gap)
@@ -359,24 +353,55 @@ def _vector_series(
     if t_s.size == 0:
         notes.append(f"{name}: no usable samples")
         return None
+    note_gaps(t_s, name, notes)
     return t_s, xyz
 
 
+class _Vectors:
+    """The recording's three-axis sensors, each converted when first asked for.
+
+    Only the files that end up in the trip are converted, so notes about gaps or dropped
+    samples concern the streams the user will get.
+    """
+
+    def __init__(self, tables: Mapping[str, Table], notes: list[str], stale_by_gap: bool):
+        self._tables = tables
+        self._notes = notes
+        self._stale_by_gap = stale_by_gap
+        self._cache: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
+
+    def has(self, name: str) -> bool:
+        return name in self._tables
+
+    def get(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+        if name not in self._cache:
+            table = self._tables.get(name)
+            self._cache[name] = (
+                None
+                if table is None
+                else _vector_series(table, name, self._notes, self._stale_by_gap)
+            )
+        return self._cache[name]
+
+
 def _acceleration_with_gravity(
-    vectors: Mapping[str, tuple[np.ndarray, np.ndarray]],
-    platform: str,
-    standardised: bool,
-    notes: list[str],
+    vectors: _Vectors, platform: str, standardised: bool, notes: list[str]
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Acceleration including gravity in the Android convention, in m/s^2."""
     ios_sign = platform == "ios" and not standardised
-    if platform == "android" and "TotalAcceleration" in vectors:
-        return vectors["TotalAcceleration"]
-    if "Accelerometer" in vectors and "Gravity" in vectors:
-        t_s, xyz = _add_gravity(vectors["Accelerometer"], vectors["Gravity"], notes)
+    total = vectors.get("TotalAcceleration") if platform == "android" else None
+    if total is not None:
+        return total
+    user = vectors.get("Accelerometer") if vectors.has("Gravity") else None
+    gravity = vectors.get("Gravity") if user is not None else None
+    uncalibrated = (
+        vectors.get("AccelerometerUncalibrated") if user is None or gravity is None else None
+    )
+    if user is not None and gravity is not None:
+        t_s, xyz = _add_gravity(user, gravity, notes)
         notes.append("accelerometer: Accelerometer.csv (without gravity) + Gravity.csv")
-    elif "AccelerometerUncalibrated" in vectors:
-        t_s, xyz = vectors["AccelerometerUncalibrated"]
+    elif uncalibrated is not None:
+        t_s, xyz = uncalibrated
         if platform == "ios" and not standardised:
             xyz = xyz * GRAVITY_MPS2
             notes.append("accelerometer: AccelerometerUncalibrated in g converted to m/s^2")

@@ -63,7 +63,8 @@ def assemble_sensorlogger_push(
         for malformed messages, mixed sessions, or missing accelerometer, gyroscope or location.
     """
     notes: list[str] = []
-    by_id: dict[int, list[bytes]] = {}
+    # messageId -> {canonical payload: payload}; identical retries collapse into one entry
+    by_id: dict[int, dict[bytes, list[Any]]] = {}
     sessions: set[str] = set()
     devices: set[str] = set()
     n_messages = 0
@@ -81,10 +82,7 @@ def assemble_sensorlogger_push(
         sessions.add(session)
         if isinstance(msg.get("deviceId"), str) and msg["deviceId"]:
             devices.add(msg["deviceId"])
-        body = _canonical(payload)
-        copies = by_id.setdefault(mid, [])
-        if body not in copies:
-            copies.append(body)
+        by_id.setdefault(mid, {}).setdefault(_canonical(payload), payload)
     if n_messages == 0:
         raise LoggerFormatError("no push messages")
     if len(sessions) > 1:
@@ -104,11 +102,12 @@ def assemble_sensorlogger_push(
             f"push: messageIds {conflicting[:5]} arrived with different payloads; "
             "all their samples are kept"
         )
-    samples: dict[str, set[bytes]] = {}
+    # per sensor: (time, canonical values) -> values; equal keys are exact duplicates
+    samples: dict[str, dict[tuple[int, bytes], dict[str, Any]]] = {}
     n_used = 0
     for copies in by_id.values():
-        for body in copies:
-            for entry in orjson.loads(body):
+        for payload in copies.values():
+            for entry in payload:
                 stem = _sample_stem(entry)
                 if stem is None:
                     continue
@@ -121,15 +120,16 @@ def assemble_sensorlogger_push(
                     raise LoggerFormatError(
                         f"push sample of {entry.get('name')!r}: 'time' must be integer ns"
                     )
-                samples.setdefault(stem, set()).add(_canonical({"time": time, **values}))
+                samples.setdefault(stem, {})[(time, _canonical(values))] = values
     n_kept = sum(len(s) for s in samples.values())
     tables = {}
     digest = hashlib.sha256(next(iter(sessions)).encode("utf-8"))
     for stem in sorted(samples):
-        # sorting the canonical records makes the result independent of arrival order
-        records = sorted((orjson.loads(b) for b in samples[stem]), key=_record_order)
-        for b in sorted(samples[stem]):
-            digest.update(b)
+        # sorted keys make the table (and the digest) independent of arrival order
+        keys = sorted(samples[stem])
+        for time, values_json in keys:
+            digest.update(b"%d:%s;" % (time, values_json))
+        records = [{"time": time, **samples[stem][(time, vj)]} for time, vj in keys]
         tables[stem] = records_to_table(records, f"push {stem.lower()}")
     if n_used > n_kept:
         notes.append(f"push: dropped {n_used - n_kept} exact duplicate samples")
@@ -154,7 +154,3 @@ def _sample_stem(entry: Any) -> str | None:
     if not isinstance(entry, Mapping) or not isinstance(entry.get("name"), str):
         raise LoggerFormatError("push payload entry without a 'name'")
     return PUSH_SENSORS.get(entry["name"].lower())
-
-
-def _record_order(rec: Mapping[str, Any]) -> tuple[int, bytes]:
-    return int(rec["time"]), _canonical(rec)

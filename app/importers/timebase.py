@@ -120,3 +120,18 @@ def sort_unique(
             t_s = t_s[keep]
             cols = [c[keep] for c in cols]
     return t_s, cols
+
+
+def note_gaps(t_s: np.ndarray, label: str, notes: list[str], min_gap_s: float = 2.0) -> None:
+    """Tell the user about stretches without samples (a sensor that paused mid-recording)."""
+    if t_s.size < 2:
+        return
+    dt = np.diff(t_s)
+    big = np.flatnonzero(dt > min_gap_s)
+    if big.size:
+        worst = int(big[np.argmax(dt[big])])
+        notes.append(
+            f"{label}: {big.size} gap{'s' if big.size > 1 else ''} longer than {min_gap_s:.0f} s "
+            f"without samples, the longest {dt[worst]:.1f} s from {t_s[worst] - t_s[0]:.1f} s "
+            "into the stream"
+        )
