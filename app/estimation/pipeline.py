@@ -334,7 +334,8 @@ def _indiv(p: PassProduct, params: EstimationParams, length_m: float | None = No
     xa = (p.anchor_i0 + np.arange(p.anchor_deg.size) + 0.5) * p.anchor_step_m
     g2 = _coarse_at(p.gyro_deg, p.profile_i0, factor, p.anchor_i0, p.anchor_deg.size)
     seg_len = length_m if length_m is not None else float(x[-1] - x[0] + p.profile_step_m)
-    out = correct_profile(p.gyro_deg.astype(float), x, p.anchor_deg.astype(float) - p.offset_deg, xa, g2, seg_len, params.drift)
+    anchors = p.anchor_deg.astype(float) - p.direction * p.offset_deg  # offset in travel direction
+    out = correct_profile(p.gyro_deg.astype(float), x, anchors, xa, g2, seg_len, params.drift)
     p.indiv_deg = (np.full(p.gyro_deg.size, np.nan) if out is None else out).astype(np.float32)
 
 

@@ -59,7 +59,9 @@ class PassProduct:
     t_end_s: float = 0.0
     profile_step_m: float = 0.2
     anchor_step_m: float = 2.0
-    offset_deg: float = 0.0  # Sec. 4.2 offset to subtract from this pass's anchors
+    # Sec. 4.2 offset of the trip's pitch (in its direction of travel); the pass's anchors in the
+    # geometry direction are corrected by anchor_deg - direction * offset_deg
+    offset_deg: float = 0.0
 
     _ARRAYS = ("gyro_deg", "time_s", "indiv_deg", "anchor_deg", "dem_grade_deg", "similarity")
 

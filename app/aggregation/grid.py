@@ -1,0 +1,44 @@
+"""Grid conversions for published profiles."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def profile_points(grade_bins: np.ndarray, bin_m: float, step_m: float, length_m: float) -> np.ndarray:
+    """Values at distances i * step_m (the contract's profile points) from bins of `bin_m`.
+
+    The bins are first averaged over `step_m` (a moving mean), then interpolated at the points;
+    points with no bin data within half a step stay NaN.
+    """
+    g = np.asarray(grade_bins, float)
+    k = max(int(round(step_m / bin_m)), 1)
+    ok = np.isfinite(g)
+    x = np.where(ok, g, 0.0)
+    if k > 1:
+        ker = np.ones(k)
+        num = np.convolve(x, ker, mode="same")
+        den = np.convolve(ok.astype(float), ker, mode="same")
+    else:
+        num, den = x, ok.astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        smooth = np.where(den > 0, num / np.maximum(den, 1e-12), np.nan)
+    centres = (np.arange(g.size) + 0.5) * bin_m
+    pts = np.arange(int(np.floor(length_m / step_m + 1e-9)) + 1) * step_m
+    fin = np.isfinite(smooth)
+    if not fin.any():
+        return np.full(pts.size, np.nan)
+    out = np.interp(pts, centres[fin], smooth[fin])
+    # no extrapolation into unobserved stretches
+    idx = np.clip(np.rint(pts / bin_m - 0.5).astype(np.int64), 0, g.size - 1)
+    near = ndilate(fin, max(k // 2, 1))
+    out[~near[idx]] = np.nan
+    return out
+
+
+def ndilate(mask: np.ndarray, r: int) -> np.ndarray:
+    """Boolean dilation by r samples (no scipy needed for a 1-D mask)."""
+    if r <= 0:
+        return mask.copy()
+    c = np.convolve(mask.astype(np.int64), np.ones(2 * r + 1, dtype=np.int64), mode="same")
+    return c > 0
