@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 # Leases outlive the hard time limit by this much, so a live task never loses its lease.
-LEASE_MARGIN_S = 60.0
+LEASE_MARGIN_S = 5.0
 
 
 @dataclass(frozen=True)

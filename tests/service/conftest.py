@@ -226,3 +226,46 @@ def server_factory(tmp_path: Path) -> Iterator[Callable[..., LiveServer]]:
 def server(server_factory: Callable[..., LiveServer], sqlite_url: str) -> LiveServer:
     """The API on the embedded SQLite database, enqueuing nothing (no worker)."""
     return server_factory(sqlite_url)
+
+
+# --- simulated world ------------------------------------------------------------------------
+
+
+@dataclass
+class World:
+    """The simulator's 'small' scenario written to disk (roads, DEM, trips, truth)."""
+
+    root: Path
+    roads_bytes: bytes
+    dem_path: Path
+    trip_paths: list[Path]
+    truth: Any
+    device_of: dict[str, str]  # trip_id -> the document's device_id
+
+    def trip_payload(self, path: Path) -> bytes:
+        return path.read_bytes()  # .json.gz, sent with Content-Encoding: gzip
+
+
+@pytest.fixture(scope="session")
+def small_world(tmp_path_factory: pytest.TempPathFactory) -> World:
+    import gzip
+
+    import orjson
+
+    from app.simulation import load_truth, simulate
+
+    root = tmp_path_factory.mktemp("world")
+    simulate("small", 7, root)
+    trips = sorted((root / "trips").glob("*.json.gz"))
+    device_of = {}
+    for p in trips:
+        doc = orjson.loads(gzip.decompress(p.read_bytes()))
+        device_of[doc["trip_id"]] = doc["device_id"]
+    return World(
+        root=root,
+        roads_bytes=(root / "roads.geojson").read_bytes(),
+        dem_path=root / "dem.tif",
+        trip_paths=trips,
+        truth=load_truth(root / "truth.json"),
+        device_of=device_of,
+    )
