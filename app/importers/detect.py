@@ -75,15 +75,17 @@ def detect_format(path: str | Path | bytes, limits: ArchiveLimits = DEFAULT_LIMI
 
 def _detect_archive(path: str | Path | bytes, limits: ArchiveLimits) -> str:
     files = open_export(path, limits)
-    bases = {n.rsplit("/", 1)[-1].lower() for n in files.names}
-    if bases & _SENSORLOGGER_NAMES:
-        return "sensorlogger-zip" if files.is_zip else "sensorlogger-csv-dir"
-    csvs = [n for n in files.names if n.lower().endswith(".csv")][:_PEEK_MEMBERS]
     if any(n.lower().endswith("meta/time.csv") for n in files.names):
         return "phyphox-zip"
+    csvs = [n for n in files.names if n.lower().endswith(".csv")][:_PEEK_MEMBERS]
     for name in csvs:
-        first = files.peek(name, _PEEK_BYTES).decode("utf-8", errors="replace")
-        if LOGGING_TIME in first.split("\n", 1)[0]:
+        first = files.peek(name, _PEEK_BYTES).decode("utf-8", errors="replace").split("\n", 1)[0]
+        # phyphox names its files Accelerometer.csv etc. too: the header tells them apart
+        if name.rsplit("/", 1)[-1].lower() in _SENSORLOGGER_NAMES and first.startswith(
+            ("time,", "version,")
+        ):
+            return "sensorlogger-zip" if files.is_zip else "sensorlogger-csv-dir"
+        if LOGGING_TIME in first:
             return "sensorlog-zip"
         if is_phyphox_header(first):
             return "phyphox-zip"

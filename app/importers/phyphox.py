@@ -52,7 +52,7 @@ from app.importers.timebase import sort_unique
 # experiment seconds -> epoch seconds
 ToEpoch = Callable[[np.ndarray], np.ndarray]
 
-_TIME = re.compile(r"^time \(s\)$", re.I)
+_TIME = re.compile(r"^time \(s\)(?: #\d+)?$", re.I)
 _VECTORS = {
     "accelerometer": re.compile(r"^acceleration ([xyz]) \(m/s(?:\^2|²)\)$", re.I),
     "linear": re.compile(r"^linear acceleration ([xyz]) \(m/s(?:\^2|²)\)$", re.I),
@@ -86,7 +86,8 @@ def _parse(text: str, name: str, notes: list[str]) -> _Csv:
         delimiter, comma = ";", True
     else:
         delimiter, comma = ",", False
-    return _Csv(parse_csv(text, name, delimiter=delimiter, notes=notes), comma)
+    table = parse_csv(text, name, delimiter=delimiter, notes=notes, number_repeated_names=True)
+    return _Csv(table, comma)
 
 
 def _time_column_for(header: list[str], index: int) -> str | None:

@@ -169,17 +169,29 @@ def _metadata_row(table: Table, notes: list[str]) -> dict[str, str]:
     return {k: v[0].strip() for k, v in table.columns.items()}
 
 
-def _csv_missing_where(found: Mapping[str, str]) -> dict[str, str]:
-    def absent(*names: str) -> str:
-        parts = [n for n in names if n not in found]
-        return (" and ".join(parts) or " / ".join(names)) + (
-            " is not in the export" if len(parts) == 1 else " are not in the export"
-        )
+def _join(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
 
+
+def _csv_missing_where(found: Mapping[str, str]) -> dict[str, str]:
+    """What the export lacks, per required stream, for the error message (`found`: the CSV
+    files present)."""
+
+    def explain(*names: str) -> str:
+        absent = [n for n in names if n not in found]
+        if len(absent) == len(names):
+            return f"{_join(absent)} {'is' if len(absent) == 1 else 'are'} not in the export"
+        present = [n for n in names if n in found]
+        return f"{_join(present)} {'holds' if len(present) == 1 else 'hold'} no usable samples"
+
+    if "Accelerometer.csv" in found and "Gravity.csv" not in found:
+        acc = "Gravity.csv is not in the export and Accelerometer.csv is without gravity"
+    else:
+        acc = explain("TotalAcceleration.csv", "Accelerometer.csv", "Gravity.csv")
     return {
-        "accelerometer": absent("TotalAcceleration.csv", "Accelerometer.csv", "Gravity.csv"),
-        "gyroscope": absent("Gyroscope.csv"),
-        "gps": absent("Location.csv"),
+        "accelerometer": acc,
+        "gyroscope": explain("Gyroscope.csv"),
+        "gps": explain("Location.csv"),
     }
 
 

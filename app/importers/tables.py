@@ -134,12 +134,15 @@ def parse_csv(
     delimiter: str = ",",
     notes: list[str] | None = None,
     skip_repeated_header: bool = False,
+    number_repeated_names: bool = False,
 ) -> Table:
     """Parse CSV text whose first row is the header.
 
     Header names are stripped of surrounding blanks (Torque writes ``" Device Time"``). Rows
     with a different number of cells than the header (typically the last, cut-off line of a
-    recording that ended abruptly) are dropped and counted in `notes`.
+    recording that ended abruptly) are dropped and counted in `notes`. A repeated column name
+    is an error unless `number_repeated_names`, which renames the second ``Time (s)`` to
+    ``Time (s) #2`` and so on (phyphox writes one time column per buffer).
     """
     reader = csv.reader(io.StringIO(text, newline=""), delimiter=delimiter)
     try:
@@ -163,8 +166,14 @@ def parse_csv(
     except csv.Error as exc:
         raise LoggerFormatError(f"{name}: malformed CSV ({exc})") from exc
     if len(set(header)) != width:
-        dup = sorted({h for h in header if header.count(h) > 1})
-        raise LoggerFormatError(f"{name}: duplicated column names {dup}")
+        if not number_repeated_names:
+            dup = sorted({h for h in header if header.count(h) > 1})
+            raise LoggerFormatError(f"{name}: duplicated column names {dup}")
+        seen: dict[str, int] = {}
+        for i, h in enumerate(header):
+            seen[h] = seen.get(h, 0) + 1
+            if seen[h] > 1:
+                header[i] = f"{h} #{seen[h]}"
     if notes is not None and n_bad:
         notes.append(f"{name}: dropped {n_bad} rows whose number of cells differs from the header")
     if notes is not None and n_headers:

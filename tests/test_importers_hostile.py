@@ -1,0 +1,667 @@
+"""Importers on synthetic and hostile inputs: unsafe archives, broken files, edge cases.
+
+These need no real data: recordings are generated here with known content (a phone lying
+flat in a car driving north at 10 m/s), so every converted value has a known answer.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import struct
+import zipfile
+from datetime import UTC, datetime
+from decimal import Decimal
+from typing import Any
+
+import numpy as np
+import orjson
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.importers import (
+    ArchiveLimits,
+    LoggerFormatError,
+    assemble_sensorlogger_push,
+    detect_format,
+    import_can_speed_csv,
+    import_file,
+    import_phyphox,
+    import_sensorlog,
+    import_sensorlogger,
+    merge_obd_speed,
+    obd_speed_from_torque,
+)
+from app.importers.archive import safe_member_name
+from app.importers.tables import to_int64
+from app.importers.timebase import epoch_s_from_ns, sort_unique
+from app.trips import parse_trip, trip_to_bytes
+from app.trips.model import GRAVITY_MPS2, Trip
+
+T0_NS = 1_752_154_081_451_419_100  # 2025-07-10, a nanosecond stamp beyond 2**53
+LAT0, LON0 = 48.137, 11.575
+
+
+def validated(doc: dict[str, Any]) -> Trip:
+    return parse_trip(orjson.loads(trip_to_bytes(doc)))
+
+
+# ------------------------------------------------------------- a synthetic Sensor Logger
+
+
+def motion_csv(
+    values: tuple[float, float, float], *, seconds: float = 60.0, rate_hz: float = 50.0
+) -> str:
+    """A Sensor Logger motion file, columns in its order: time,seconds_elapsed,z,y,x."""
+    x, y, z = values
+    n = int(seconds * rate_hz)
+    step = int(1e9 / rate_hz)
+    rows = ["time,seconds_elapsed,z,y,x"]
+    rows += [f"{T0_NS + i * step},{i / rate_hz:.6f},{z},{y},{x}" for i in range(n)]
+    return "\n".join(rows) + "\n"
+
+
+def location_csv(*, seconds: int = 60, speed_mps: float = 10.0) -> str:
+    """1 Hz fixes driving due north (Android 1.28 column order)."""
+    rows = [
+        "time,seconds_elapsed,bearingAccuracy,speedAccuracy,verticalAccuracy,"
+        "horizontalAccuracy,speed,bearing,altitude,longitude,latitude"
+    ]
+    for i in range(seconds):
+        lat = LAT0 + i * speed_mps / 111_195.0
+        rows.append(f"{T0_NS + i * 10**9},{i}.0,5,0.5,2,3.5,{speed_mps},0.5,520,{LON0},{lat:.8f}")
+    return "\n".join(rows) + "\n"
+
+
+METADATA_ANDROID = (
+    "version,device name,recording epoch time,recording time,recording timezone,platform,"
+    "appVersion,device id,sensors,sampleRateMs\n"
+    "3,Pixel 8,1752154081451,2025-07-10_13-28-01,Europe/Berlin,android,1.28.1,dev-123,"
+    "Accelerometer|Gyroscope|Location,20|20|0\n"
+)
+
+
+def android_files() -> dict[str, str]:
+    return {
+        "Metadata.csv": METADATA_ANDROID,
+        "TotalAcceleration.csv": motion_csv((0.0, 0.0, GRAVITY_MPS2)),
+        "Gyroscope.csv": motion_csv((0.0, 0.0, 0.01)),
+        "Location.csv": location_csv(),
+    }
+
+
+def make_zip(members: dict[str, str | bytes], *, compression: int = zipfile.ZIP_DEFLATED) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression) as zf:
+        for name, content in members.items():
+            zf.writestr(zipfile.ZipInfo(name), content, compress_type=compression)
+    return buf.getvalue()
+
+
+def test_synthetic_android_recording_converts_exactly() -> None:
+    result = import_sensorlogger(make_zip({f"rec/{k}": v for k, v in android_files().items()}))
+    trip = validated(result.trip)
+    np.testing.assert_allclose(trip.accelerometer.xyz.mean(axis=0), [0, 0, GRAVITY_MPS2])
+    assert trip.accelerometer.t_s[0] == pytest.approx(1752154081.4514191, abs=1e-6)
+    assert np.diff(trip.accelerometer.t_s) == pytest.approx(0.02, abs=1e-6)
+    np.testing.assert_allclose(trip.gps.speed_mps, 10.0)
+    assert result.trip["device_id"] == "dev-123"
+    assert result.trip["phone_model"] == "Pixel 8"
+
+
+# -------------------------------------------------------------------------- unsafe zips
+
+
+def test_members_with_absolute_or_climbing_paths_are_ignored_and_never_read() -> None:
+    files = {f"rec/{k}": v for k, v in android_files().items()}
+    clean = import_sensorlogger(make_zip(files))
+    evil = {
+        **files,
+        "../evil.csv": "time,seconds_elapsed\n",
+        "rec/../../Gyroscope.csv": motion_csv((9.0, 9.0, 9.0)),
+        "/etc/Location.csv": location_csv(speed_mps=99.0),
+        "C:\\temp\\x.csv": "x",
+    }
+    result = import_sensorlogger(make_zip(evil))
+    for name in ("../evil.csv", "rec/../../Gyroscope.csv", "/etc/Location.csv", "C:\\temp\\x.csv"):
+        assert any(f"ignored archive member {name!r}" in n for n in result.notes)
+    # same content read, same trip (the digest covers only the members that were read)
+    assert result.trip["trip_id"] == clean.trip["trip_id"]
+    np.testing.assert_array_equal(
+        result.trip["streams"]["gyroscope"]["x"], clean.trip["streams"]["gyroscope"]["x"]
+    )
+
+
+def test_a_traversal_member_cannot_stand_in_for_a_missing_file() -> None:
+    files = {f"rec/{k}": v for k, v in android_files().items() if k != "Gyroscope.csv"}
+    files["rec/../Gyroscope.csv"] = motion_csv((0.0, 0.0, 0.01))
+    with pytest.raises(
+        LoggerFormatError, match=r"no gyroscope: Gyroscope.csv is not in the export"
+    ):
+        import_sensorlogger(make_zip(files))
+
+
+@pytest.mark.parametrize(
+    ("raw", "safe"),
+    [
+        ("rec/Gyroscope.csv", "rec/Gyroscope.csv"),
+        ("./rec//Gyroscope.csv", "rec/Gyroscope.csv"),
+        ("rec\\Gyroscope.csv", "rec/Gyroscope.csv"),
+        ("../Gyroscope.csv", None),
+        ("rec/../../x.csv", None),
+        ("/abs/x.csv", None),
+        ("\\\\server\\share\\x.csv", None),
+        ("C:x.csv", None),
+    ],
+)
+def test_safe_member_name(raw: str, safe: str | None) -> None:
+    assert safe_member_name(raw) == safe
+
+
+@given(st.lists(st.sampled_from(["a", "b", "..", ".", "", "/", "\\", "c:", "x.csv"]), max_size=8))
+def test_safe_member_names_never_escape(parts: list[str]) -> None:
+    name = safe_member_name("/".join(parts))
+    if name is not None:
+        assert not name.startswith("/")
+        assert ".." not in name.split("/")
+        assert "\\" not in name
+
+
+def test_zip_bomb_member_is_refused_before_it_is_inflated() -> None:
+    files: dict[str, str | bytes] = {f"rec/{k}": v for k, v in android_files().items()}
+    # 16 MiB of one repeated row compresses about 1000:1
+    row = f"{T0_NS},0.0,0,0,0\n".encode()
+    files["rec/Gravity.csv"] = b"time,seconds_elapsed,z,y,x\n" + row * (16 * 2**20 // len(row))
+    files["rec/Accelerometer.csv"] = files["rec/Gravity.csv"]
+    # on Android TotalAcceleration wins, so drop it to make the importer read the bomb
+    del files["rec/TotalAcceleration.csv"]
+    data = make_zip(files)
+    assert len(data) < 100_000
+    with pytest.raises(LoggerFormatError, match=r"expands \d+:1 .*zip bomb"):
+        import_sensorlogger(data)
+
+
+def test_total_uncompressed_size_is_capped() -> None:
+    limits = ArchiveLimits(max_total_bytes=200_000)
+    data = make_zip({f"rec/{k}": v for k, v in android_files().items()})
+    with pytest.raises(LoggerFormatError, match=r"more than the 0.2 MiB|brings the export past"):
+        import_sensorlogger(data, limits=limits)
+    # the same archive is fine under the default cap of 512 MiB
+    assert import_sensorlogger(data).trip["streams"]["accelerometer"]["t"].size == 3000
+
+
+def test_a_member_whose_declared_size_lies_is_caught() -> None:
+    """The central directory says 100 bytes; the member inflates to far more: the CRC check
+    (zipfile stops at the declared size) rejects it rather than trusting the directory."""
+    data = bytearray(make_zip({f"rec/{k}": v for k, v in android_files().items()}))
+    fake = struct.pack("<I", 100)
+    i = 0
+    while (i := data.find(b"PK\x01\x02", i)) >= 0:  # central directory records
+        name_len = struct.unpack_from("<H", data, i + 28)[0]
+        if data[i + 46 : i + 46 + name_len].endswith(b"Gyroscope.csv"):
+            data[i + 24 : i + 28] = fake
+        i += 4
+    i = 0
+    while (i := data.find(b"PK\x03\x04", i)) >= 0:  # local headers
+        name_len = struct.unpack_from("<H", data, i + 26)[0]
+        if data[i + 30 : i + 30 + name_len].endswith(b"Gyroscope.csv"):
+            data[i + 22 : i + 26] = fake
+        i += 4
+    with pytest.raises(LoggerFormatError, match=r"Gyroscope.csv is damaged or truncated"):
+        import_sensorlogger(bytes(data))
+
+
+def test_truncated_zip_is_a_clear_error() -> None:
+    data = make_zip({f"rec/{k}": v for k, v in android_files().items()})
+    with pytest.raises(LoggerFormatError, match=r"not a readable zip archive .*truncated"):
+        import_sensorlogger(data[: len(data) // 2])
+
+
+def test_corrupted_member_data_is_a_clear_error() -> None:
+    data = bytearray(make_zip({f"rec/{k}": v for k, v in android_files().items()}))
+    start = data.find(b"TotalAcceleration.csv") + len("TotalAcceleration.csv")
+    data[start + 200 : start + 260] = bytes(60)
+    with pytest.raises(LoggerFormatError, match=r"TotalAcceleration.csv is damaged or truncated"):
+        import_sensorlogger(bytes(data))
+
+
+def test_duplicate_member_names_and_member_floods_are_refused() -> None:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("rec/Gyroscope.csv", "a")
+        with pytest.warns(UserWarning, match="Duplicate name"):
+            zf.writestr("rec/Gyroscope.csv", "b")
+    with pytest.raises(LoggerFormatError, match="appears twice"):
+        import_sensorlogger(buf.getvalue())
+    flood = make_zip({f"f{i}.txt": "" for i in range(50)})
+    with pytest.raises(LoggerFormatError, match="50 entries"):
+        import_sensorlogger(flood, limits=ArchiveLimits(max_members=20))
+
+
+def test_two_recordings_in_one_archive_are_not_mixed() -> None:
+    files = {f"{d}/{k}": v for d in ("a", "b") for k, v in android_files().items()}
+    with pytest.raises(LoggerFormatError, match="several recordings"):
+        import_sensorlogger(make_zip(files))
+
+
+def test_bytes_that_are_no_export() -> None:
+    with pytest.raises(LoggerFormatError, match="not a Sensor Logger export"):
+        import_sensorlogger(b"hello world")
+    with pytest.raises(LoggerFormatError, match="no Sensor Logger CSV files"):
+        import_sensorlogger(make_zip({"notes.txt": "x"}))
+
+
+# ------------------------------------------------------------------- broken CSV content
+
+
+def test_missing_required_column_is_named() -> None:
+    files = android_files()
+    files["Gyroscope.csv"] = files["Gyroscope.csv"].replace(",x\n", ",w\n", 1)
+    with pytest.raises(LoggerFormatError, match=r"Gyroscope.csv: missing column 'x' \(it has: "):
+        import_sensorlogger(make_zip(files))
+    files = android_files()
+    files["Location.csv"] = files["Location.csv"].replace(",latitude\n", ",lat\n", 1)
+    with pytest.raises(LoggerFormatError, match=r"Location.csv: missing column 'latitude'"):
+        import_sensorlogger(make_zip(files))
+
+
+def test_text_in_a_number_column_names_file_column_and_row() -> None:
+    files = android_files()
+    lines = files["Gyroscope.csv"].splitlines()
+    lines[4] = lines[4].rsplit(",", 1)[0] + ",abc"
+    files["Gyroscope.csv"] = "\n".join(lines) + "\n"
+    with pytest.raises(LoggerFormatError, match=r"Gyroscope.csv: column 'x' row 5 holds 'abc'"):
+        import_sensorlogger(make_zip(files))
+
+
+def test_empty_file_and_cut_off_last_line() -> None:
+    files = android_files()
+    files["Gyroscope.csv"] = ""
+    with pytest.raises(LoggerFormatError, match=r"Gyroscope.csv holds no usable samples"):
+        import_sensorlogger(make_zip(files))
+    files = android_files()
+    files["Gyroscope.csv"] += f"{T0_NS + 10**11},100.0,0.01"  # recording ended mid-line
+    result = import_sensorlogger(make_zip(files))
+    assert "Gyroscope.csv: dropped 1 rows whose number of cells differs from the header" in (
+        result.notes
+    )
+
+
+def test_negative_seconds_elapsed_are_dropped_and_counted() -> None:
+    files = android_files()
+    stale = f"{T0_NS - 4 * 86_400 * 10**9},-345600.0,0,0,0\n"
+    header, body = files["Gyroscope.csv"].split("\n", 1)
+    files["Gyroscope.csv"] = f"{header}\n{stale}{stale}{body}"
+    result = import_sensorlogger(make_zip(files))
+    assert any(n.startswith("Gyroscope: dropped 2 samples with negative") for n in result.notes)
+    assert validated(result.trip).gyroscope.t_s[0] == pytest.approx(T0_NS / 1e9, abs=1e-6)
+
+
+# ---------------------------------------------------------- platform and sign convention
+
+
+def ios_files(*, standardised: bool = False) -> dict[str, str]:
+    """iOS phone lying flat, face up: gravity -z in iOS's convention (+z when standardised)."""
+    sign = 1.0 if standardised else -1.0
+    meta = (
+        "version,device name,recording epoch time,recording time,recording timezone,platform,"
+        "appVersion,sensors,sampleRateMs,standardisation\n"
+        "3,iPhone 15,1752154081451,2025-07-10_13-28-01,UTC,ios,1.43.2,Accelerometer|Gravity,"
+        f"10|10,{'true' if standardised else 'false'}\n"
+    )
+    return {
+        "Metadata.csv": meta,
+        "Accelerometer.csv": motion_csv((0.1, 0.0, 0.0)),
+        "Gravity.csv": motion_csv((0.0, 0.0, sign * GRAVITY_MPS2)),
+        "Gyroscope.csv": motion_csv((0.0, 0.0, 0.01)),
+        "Location.csv": location_csv(),
+    }
+
+
+def test_ios_lying_flat_reads_plus_z_after_conversion() -> None:
+    trip = validated(import_sensorlogger(make_zip(ios_files())).trip)
+    np.testing.assert_allclose(trip.accelerometer.xyz[0], [-0.1, 0.0, GRAVITY_MPS2])
+    np.testing.assert_allclose(trip.gyroscope.xyz[0], [0.0, 0.0, 0.01])  # not negated
+
+
+def test_standardised_ios_is_already_android() -> None:
+    result = import_sensorlogger(make_zip(ios_files(standardised=True)))
+    np.testing.assert_allclose(
+        xyz_first(result.trip["streams"]["accelerometer"]), [0.1, 0.0, GRAVITY_MPS2]
+    )
+    assert not any("negated" in n for n in result.notes)
+
+
+def xyz_first(stream: dict[str, np.ndarray]) -> list[float]:
+    return [float(stream[k][0]) for k in ("x", "y", "z")]
+
+
+def test_unknown_platform_is_asked_for_rather_than_guessed() -> None:
+    files = ios_files()
+    del files["Metadata.csv"]
+    with pytest.raises(LoggerFormatError, match="pass platform='ios' or platform='android'"):
+        import_sensorlogger(make_zip(files))
+    as_ios = import_sensorlogger(make_zip(files), platform="ios").trip["streams"]
+    as_android = import_sensorlogger(make_zip(files), platform="android").trip["streams"]
+    for k in ("x", "y", "z"):
+        np.testing.assert_array_equal(as_ios["accelerometer"][k], -as_android["accelerometer"][k])
+
+
+# ------------------------------------------------------------------ clocks and precision
+
+
+def test_nanosecond_stamps_are_parsed_as_integers() -> None:
+    cells = ["1752154081451419123", "1752154081451419124", "1.7521540814514191e+18"]
+    ints = to_int64(cells, "t", "time")
+    assert ints[0] == 1752154081451419123 and ints[1] - ints[0] == 1
+    assert ints[2] == int(Decimal("1.7521540814514191e+18"))
+
+
+@given(st.integers(min_value=10**18, max_value=4 * 10**18))
+def test_epoch_seconds_from_ns_round_correctly(t_ns: int) -> None:
+    exact = Decimal(t_ns) / Decimal(10**9)
+    got = float(epoch_s_from_ns(np.array([t_ns], dtype=np.int64))[0])
+    # within one float64 step of the exact value (about 0.5 us at these magnitudes)
+    assert abs(Decimal(got) - exact) <= Decimal(math.ulp(got))
+
+
+@settings(max_examples=50)
+@given(st.lists(st.floats(0, 100, allow_nan=False), min_size=1, max_size=50))
+def test_sort_unique_gives_increasing_times_with_their_values(times: list[float]) -> None:
+    t = np.array(times)
+    values = t * 2.0 + 1.0
+    notes: list[str] = []
+    t_out, (v_out,) = sort_unique(t, [values], "s", notes)
+    assert (np.diff(t_out) > 0).all()
+    np.testing.assert_array_equal(v_out, t_out * 2.0 + 1.0)
+    assert set(t_out) == set(t)
+
+
+# --------------------------------------------------------------------------- HTTP Push
+
+
+def push_message(mid: int, t_ns: int, **extra: Any) -> dict[str, Any]:
+    payload = [
+        {"name": "accelerometer", "time": t_ns, "values": {"x": 0.0, "y": 0.0, "z": 0.0}},
+        {"name": "gravity", "time": t_ns, "values": {"x": 0.0, "y": 0.0, "z": -GRAVITY_MPS2}},
+        {"name": "gyroscope", "time": t_ns, "values": {"x": 0.0, "y": 0.0, "z": 0.01}},
+    ]
+    return {"messageId": mid, "sessionId": "s", "deviceId": "d", "payload": payload, **extra}
+
+
+def test_push_validation_messages() -> None:
+    with pytest.raises(LoggerFormatError, match="no push messages"):
+        assemble_sensorlogger_push([])
+    with pytest.raises(LoggerFormatError, match="'messageId' must be an integer"):
+        assemble_sensorlogger_push([{**push_message(1, T0_NS), "messageId": "1"}])
+    with pytest.raises(LoggerFormatError, match="'payload' must be an array"):
+        assemble_sensorlogger_push([{**push_message(1, T0_NS), "payload": {}}])
+    bad = push_message(1, T0_NS)
+    bad["payload"][0]["time"] = 1.5e18
+    with pytest.raises(LoggerFormatError, match="'time' must be integer ns"):
+        assemble_sensorlogger_push([bad])
+    # no location: the platform cannot be told and is asked for
+    with pytest.raises(LoggerFormatError, match="pass platform="):
+        assemble_sensorlogger_push([push_message(1, T0_NS)])
+    with pytest.raises(LoggerFormatError, match="no GPS: no location samples were pushed"):
+        assemble_sensorlogger_push([push_message(1, T0_NS)], platform="ios")
+
+
+def test_push_conflicting_payloads_under_one_id_keep_all_samples() -> None:
+    a, b = push_message(1, T0_NS), push_message(1, T0_NS + 10**8)
+    loc = {"name": "location", "time": T0_NS, "values": {"latitude": LAT0, "longitude": LON0}}
+    a["payload"].append(loc)
+    one = assemble_sensorlogger_push([a, b], platform="android")
+    two = assemble_sensorlogger_push([b, a], platform="android")
+    assert one.trip["trip_id"] == two.trip["trip_id"]
+    assert one.trip["streams"]["gyroscope"]["t"].size == 2
+    assert any("arrived with different payloads" in n for n in one.notes)
+
+
+# ---------------------------------------------------------------------------- phyphox
+
+
+def phyphox_csv(header: list[str], rows: list[list[float]], *, sep: str = ",") -> str:
+    head = sep.join(f'"{h}"' for h in header)
+    comma = sep == ";"
+    body = [
+        sep.join((f"{v:.9E}".replace(".", ",") if comma else f"{v:.9E}") for v in r) for r in rows
+    ]
+    return "\n".join([head, *body]) + "\n"
+
+
+START_S = 1_710_697_732.324872  # a real meta/time.csv's START system time
+
+
+def phyphox_zip(*, linear_only: bool = False, pause: bool = True) -> bytes:
+    t = np.arange(0.0, 80.0, 0.01)  # experiment time, 100 Hz
+    acc_name = "Linear Acceleration" if linear_only else "Acceleration"
+    acc = phyphox_csv(
+        ["Time (s)", *(f"{acc_name} {a} (m/s^2)" for a in "xyz")],
+        [[ti, 0.0, 0.0, 0.0 if linear_only else 9.81] for ti in t],
+    )
+    gyro = phyphox_csv(
+        ["Time (s)", *(f"Gyroscope {a} (rad/s)" for a in "xyz")], [[ti, 0, 0, 0.01] for ti in t]
+    )
+    fixes = np.arange(0.0, 80.0, 1.0)
+    loc = phyphox_csv(
+        [
+            "Time (s)",
+            "Latitude (°)",
+            "Longitude (°)",
+            "Altitude (m)",
+            "Altitude WGS84 (m)",
+            "Speed (m/s)",
+            "Direction (°)",
+            "Distance (km)",
+            "Horizontal Accuracy (m)",
+            "Vertical Accuracy (m)",
+            "Satellites",
+        ],
+        [
+            [ti, LAT0 + ti * 10 / 111_195, LON0, 500, 548, 10.0, 0.0, ti / 100, 4, 3, 12]
+            for ti in fixes
+        ],
+    )
+    events = [("START", 0.0, START_S)]
+    if pause:  # paused at 40 s of experiment time for 100 s of wall-clock time
+        events += [("PAUSE", 40.0, START_S + 40.0), ("START", 40.0, START_S + 140.0)]
+    time_csv = '"event","experiment time","system time","system time text"\n' + "".join(
+        f'"{e}",{x:.15E},{s:.15E},"x"\n' for e, x, s in events
+    )
+    device = '"property","value"\n"deviceModel","SM-G991B"\n"deviceBrand","samsung"\n'
+    return make_zip(
+        {
+            "Accelerometer.csv": acc,
+            "Gyroscope.csv": gyro,
+            "Location.csv": loc,
+            "meta/time.csv": time_csv,
+            "meta/device.csv": device,
+        }
+    )
+
+
+def test_phyphox_zip_maps_experiment_time_across_a_pause() -> None:
+    data = phyphox_zip()
+    assert detect_format(data) == "phyphox-zip"
+    result = import_phyphox(data)
+    trip = validated(result.trip)
+    acc_t = trip.accelerometer.t_s
+    assert acc_t[0] == pytest.approx(START_S)
+    # experiment second 40 is wall-clock second 140 (100 s paused); 39.99 is still 39.99
+    assert acc_t[np.searchsorted(acc_t, START_S + 100)] == pytest.approx(START_S + 140.0)
+    assert acc_t[3999] == pytest.approx(START_S + 39.99)
+    np.testing.assert_allclose(trip.accelerometer.xyz[0], [0, 0, 9.81])  # no sign change
+    assert result.trip["phone_model"] == "samsung SM-G991B"
+    assert any("2 START events" in n for n in result.notes)
+    assert import_file(data).trip["trip_id"] == result.trip["trip_id"]
+
+
+def test_phyphox_single_csv_semicolon_decimal_comma_needs_a_start_time() -> None:
+    t = np.arange(0.0, 60.0, 0.02)
+    fixes = set(np.round(np.arange(0.0, 60.0, 1.0), 2))
+    header = [
+        "Time (s)",
+        "Acceleration x (m/s^2)",
+        "Acceleration y (m/s^2)",
+        "Acceleration z (m/s^2)",
+        "Time (s)",
+        "Gyroscope x (rad/s)",
+        "Gyroscope y (rad/s)",
+        "Gyroscope z (rad/s)",
+        "Time (s)",
+        "Latitude (°)",
+        "Longitude (°)",
+    ]
+    rows = [
+        [ti, 0, 0, 9.81, ti, 0, 0, 0.02, ti, LAT0 + ti * 1e-4, LON0]
+        if round(ti, 2) in fixes
+        else [ti, 0, 0, 9.81, ti, 0, 0, 0.02, math.nan, math.nan, math.nan]
+        for ti in t
+    ]
+    text = phyphox_csv(header, rows, sep=";").replace("NAN", "")
+    data = text.encode()
+    assert detect_format(data) == "phyphox-csv"
+    with pytest.raises(LoggerFormatError, match="pass start_epoch_s"):
+        import_phyphox(data)
+    trip = validated(import_phyphox(data, start_epoch_s=START_S).trip)
+    assert len(trip.gps) == 60
+    assert trip.gyroscope.xyz[0, 2] == pytest.approx(0.02)
+    assert trip.accelerometer.t_s[-1] == pytest.approx(START_S + 59.98)
+
+
+def test_phyphox_linear_acceleration_is_not_enough() -> None:
+    with pytest.raises(LoggerFormatError, match="export 'Acceleration with g'"):
+        import_phyphox(phyphox_zip(linear_only=True))
+
+
+# ------------------------------------------------------------------ SensorLog, synthetic
+
+
+SENSORLOG_HEADER = (
+    "loggingTime(txt),locationTimestamp_since1970(s),locationLatitude(WGS84),"
+    "locationLongitude(WGS84),locationSpeed(m/s),locationCourse(°),"
+    "locationHorizontalAccuracy(m),accelerometerTimestamp_sinceReboot(s),"
+    "accelerometerAccelerationX(G),accelerometerAccelerationY(G),"
+    "accelerometerAccelerationZ(G),gyroTimestamp_sinceReboot(s),gyroRotationX(rad/s),"
+    "gyroRotationY(rad/s),gyroRotationZ(rad/s)"
+)
+
+
+def sensorlog_csv(*, zone: str = "", epoch_columns: bool = True) -> str:
+    """10 Hz for 60 s from 2023-11-14T22:13:20Z, the local clock at UTC+01:00; each row is
+    logged 0-20 ms after its sample."""
+    rows = [SENSORLOG_HEADER]
+    boot = 1_700_000_000.0 - 5000.0  # the phone booted 5000 s before the first sample
+    latency = np.random.default_rng(3).uniform(0.0, 0.02, 600)
+    for i in range(600):
+        t = 1_700_000_000.0 + i / 10
+        local = datetime_text(t + latency[i] + 3600) + zone
+        fix = float(int(t)) if epoch_columns else ""
+        lat = LAT0 + int(t - 1_700_000_000.0) * 1e-4
+        rows.append(
+            f"{local},{fix},{lat},{LON0},10.0,0.5,4.0,{t - boot:.6f},0.0,0.0,-1.0,"
+            f"{t - boot:.6f},0.0,0.0,0.01"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def datetime_text(t_s: float) -> str:
+    return datetime.fromtimestamp(t_s, UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+
+
+def test_sensorlog_naive_times_get_their_offset_from_the_epoch_columns() -> None:
+    result = import_sensorlog(sensorlog_csv().encode())
+    assert result.utc_offset_s == 3600.0
+    trip = validated(result.trip)
+    # the boot offset absorbs the median logging latency (10 ms); sample spacing is exact
+    assert trip.accelerometer.t_s[0] == pytest.approx(1_700_000_000.0, abs=0.015)
+    np.testing.assert_allclose(np.diff(trip.accelerometer.t_s), 0.1, atol=1e-6)
+    np.testing.assert_allclose(trip.accelerometer.xyz[0], [0.0, 0.0, GRAVITY_MPS2])
+    with_zone = import_sensorlog(sensorlog_csv(zone="+01:00").encode())
+    np.testing.assert_allclose(
+        with_zone.trip["streams"]["accelerometer"]["t"],
+        result.trip["streams"]["accelerometer"]["t"],
+    )
+
+
+def test_sensorlog_without_any_clock_reference_asks_for_the_offset() -> None:
+    text = sensorlog_csv(epoch_columns=False)
+    text = text.replace("locationTimestamp_since1970(s)", "locationFix(s)")
+    with pytest.raises(LoggerFormatError, match="pass utc_offset_s"):
+        import_sensorlog(text.encode())
+    with pytest.raises(LoggerFormatError, match=r"missing column 'loggingTime\(txt\)'"):
+        import_sensorlog(text.replace("loggingTime(txt)", "time").encode())
+
+
+# --------------------------------------------------------------- Torque and CAN, synthetic
+
+
+def torque_csv(*, gps_time: bool = True, unit: str = "km/h") -> str:
+    header = "GPS Time, Device Time, Longitude, Latitude,GPS Speed (Meters/second)," + (
+        f" Speed (OBD)({unit})"
+    )
+    rows = [header]
+    for i in range(30):
+        gps = f"Wed Feb 23 06:37:{i + 10:02d} GMT+08:00 2022" if gps_time and i > 2 else "-"
+        speed = "-" if i == 5 else f"{36 + i}"
+        rows.append(f"{gps},23-Feb-2022 06:37:{i + 10:02d}.374,101.4,3.06,10.0,{speed}")
+        if i == 15:
+            rows.append(header)  # logging restarted into the same file
+    return "\n".join(rows) + "\n"
+
+
+def test_torque_obd_speed_units_missing_values_and_repeated_header() -> None:
+    t_s, speed = obd_speed_from_torque(torque_csv().encode())
+    assert len(t_s) == 29  # one "-"
+    assert speed[0] == pytest.approx(10.0)  # 36 km/h
+    # 06:37:10.374 at GMT+08:00
+    assert t_s[0] == pytest.approx(1645569430.374, abs=1e-3)
+    _, mph = obd_speed_from_torque(torque_csv(unit="mph").encode())
+    assert mph[0] == pytest.approx(36 * 0.44704)
+    with pytest.raises(LoggerFormatError, match="no row has a GPS Time"):
+        obd_speed_from_torque(torque_csv(gps_time=False).encode())
+    t_given, _ = obd_speed_from_torque(torque_csv(gps_time=False).encode(), utc_offset_s=28800)
+    np.testing.assert_allclose(t_given, t_s)
+
+
+def test_can_speed_with_epoch_or_zoned_times_needs_no_offset() -> None:
+    epoch = "t,v\n" + "".join(f"{1_700_000_000 + i * 0.1:.3f},{i}\n" for i in range(50))
+    t_s, v = import_can_speed_csv(epoch.encode(), "v", "km/h", time_column="t")
+    assert t_s[0] == pytest.approx(1_700_000_000.0) and v[10] == pytest.approx(10 / 3.6)
+    zoned = "Time,Speed\n2023-11-14T23:13:20.000+01:00,3\n2023-11-14T23:13:21.000+01:00,4\n"
+    t_z, _ = import_can_speed_csv(zoned.encode(), "Speed", "m/s")
+    np.testing.assert_allclose(t_z, [1_700_000_000.0, 1_700_000_001.0])
+    with pytest.raises(LoggerFormatError, match="unknown speed unit"):
+        import_can_speed_csv(zoned.encode(), "Speed", "furlongs")
+
+
+def test_merge_obd_speed_checks_its_input() -> None:
+    trip = import_sensorlogger(make_zip(android_files())).trip
+    t0 = float(trip["streams"]["accelerometer"]["t"][0])
+    t = t0 + np.arange(0.0, 70.0, 0.5)
+    merged = merge_obd_speed(trip, t, np.full(t.size, 10.0))
+    obd = validated(merged).obd_speed
+    assert obd is not None and obd.t_s[-1] <= t0 + 60 + 5  # trimmed to the IMU span
+    with pytest.raises(LoggerFormatError, match="equal length"):
+        merge_obd_speed(trip, t, np.ones(3))
+    with pytest.raises(LoggerFormatError, match="negative speeds"):
+        merge_obd_speed(trip, t, np.full(t.size, -3.0))
+    with pytest.raises(LoggerFormatError, match="needs a trip document"):
+        merge_obd_speed({"streams": {}}, t, np.full(t.size, 1.0))
+
+
+# ---------------------------------------------------------------------------- detection
+
+
+def test_detect_format_on_other_json_and_push_captures() -> None:
+    with pytest.raises(LoggerFormatError, match="no importer knows"):
+        detect_format(b'{"schema": "other"}')
+    doc = {"schema": "roadgrade.trip/v1", "trip_id": "x"}
+    with pytest.raises(LoggerFormatError, match=r"already a roadgrade.trip"):
+        detect_format(orjson.dumps(doc))
+    lines = b"\n".join(orjson.dumps(push_message(i, T0_NS + i * 10**8)) for i in range(3))
+    assert detect_format(lines) == "sensorlogger-push"
+    with pytest.raises(LoggerFormatError, match="pass platform="):
+        import_file(lines)  # read as push messages (and the platform is unknown)
