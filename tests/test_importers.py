@@ -381,6 +381,8 @@ def test_ios_zip_bytes_folder_and_path_give_the_same_trip(ios: Any, tmp_path: Pa
     from_folder = import_sensorlogger(tmp_path)
     assert from_bytes.trip["trip_id"] == ios.trip["trip_id"]
     assert from_folder.source_format == "sensorlogger-csv-dir"
+    # one recording, one trip: the same id whether uploaded zipped or as extracted files
+    assert from_folder.trip["trip_id"] == ios.trip["trip_id"]
     for name, stream in ios.trip["streams"].items():
         for key, values in stream.items():
             np.testing.assert_array_equal(from_folder.trip["streams"][name][key], values)
@@ -702,6 +704,18 @@ def test_sensorlog_zip_reads_the_82_column_export(walk: Any) -> None:
     assert cosine(acc.mean(axis=0), gravity.mean(axis=0)) < -0.99
     assert "magnetometer: motionMagneticField (calibrated)" in walk.notes
     assert walk.trip["device_id"].startswith("name-")
+
+
+def test_sensorlog_zip_and_its_csv_are_the_same_trip(walk: Any) -> None:
+    with zipfile.ZipFile(SENSORLOG_ZIP) as zf:
+        name = next(n for n in zf.namelist() if n.endswith(".csv"))
+        csv_bytes = zf.read(name)
+    bare = import_sensorlog(csv_bytes)
+    assert bare.source_format == "sensorlog-csv"
+    assert bare.trip["trip_id"] == walk.trip["trip_id"]
+    np.testing.assert_array_equal(
+        bare.trip["streams"]["gyroscope"]["z"], walk.trip["streams"]["gyroscope"]["z"]
+    )
 
 
 def test_sensorlog_indoor_walk_has_too_few_fixes_and_the_validator_says_so(walk: Any) -> None:

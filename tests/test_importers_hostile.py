@@ -288,6 +288,20 @@ def test_empty_file_and_cut_off_last_line() -> None:
     )
 
 
+def test_fixes_without_a_position_are_dropped() -> None:
+    files = android_files()
+    header, body = files["Location.csv"].split("\n", 1)
+    before = f"{T0_NS - 2 * 10**9},0.5,0,0,0,15.1,0,0,214.2,0.0,0.0\n"  # README's example
+    invalid = f"{T0_NS - 10**9},0.7,0,0,0,-1,0,0,214.2,{LON0},{LAT0}\n"
+    files["Location.csv"] = f"{header}\n{before}{invalid}{body}"
+    result = import_sensorlogger(make_zip(files))
+    assert "Location: dropped 1 fixes with position 0, 0 (no position)" in result.notes
+    assert "Location: dropped 1 fixes with negative horizontalAccuracy (no position)" in (
+        result.notes
+    )
+    assert len(validated(result.trip).gps) == 60
+
+
 def test_negative_seconds_elapsed_are_dropped_and_counted() -> None:
     files = android_files()
     stale = f"{T0_NS - 4 * 86_400 * 10**9},-345600.0,0,0,0\n"

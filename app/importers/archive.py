@@ -49,6 +49,23 @@ DEFAULT_LIMITS = ArchiveLimits()
 _DRIVE = re.compile(r"^[A-Za-z]:")
 
 
+def content_digest(file_hashes: Iterable[str]) -> str:
+    """One hex digest for a set of files, from their sha256 hex digests.
+
+    Names and order are left out, so a zip, the folder it extracts to and (for one-file
+    exports) the bare file give the same digest, hence the same default trip id.
+    """
+    h = hashlib.sha256()
+    for file_hash in sorted(file_hashes):
+        h.update(file_hash.encode("ascii"))
+    return h.hexdigest()
+
+
+def file_digest(data: bytes) -> str:
+    """`content_digest` of a single file's bytes."""
+    return content_digest([hashlib.sha256(data).hexdigest()])
+
+
 def safe_member_name(raw: str) -> str | None:
     """The member's path as a clean relative POSIX path, or None when it is unsafe.
 
@@ -94,7 +111,7 @@ class ExportFiles:
     def read(self, name: str) -> bytes:
         """Read one file completely, enforcing the size and ratio limits."""
         data = self._read_zip(name) if self._zip is not None else self._read_dir(name)
-        self._hashes[name.rsplit("/", 1)[-1]] = hashlib.sha256(data).hexdigest()
+        self._hashes[name] = hashlib.sha256(data).hexdigest()
         return data
 
     def peek(self, name: str, n_bytes: int = 4096) -> bytes:
@@ -113,11 +130,8 @@ class ExportFiles:
             return fh.read(n_bytes)
 
     def digest(self) -> str:
-        """sha256 over the files read so far (by file name, independent of folder and order)."""
-        h = hashlib.sha256()
-        for base in sorted(self._hashes):
-            h.update(base.encode("utf-8") + b"\0" + self._hashes[base].encode("ascii"))
-        return h.hexdigest()
+        """`content_digest` of the files read so far."""
+        return content_digest(self._hashes.values())
 
     def _charge(self, name: str, n_bytes: int) -> None:
         self._read_total += n_bytes

@@ -21,7 +21,6 @@ test data):
 
 from __future__ import annotations
 
-import hashlib
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ import numpy as np
 from app.importers.archive import (
     DEFAULT_LIMITS,
     ArchiveLimits,
+    file_digest,
     is_archive,
     open_export,
     read_limited,
@@ -143,7 +143,7 @@ def import_phyphox(
         name = "upload" if isinstance(source, bytes | bytearray | memoryview) else Path(source).name
         csvs[name] = _parse(decode_text(data, name), name, notes)
         source_format = "phyphox-csv"
-        digest = hashlib.sha256(data).hexdigest()
+        digest = file_digest(data)
     if not csvs:
         raise LoggerFormatError(
             "no phyphox data CSV (a header with 'Time (s)' and sensor columns) in the export"

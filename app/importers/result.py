@@ -120,8 +120,13 @@ def build_trip(
 
 
 def content_trip_id(source_format: str, digest: str) -> str:
-    """A trip id that is the same every time the same content is imported."""
-    return f"{source_format}-{digest[:24]}"
+    """A trip id that is the same every time the same content is imported.
+
+    The prefix names the logger, not the container (``sensorlogger-zip`` and
+    ``sensorlogger-csv-dir`` both give ``sensorlogger-...``), so that a zip and the folder it
+    was extracted to are one trip, not two.
+    """
+    return f"{source_format.split('-', 1)[0]}-{digest[:24]}"
 
 
 def name_device_id(name: str) -> str:

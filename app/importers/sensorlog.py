@@ -23,7 +23,6 @@ Facts this reader relies on (checked on two real exports in ../shared/data):
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +30,7 @@ import numpy as np
 from app.importers.archive import (
     DEFAULT_LIMITS,
     ArchiveLimits,
+    file_digest,
     is_archive,
     open_export,
     read_limited,
@@ -181,7 +181,7 @@ def _read_source(
         return text, label, files.digest(), "sensorlog-zip", list(files.notes)
     data = read_limited(source, limits, "SensorLog CSV")
     label = "upload" if isinstance(source, bytes | bytearray | memoryview) else Path(source).name
-    return decode_text(data, label), label, hashlib.sha256(data).hexdigest(), "sensorlog-csv", []
+    return decode_text(data, label), label, file_digest(data), "sensorlog-csv", []
 
 
 def _logging_epoch(

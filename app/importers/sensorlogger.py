@@ -23,7 +23,6 @@ checked against real exports in ../shared/data):
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ import orjson
 from app.importers.archive import (
     DEFAULT_LIMITS,
     ArchiveLimits,
+    file_digest,
     head_bytes,
     is_archive,
     locate,
@@ -232,7 +232,7 @@ def _import_json_bytes(
     return convert(
         SensorLoggerData(tables, metadata),
         source_format="sensorlogger-json",
-        digest=hashlib.sha256(data).hexdigest(),
+        digest=file_digest(data),
         trip_id=trip_id,
         device_id=device_id,
         platform=platform,
@@ -467,10 +467,17 @@ def _location(
     speed = optional("speed")
     bearing = optional("bearing")
     accuracy = optional("horizontalAccuracy")
-    # negative values mark "not available" in all of these
+    # iOS: a negative horizontal accuracy marks the coordinates themselves as invalid
+    invalid = keep & (accuracy < 0)
+    # Android writes 0, 0 until the first fix
+    no_fix = keep & (lat == 0) & (lon == 0)
+    for mask, why in ((invalid, "negative horizontalAccuracy"), (no_fix, "position 0, 0")):
+        if mask.any():
+            notes.append(f"Location: dropped {int(mask.sum())} fixes with {why} (no position)")
+            keep &= ~mask
+    # negative values mark "not available" in these
     speed[speed < 0] = np.nan
     bearing[bearing < 0] = np.nan
-    accuracy[accuracy < 0] = np.nan
     if platform == "android" and table.has("bearingAccuracy"):
         # Android's getBearing() returns 0 when the fix has no bearing; so does its accuracy
         no_bearing = (bearing == 0) & (table.floats("bearingAccuracy") == 0)
