@@ -182,6 +182,16 @@ def test_zip_bomb_member_is_refused_before_it_is_inflated() -> None:
         import_sensorlogger(data)
 
 
+def test_a_member_larger_than_the_cap_is_refused_from_its_header() -> None:
+    """With the ratio check out of the way, the size cap alone stops a 1000:1 member that would
+    inflate beyond it, before a byte is inflated."""
+    files: dict[str, str | bytes] = {f"rec/{k}": v for k, v in android_files().items()}
+    files["rec/TotalAcceleration.csv"] = b"time,seconds_elapsed,z,y,x\n" + b"0" * (16 * 2**20)
+    limits = ArchiveLimits(max_total_bytes=4 * 2**20, max_ratio=1e6)
+    with pytest.raises(LoggerFormatError, match=r"holds 16.0 MiB uncompressed, more than the 4.0"):
+        import_sensorlogger(make_zip(files), limits=limits)
+
+
 def test_total_uncompressed_size_is_capped() -> None:
     limits = ArchiveLimits(max_total_bytes=200_000)
     data = make_zip({f"rec/{k}": v for k, v in android_files().items()})
@@ -209,6 +219,14 @@ def test_a_member_whose_declared_size_lies_is_caught() -> None:
             data[i + 22 : i + 26] = fake
         i += 4
     with pytest.raises(LoggerFormatError, match=r"Gyroscope.csv is damaged or truncated"):
+        import_sensorlogger(bytes(data))
+
+
+def test_an_unknown_compression_method_is_refused_when_the_member_is_needed() -> None:
+    data = bytearray(make_zip({f"rec/{k}": v for k, v in android_files().items()}))
+    i = data.find(b"PK\x01\x02")  # the first central directory record: Metadata.csv
+    data[i + 10 : i + 12] = struct.pack("<H", 99)
+    with pytest.raises(LoggerFormatError, match="uses compression method 99"):
         import_sensorlogger(bytes(data))
 
 

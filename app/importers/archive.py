@@ -47,6 +47,10 @@ class ArchiveLimits:
 DEFAULT_LIMITS = ArchiveLimits()
 
 _DRIVE = re.compile(r"^[A-Za-z]:")
+# what zipfile can inflate; anything else would fail deep inside the reader
+_COMPRESSION_METHODS = frozenset(
+    {zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2, zipfile.ZIP_LZMA}
+)
 
 
 def content_digest(file_hashes: Iterable[str]) -> str:
@@ -117,13 +121,13 @@ class ExportFiles:
     def peek(self, name: str, n_bytes: int = 4096) -> bytes:
         """The first bytes of a file (decompressing no more than that), for format sniffing."""
         if self._zip is not None:
-            info = self._infos[name]
+            info = self._member(name)
             try:
                 with self._zip.open(info) as fh:
                     return fh.read(n_bytes)
             except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
                 raise LoggerFormatError(f"{self.label}: member {name} is damaged ({exc})") from exc
-            except (RuntimeError, NotImplementedError) as exc:
+            except RuntimeError as exc:
                 raise LoggerFormatError(f"{self.label}: cannot read member {name}: {exc}") from exc
         assert self._root is not None
         with (self._root / name).open("rb") as fh:
@@ -132,6 +136,15 @@ class ExportFiles:
     def digest(self) -> str:
         """`content_digest` of the files read so far."""
         return content_digest(self._hashes.values())
+
+    def _member(self, name: str) -> zipfile.ZipInfo:
+        info = self._infos[name]
+        if info.compress_type not in _COMPRESSION_METHODS:
+            raise LoggerFormatError(
+                f"{self.label}: member {name} uses compression method {info.compress_type}, "
+                "which zip exports do not use"
+            )
+        return info
 
     def _charge(self, name: str, n_bytes: int) -> None:
         self._read_total += n_bytes
@@ -143,7 +156,7 @@ class ExportFiles:
 
     def _read_zip(self, name: str) -> bytes:
         assert self._zip is not None
-        info = self._infos[name]
+        info = self._member(name)
         if info.flag_bits & 0x1:
             raise LoggerFormatError(f"{self.label}: member {name} is encrypted")
         self._check_ratio(name, info.file_size, info.compress_size)
@@ -169,7 +182,7 @@ class ExportFiles:
             raise LoggerFormatError(
                 f"{self.label}: member {name} is damaged or truncated ({exc})"
             ) from exc
-        except (RuntimeError, NotImplementedError) as exc:
+        except RuntimeError as exc:
             raise LoggerFormatError(f"{self.label}: cannot read member {name}: {exc}") from exc
         return b"".join(chunks)
 
