@@ -13,6 +13,8 @@ import httpx
 import numpy as np
 import pytest
 
+from app.evaluation.metrics import ErrorSample
+
 from .conftest import OPERATOR_TOKEN, World, free_port
 
 pytestmark = pytest.mark.slow
@@ -122,7 +124,7 @@ def test_fleet_over_http_matches_truth(served: tuple[str, Path], small_world: Wo
         f"{base}/v1/segments", params={"bbox": _bbox(small_world), "limit": 1000}, timeout=60
     ).json()
     assert fc["numberReturned"] >= 1
-    errors = []
+    sample = ErrorSample()
     for f in fc["features"]:
         seg = httpx.get(f"{base}/v1/segments/{f['id']}", timeout=60).json()
         props = seg["properties"]
@@ -132,12 +134,12 @@ def test_fleet_over_http_matches_truth(served: tuple[str, Path], small_world: Wo
         dist = np.arange(grade.size) * prof["step_m"]
         coords = np.array(seg["geometry"]["coordinates"])
         truth = small_world.truth.segment_grade(props["road_id"], coords, dist)
-        ok = np.isfinite(grade) & np.isfinite(truth)
-        assert ok.mean() > 0.5, f["id"]
-        errors.append(np.abs(grade[ok] - truth[ok]))
-    err = np.concatenate(errors)
-    assert np.median(err) < MAX_MEDIAN_ABS_ERROR_DEG, np.median(err)
-    assert np.percentile(err, 90) < MAX_P90_ABS_ERROR_DEG, np.percentile(err, 90)
+        assert (np.isfinite(grade) & np.isfinite(truth)).mean() > 0.5, f["id"]
+        sample.add(grade, truth, prof["step_m"])
+    summary = sample.summary()
+    assert summary["ae50_deg"] is not None and summary["evaluated_m"] > 500
+    assert summary["ae50_deg"] < MAX_MEDIAN_ABS_ERROR_DEG, summary
+    assert summary["ae90_deg"] < MAX_P90_ABS_ERROR_DEG, summary
     # a device reads its own trip's summary
     first = trip_ids[0]
     token = tokens[small_world.device_of[first]]
@@ -159,3 +161,34 @@ def _bbox(world: World) -> str:
     )
     lo, hi = coords.min(axis=0) - 0.001, coords.max(axis=0) + 0.001
     return f"{lo[0]},{lo[1]},{hi[0]},{hi[1]}"
+
+
+def test_demo_command_runs_end_to_end(tmp_path: Path) -> None:
+    """`roadgrade demo --exit`: simulate, serve, upload over HTTP, aggregate, accuracy table."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROADGRADE_")}
+    env.update(PYTHONPATH=str(PROJECT_ROOT), COLUMNS="120")
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from app.cli import main; main()",
+            "demo",
+            "--exit",
+            "--port",
+            str(free_port()),
+            "--data-dir",
+            str(tmp_path / "demo"),
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "processed 8, rejected 0" in out.stdout
+    overall = [line for line in out.stdout.splitlines() if "│ all" in line]
+    assert overall, out.stdout
+    ae50 = float(overall[0].split("│")[-3])
+    assert ae50 < MAX_MEDIAN_ABS_ERROR_DEG
+    assert "/docs" in out.stdout
