@@ -130,12 +130,12 @@ def import_phyphox(
             if not name.lower().endswith(".csv"):
                 continue
             lower = name.lower()
-            # only CSVs whose header names a sensor column are read beyond their first line
             if lower.endswith("meta/time.csv"):
                 meta_time = _parse(decode_text(files.read(name), name), name, notes)
             elif lower.endswith("meta/device.csv"):
                 meta_device = _parse(decode_text(files.read(name), name), name, notes)
-            elif is_phyphox_header(decode_text(files.peek(name, 1024), name)):
+            # other CSVs are read beyond their first line only if it names sensor columns
+            elif is_phyphox_header(files.peek(name, 1024).decode("utf-8", errors="replace")):
                 csvs[name] = _parse(decode_text(files.read(name), name), name, notes)
         digest = files.digest()
     else:

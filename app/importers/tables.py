@@ -58,12 +58,6 @@ class Table:
         self.require(name)
         return to_int64(self.columns[name], self.name, name)
 
-    def take(self, keep: np.ndarray) -> Table:
-        """The rows where `keep` (a boolean mask) is true."""
-        idx = np.flatnonzero(keep)
-        cols = {k: [v[i] for i in idx] for k, v in self.columns.items()}
-        return Table(self.name, cols, int(idx.size))
-
 
 def to_floats(
     cells: Sequence[str], table: str, column: str, *, decimal_comma: bool = False
