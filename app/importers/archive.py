@@ -211,6 +211,13 @@ class ExportFiles:
         return data
 
 
+def source_label(source: str | Path | bytes) -> str:
+    """How messages name an export: its file name, or "upload" for bytes."""
+    if isinstance(source, bytes | bytearray | memoryview):
+        return "upload"
+    return Path(source).name
+
+
 def head_bytes(source: str | Path | bytes, n_bytes: int = 64) -> bytes:
     """The first bytes of a file or of bytes (empty for a folder), for telling formats apart."""
     if isinstance(source, bytes | bytearray | memoryview):
@@ -259,7 +266,7 @@ def open_export(source: str | Path | bytes, limits: ArchiveLimits = DEFAULT_LIMI
     """Open a zip archive (path or bytes) or a folder as `ExportFiles`."""
     if not isinstance(source, bytes | bytearray | memoryview) and Path(source).is_dir():
         return _open_dir(Path(source), limits)
-    label = "upload" if isinstance(source, bytes | bytearray | memoryview) else Path(source).name
+    label = source_label(source)
     data = read_limited(source, limits, "zip archive")
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))

@@ -35,6 +35,7 @@ from app.importers.archive import (
     is_archive,
     open_export,
     read_limited,
+    source_label,
 )
 from app.importers.result import (
     ImportResult,
@@ -140,7 +141,7 @@ def import_phyphox(
         digest = files.digest()
     else:
         data = read_limited(source, limits, "phyphox CSV")
-        name = "upload" if isinstance(source, bytes | bytearray | memoryview) else Path(source).name
+        name = source_label(source)
         csvs[name] = _parse(decode_text(data, name), name, notes)
         source_format = "phyphox-csv"
         digest = file_digest(data)

@@ -34,6 +34,7 @@ from app.importers.archive import (
     is_archive,
     open_export,
     read_limited,
+    source_label,
 )
 from app.importers.result import (
     ImportResult,
@@ -180,7 +181,7 @@ def _read_source(
         label = logs[0].rsplit("/", 1)[-1]
         return text, label, files.digest(), "sensorlog-zip", list(files.notes)
     data = read_limited(source, limits, "SensorLog CSV")
-    label = "upload" if isinstance(source, bytes | bytearray | memoryview) else Path(source).name
+    label = source_label(source)
     return decode_text(data, label), label, file_digest(data), "sensorlog-csv", []
 
 

@@ -24,7 +24,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from app.importers.archive import DEFAULT_LIMITS, ArchiveLimits, read_limited
+from app.importers.archive import DEFAULT_LIMITS, ArchiveLimits, read_limited, source_label
 from app.importers.result import LoggerFormatError
 from app.importers.tables import Table, decode_text, parse_csv
 from app.importers.timebase import round_utc_offset_s, sort_unique
@@ -78,7 +78,7 @@ def _read(
 ) -> tuple[Table, np.ndarray, list[str]]:
     """The log's table and each row's epoch time (from Device Time), with notes."""
     data = read_limited(path, limits, "Torque log")
-    label = "upload" if isinstance(path, bytes | bytearray | memoryview) else Path(path).name
+    label = source_label(path)
     notes: list[str] = []
     # Torque appends a fresh header when logging restarts into the same file
     table = parse_csv(decode_text(data, label), label, notes=notes, skip_repeated_header=True)

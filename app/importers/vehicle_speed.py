@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from app.importers.archive import DEFAULT_LIMITS, ArchiveLimits, read_limited
+from app.importers.archive import DEFAULT_LIMITS, ArchiveLimits, read_limited, source_label
 from app.importers.result import LoggerFormatError
 from app.importers.tables import decode_text, parse_csv
 from app.importers.timebase import parse_local_times, sort_unique
@@ -68,7 +68,7 @@ def import_can_speed_csv(
     speed_mps : (n,) vehicle speed in m/s.
     """
     data = read_limited(path, limits, "vehicle speed CSV")
-    label = "upload" if isinstance(path, bytes | bytearray | memoryview) else Path(path).name
+    label = source_label(path)
     table = parse_csv(decode_text(data, label), label)
     table.require(time_column, column)
     cells = table.columns[time_column]
