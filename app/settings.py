@@ -108,6 +108,14 @@ class Settings(BaseSettings):
     )
     log_level: str = Field(default="INFO", description="Python logging level.")
 
+    @field_validator("database_url", "redis_url", "dem", "params_file", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: Any) -> Any:
+        # docker-compose passes `VAR: ${VAR:-}` as an empty string
+        if isinstance(value, str) and not value.strip():
+            return None
+        return value
+
     @field_validator("operator_tokens", mode="before")
     @classmethod
     def _split_tokens(cls, value: Any) -> Any:
