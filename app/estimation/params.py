@@ -114,9 +114,9 @@ class MatchParams:
     max_backtrack_m: float = 5.0  # GNSS noise tolerated backwards along a segment between fixes
     max_transition_cost: float = 20.0  # |route - odometer| beyond this many beta: impossible
     odometer_rel_tolerance: float = 0.02  # odometer scale uncertainty, widens beta per metre
-    odometer_knot_m: float = 2000.0  # knot spacing of the route-vs-odometer fit
-    odometer_slope_sd: float = 0.05  # prior sd of that fit's slope around 1
-    odometer_slope_change_sd: float = 0.002  # prior sd of the slope change from knot to knot
+    odometer_slope_sd: float = 0.05  # prior sd of the route-per-odometer slope around 1
+    odometer_slope_change_sd: float = 0.002  # sd of its drift over odometer_slope_change_per_m
+    odometer_slope_change_per_m: float = 2000.0
     gnss_tau_s: float = 45.0  # correlation time of the slowly varying GNSS error
     gnss_white_sigma_m: float = 1.5  # white part of the GNSS error (the rest is correlated)
     lane_offset_sigma_m: float = 3.0  # prior sd of driving beside the road centreline

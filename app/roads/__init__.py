@@ -6,7 +6,7 @@ See `app.roads.features` for the GeoJSON contract, `app.roads.osm` for OSM rules
 
 from app.roads.errors import RoadsError
 from app.roads.features import RoadFeature, roads_from_geojson
-from app.roads.network import NodeGraph, RoadNetwork, Segment, build_network
+from app.roads.network import NodeGraph, RoadNetwork, Segment, TurnGraph, build_network
 from app.roads.osm import DRIVABLE_HIGHWAYS, roads_from_osm, roads_from_osm_bytes
 from app.roads.projection import LocalProjection
 from app.roads.reader import read_roads
@@ -19,6 +19,7 @@ __all__ = [
     "RoadNetwork",
     "RoadsError",
     "Segment",
+    "TurnGraph",
     "build_network",
     "read_roads",
     "roads_from_geojson",

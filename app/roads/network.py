@@ -116,6 +116,39 @@ class NodeGraph:
         return int(self.edge_segment[lo + j]), int(self.edge_direction[lo + j])
 
 
+@dataclass(frozen=True)
+class TurnGraph:
+    """The segment (line) graph: directed segments and the turns between them.
+
+    State ``2 * s`` is segment s driven along its geometry, ``2 * s + 1`` against it. A turn
+    a -> b exists where a's exit node is b's entry node and b is allowed by its oneway flag;
+    turning back onto the same segment (a U-turn) only at a dead end (a node with one segment
+    end). Routing on this graph rather than on nodes keeps routes from doubling back on short
+    segments, which a node graph allows for free.
+
+    Attributes
+    ----------
+    matrix : scipy.sparse.csr_matrix, (2 n_segments, 2 n_segments)
+        Turn weights: the length of the segment being left, metres. The route distance from the
+        exit of a to the entry of b is therefore ``dist(a, b) - length(a)``.
+    allowed : (2 n_segments,) bool, the direction may be driven.
+    """
+
+    matrix: sparse.csr_matrix
+    allowed: np.ndarray
+
+    @staticmethod
+    def state(seg_index: ArrayLike, direction: ArrayLike) -> np.ndarray:
+        """State id of (segment, direction +1 / -1)."""
+        return 2 * np.asarray(seg_index, dtype=np.int64) + (np.asarray(direction) < 0)
+
+    @staticmethod
+    def segment_direction(state: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """(segment index, direction) of state ids."""
+        st = np.asarray(state, dtype=np.int64)
+        return st // 2, np.where(st % 2 == 0, 1, -1).astype(np.int8)
+
+
 class RoadNetwork:
     """Segments, their nodes and a spatial index, all in one `LocalProjection`.
 
@@ -127,6 +160,9 @@ class RoadNetwork:
     segments : list of Segment
     projection : LocalProjection
     node_xy : (k, 2) float64, node positions in metres.
+    length_m, oneway, start_node, end_node : (n_segments,) arrays of the segment fields.
+    vertex_offset : (n_segments + 1,) int64, segment s owns vertices
+        ``vertex_offset[s]:vertex_offset[s + 1]`` of `vertex_xy_m` / `vertex_cum_m`.
     """
 
     def __init__(
@@ -149,8 +185,8 @@ class RoadNetwork:
         self.start_node = np.array([s.start_node for s in self.segments], dtype=np.int64)
         self.end_node = np.array([s.end_node for s in self.segments], dtype=np.int64)
         if n_seg:
-            self._xy = np.concatenate([s.xy_m for s in self.segments])
-            self._cum = np.concatenate([s.cum_m for s in self.segments])
+            self._xy = _readonly(np.concatenate([s.xy_m for s in self.segments]))
+            self._cum = _readonly(np.concatenate([s.cum_m for s in self.segments]))
             lonlat = np.concatenate([s.coords_lonlat for s in self.segments])
         else:
             self._xy = np.zeros((0, 2))
@@ -172,6 +208,7 @@ class RoadNetwork:
         self._tree: shapely.STRtree | None = None
         self._lines: np.ndarray | None = None
         self._graph: NodeGraph | None = None
+        self._turn_graph: TurnGraph | None = None
 
     # ------------------------------------------------------------------ lookup
     def __len__(self) -> int:
@@ -193,6 +230,17 @@ class RoadNetwork:
     def segment(self, segment_id: str) -> Segment:
         """The segment with this id; KeyError naming the id when unknown."""
         return self.segments[self.index_of(segment_id)]
+
+    @property
+    def vertex_xy_m(self) -> np.ndarray:
+        """(V, 2) all segment vertices in segment order; segment s holds rows
+        ``vertex_offset[s]:vertex_offset[s + 1]``."""
+        return self._xy
+
+    @property
+    def vertex_cum_m(self) -> np.ndarray:
+        """(V,) distance of each vertex from its segment's first vertex (`Segment.cum_m`)."""
+        return self._cum
 
     # ------------------------------------------------------------------ geometry
     def _piece(self, seg_index: ArrayLike, distance_m: ArrayLike) -> tuple[np.ndarray, ...]:
@@ -231,6 +279,16 @@ class RoadNetwork:
         return p0[..., 0] + f * (p1[..., 0] - p0[..., 0]), p0[..., 1] + f * (
             p1[..., 1] - p0[..., 1]
         )
+
+    def direction_xy_at(
+        self, seg_index: ArrayLike, distance_m: ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Unit tangent of the geometry in the plane (east, north components), geometry
+        direction; at a vertex the tangent of the following piece (see `xy_at` for inputs)."""
+        _, _, i = self._piece(seg_index, distance_m)
+        d = self._xy[i + 1] - self._xy[i]
+        norm = np.hypot(d[..., 0], d[..., 1])
+        return d[..., 0] / norm, d[..., 1] / norm
 
     def lonlat_at(
         self, seg_index: ArrayLike, distance_m: ArrayLike
@@ -278,6 +336,13 @@ class RoadNetwork:
         if self._graph is None:
             self._graph = _build_graph(self)
         return self._graph
+
+    @property
+    def turn_graph(self) -> TurnGraph:
+        """Directed segment graph with turns, respecting oneway (built on first use)."""
+        if self._turn_graph is None:
+            self._turn_graph = _build_turn_graph(self)
+        return self._turn_graph
 
     def bbox_lonlat(self) -> tuple[float, float, float, float]:
         """(min_lon, min_lat, max_lon, max_lat) of all segment vertices, degrees."""
@@ -583,3 +648,36 @@ def _build_graph(network: RoadNetwork) -> NodeGraph:
     indptr = np.searchsorted(src, np.arange(n_nodes + 1))
     matrix = sparse.csr_matrix((length, dst, indptr), shape=(n_nodes, n_nodes))
     return NodeGraph(matrix=matrix, edge_segment=seg, edge_direction=direction)
+
+
+def _build_turn_graph(network: RoadNetwork) -> TurnGraph:
+    n_seg = len(network.segments)
+    states = np.arange(2 * n_seg)
+    seg = states // 2
+    forward = states % 2 == 0
+    allowed = np.where(forward, network.oneway[seg] >= 0, network.oneway[seg] <= 0)
+    entry = np.where(forward, network.start_node[seg], network.end_node[seg])
+    exit_ = np.where(forward, network.end_node[seg], network.start_node[seg])
+    degree = np.bincount(
+        np.concatenate([network.start_node, network.end_node]), minlength=len(network.node_xy)
+    )
+    # Join every allowed state a with every allowed state b entering a's exit node.
+    b_states = states[allowed]
+    b_sorted = b_states[np.argsort(entry[b_states], kind="stable")]
+    b_entry = entry[b_sorted]
+    a_states = states[allowed]
+    lo = np.searchsorted(b_entry, exit_[a_states], side="left")
+    hi = np.searchsorted(b_entry, exit_[a_states], side="right")
+    count = hi - lo
+    src = np.repeat(a_states, count)
+    offsets = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    dst = b_sorted[np.repeat(lo, count) + offsets]
+    u_turn = seg[dst] == seg[src]
+    keep = (src != dst) & (~u_turn | (degree[exit_[src]] == 1))
+    src, dst = src[keep], dst[keep]
+    order = np.lexsort((dst, src))
+    src, dst = src[order], dst[order]
+    indptr = np.searchsorted(src, np.arange(2 * n_seg + 1))
+    weights = network.length_m[seg[src]]
+    matrix = sparse.csr_matrix((weights, dst, indptr), shape=(2 * n_seg, 2 * n_seg))
+    return TurnGraph(matrix=matrix, allowed=allowed)

@@ -1,0 +1,186 @@
+"""Transition probabilities and the Viterbi decoder (Newson & Krumm 2009, with an odometer).
+
+Transition (Newson & Krumm, Eq. 2 of their paper): ``p = exp(-|route - reference| / beta)``.
+Their reference is the great-circle distance between the two fixes; here it is the odometer
+delta, the distance the vehicle actually drove between the fixes from its integrated speed.
+The straight line is shorter than the route through every bend and its error is the difference
+of two GNSS errors; the odometer is accurate to its scale error (~1 %), so a wrong neighbouring
+road or a wrong direction stands out after a few metres of driving. ``beta`` grows by
+``odometer_rel_tolerance`` of the delta to absorb that scale error over long gaps.
+
+Route distance between state i (fix t) and state j (fix t+1), both measured in their direction
+of travel from the segment's entry node:
+
+- same segment and direction, and j not behind i by more than ``max_backtrack_m`` (GNSS noise
+  while stopped): ``travel_j - travel_i``;
+- otherwise: rest of i's segment + the segments of the shortest route on the turn graph
+  (`app.roads.TurnGraph`: directed segments, turns at shared nodes, U-turns only at dead ends)
+  + ``travel_j``. Routing on directed segments rather than node to node keeps the route from
+  doubling back over a short segment at no cost, which GNSS noise would otherwise exploit. A
+  U-turn in the middle of a segment or at a junction has no route and so no probability: the
+  chain breaks there and a new one starts.
+
+A transition whose ``|route - odometer|`` exceeds ``max_transition_cost`` * beta, or that has no
+route, is impossible. When every transition into a fix is impossible, or a fix has no
+candidates, the Viterbi chain breaks and a new one starts at the next fix with candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.matching.candidates import CandidateStates
+from app.matching.routing import route_distances
+from app.roads.network import RoadNetwork, TurnGraph
+
+# Transitions are computed for this many steps at a time: bounds memory to ~(block, K, K).
+BLOCK_STEPS = 1024
+
+
+@dataclass(frozen=True)
+class TransitionModel:
+    """The parameters of the transition probability (see the module docstring)."""
+
+    beta_m: float
+    odometer_rel_tolerance: float
+    max_backtrack_m: float
+    max_cost: float
+
+
+def transition_log_prob(
+    network: RoadNetwork,
+    states: CandidateStates,
+    odo_fix_m: np.ndarray,
+    t0: int,
+    t1: int,
+    model: TransitionModel,
+) -> np.ndarray:
+    """Log transition probabilities for the steps t -> t+1, t0 <= t < t1.
+
+    Parameters
+    ----------
+    network : RoadNetwork
+    states : CandidateStates, (T, K)
+    odo_fix_m : (T,) odometer at each fix, metres.
+    t0, t1 : int, steps to compute.
+    model : TransitionModel
+
+    Returns
+    -------
+    (t1 - t0, K, K) float64: [step, state at t, state at t+1], -inf where impossible.
+    """
+    sl_i = slice(t0, t1)
+    sl_j = slice(t0 + 1, t1 + 1)
+    seg_i = states.seg[sl_i][:, :, None]
+    seg_j = states.seg[sl_j][:, None, :]
+    dir_i = states.direction[sl_i][:, :, None]
+    dir_j = states.direction[sl_j][:, None, :]
+    trav_i = states.travel_m[sl_i][:, :, None]
+    trav_j = states.travel_m[sl_j][:, None, :]
+    d_odo = (odo_fix_m[sl_j] - odo_fix_m[sl_i])[:, None, None]
+    beta = model.beta_m + model.odometer_rel_tolerance * d_odo
+    slack = model.max_cost * beta
+
+    valid = (seg_i >= 0) & (seg_j >= 0)
+    same = valid & (seg_i == seg_j) & (dir_i == dir_j) & (trav_j >= trav_i - model.max_backtrack_m)
+    shape = np.broadcast_shapes(seg_i.shape, seg_j.shape)
+    route = np.full(shape, np.nan)
+    np.copyto(route, trav_j - trav_i, where=same)
+
+    si = np.broadcast_to(np.maximum(seg_i, 0), shape)
+    sj = np.broadcast_to(np.maximum(seg_j, 0), shape)
+    len_i = network.length_m[si]
+    rest_i = len_i - trav_i
+    # Longest turn-graph distance (which counts i's whole segment) that could still be within
+    # the slack of the odometer.
+    need = d_odo + slack - rest_i - trav_j + len_i
+    other = valid & ~same & (need >= 0)
+    idx = np.nonzero(other)
+    if idx[0].size:
+        state_i = TurnGraph.state(si[idx], np.broadcast_to(dir_i, shape)[idx])
+        state_j = TurnGraph.state(sj[idx], np.broadcast_to(dir_j, shape)[idx])
+        dist = route_distances(network.turn_graph, state_i, state_j, need[idx])
+        # Back on the same directed segment behind the last position: only by driving round a
+        # loop within one fix interval, which we do not model; impossible.
+        dist[state_i == state_j] = np.inf
+        route[idx] = rest_i[idx] - len_i[idx] + dist + np.broadcast_to(trav_j, shape)[idx]
+    with np.errstate(invalid="ignore"):
+        cost = np.abs(route - d_odo) / beta
+        logp = np.where(cost <= model.max_cost, -cost, -np.inf)
+    return logp
+
+
+def viterbi(
+    network: RoadNetwork,
+    states: CandidateStates,
+    odo_fix_m: np.ndarray,
+    model: TransitionModel,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Most likely state per fix, chain by chain.
+
+    Parameters
+    ----------
+    network : RoadNetwork
+    states : CandidateStates, (T, K)
+    odo_fix_m : (T,) odometer at the fixes, metres.
+    model : TransitionModel
+
+    Returns
+    -------
+    state : (T,) int64, column of the chosen state, -1 where unmatched.
+    chain : (T,) int64, chain number (consecutive fixes of one chain are connected by possible
+        transitions), -1 where unmatched.
+    """
+    n_fix, k = states.seg.shape
+    emission = states.log_emission
+    back = np.full((n_fix, k), -1, dtype=np.int64)
+    ends: list[tuple[int, int]] = []  # (fix, state) where a chain ends
+    cols = np.arange(k)
+    delta = emission[0].copy() if n_fix else np.zeros(0)
+    alive = bool(n_fix) and bool(np.isfinite(delta).any())
+    for t0 in range(0, max(n_fix - 1, 0), BLOCK_STEPS):
+        t1 = min(t0 + BLOCK_STEPS, n_fix - 1)
+        logp = transition_log_prob(network, states, odo_fix_m, t0, t1, model)
+        for t in range(t0, t1):
+            nxt = emission[t + 1]
+            if alive:
+                scores = delta[:, None] + logp[t - t0]
+                best = scores.argmax(axis=0)
+                new = scores[best, cols] + nxt
+                if np.isfinite(new).any():
+                    back[t + 1] = best
+                    delta = new - new.max()
+                    continue
+                ends.append((t, int(delta.argmax())))
+            delta = nxt.copy()
+            alive = bool(np.isfinite(delta).any())
+    if alive:
+        ends.append((n_fix - 1, int(delta.argmax())))
+
+    state = np.full(n_fix, -1, dtype=np.int64)
+    chain = np.full(n_fix, -1, dtype=np.int64)
+    for t_end, s_end in ends:
+        t, s = t_end, s_end
+        while True:
+            state[t] = s
+            prev = back[t, s]
+            if prev < 0:
+                break
+            s = int(prev)
+            t -= 1
+    _number_chains(state, back, chain)
+    return state, chain
+
+
+def _number_chains(state: np.ndarray, back: np.ndarray, chain: np.ndarray) -> None:
+    """Chains in time order: a new chain where the chosen state has no predecessor."""
+    current = -1
+    for t in range(state.size):
+        s = state[t]
+        if s < 0:
+            continue
+        if t == 0 or state[t - 1] < 0 or back[t, s] < 0:
+            current += 1
+        chain[t] = current

@@ -1,0 +1,401 @@
+"""HMM map matching on the real Monaco network with simulated drives of known truth."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import cache
+
+import numpy as np
+import pytest
+import shapely
+
+from app.estimation.params import MatchParams
+from app.matching import MatchingError, MatchResult, match_trip
+from app.roads import RoadNetwork, build_network, read_roads, roads_from_geojson
+
+try:
+    from geo_helpers import (
+        Drive,
+        far_apart_nodes,
+        route_through,
+        shared_file,
+        simulate_drive,
+    )
+except ImportError:  # tests collected as a package
+    from tests.geo_helpers import (
+        Drive,
+        far_apart_nodes,
+        route_through,
+        shared_file,
+        simulate_drive,
+    )
+
+PARAMS = MatchParams()
+
+
+@cache
+def monaco() -> RoadNetwork:
+    return build_network(read_roads(shared_file("osm-srtm-monaco/monaco.osm.gz")))
+
+
+@cache
+def long_route() -> tuple[tuple[int, int], ...]:
+    """Shortest route between two far-apart nodes of Monaco (about 5.6 km)."""
+    net = monaco()
+    a, b = far_apart_nodes(net, seed=0)
+    return tuple(route_through(net, [a, b]))
+
+
+@cache
+def drive(seed: int, **kwargs: float) -> Drive:
+    scale = 1.01 if seed % 2 else 0.99  # speed with a 1 % scale error, either sign
+    return simulate_drive(monaco(), list(long_route()), seed=seed, odometer_scale=scale, **kwargs)
+
+
+@cache
+def matched(seed: int, **kwargs: float) -> MatchResult:
+    d = drive(seed, **kwargs)
+    return run(d)
+
+
+def run(d: Drive, params: MatchParams = PARAMS, **kwargs: object) -> MatchResult:
+    return match_trip(
+        monaco(),
+        d.fix_t_s,
+        d.fix_lon_deg,
+        d.fix_lat_deg,
+        d.sample_t_s,
+        d.odometer_m,
+        params,
+        **kwargs,  # type: ignore[arg-type]
+    )
+
+
+def on_truth(d: Drive, r: MatchResult) -> np.ndarray:
+    return (r.segment_index == d.true_seg) & (r.direction == d.true_dir)
+
+
+def along_error_on_grid(d: Drive, r: MatchResult, grid_m: np.ndarray) -> np.ndarray:
+    """Signed along-travel error of the per-sample distance at true route positions."""
+    ok = on_truth(d, r)
+    err = np.where(ok, (r.distance_m - d.true_dist_m) * d.true_dir, np.nan)
+    k = np.clip(np.searchsorted(d.true_route_m, grid_m), 0, d.true_route_m.size - 1)
+    return err[k]
+
+
+# --------------------------------------------------------------------------- the route itself
+def test_the_test_route_is_long_and_mixed() -> None:
+    net = monaco()
+    items = long_route()
+    length = net.length_m[[s for s, _ in items]]
+    assert length.sum() > 4000.0
+    against = sum(float(net.length_m[s]) for s, d in items if d < 0)
+    assert against > 300.0  # part of it is driven against the segment geometry
+    assert sum(1 for s, _ in items if net.oneway[s] != 0) > 5
+
+
+# --------------------------------------------------------------------------- accuracy
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_samples_on_the_right_segment_and_direction(seed: int) -> None:
+    d, r = drive(seed), matched(seed)
+    ok = on_truth(d, r)
+    assert ok.mean() >= 0.95
+    # Driving against the geometry is recognised as such.
+    against = d.true_dir < 0
+    assert against.sum() > 10_000  # over a minute of driving against the geometry
+    assert ok[against].mean() >= 0.95
+    fixes_ok = r.fix_segment_index == d.true_seg[np.round(d.fix_t_s * 200).astype(int)]
+    assert fixes_ok.mean() >= 0.9
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_along_segment_distance_error(seed: int) -> None:
+    d, r = drive(seed), matched(seed)
+    ok = on_truth(d, r)
+    err = np.abs(r.distance_m - d.true_dist_m)[ok]
+    assert np.median(err) <= 2.0
+    assert np.percentile(err, 90) <= 5.0
+    # The raw projection of the fixes is much worse: the refinement is what earns the bound.
+    fix_k = np.round(d.fix_t_s * 200).astype(int)
+    fix_ok = (r.fix_segment_index == d.true_seg[fix_k]) & (r.fix_direction == d.true_dir[fix_k])
+    raw = np.abs(r.fix_distance_m - d.true_dist_m[fix_k])[fix_ok]
+    assert np.median(err) < np.median(raw)
+
+
+def test_stronger_slower_gnss_error_still_within_bounds() -> None:
+    # The worst case of the brief: 5 m correlated error with a 60 s time constant.
+    d = drive(4, gm_sigma_m=5.0, gm_tau_s=60.0)
+    r = run(d)
+    ok = on_truth(d, r)
+    assert ok.mean() >= 0.95
+    assert np.median(np.abs(r.distance_m - d.true_dist_m)[ok]) <= 2.0
+
+
+@pytest.mark.parametrize(("seed_a", "seed_b"), [(0, 1), (2, 3), (1, 4)])
+def test_two_drives_line_up(seed_a: int, seed_b: int) -> None:
+    da, ra = drive(seed_a), matched(seed_a)
+    db, rb = drive(seed_b), matched(seed_b)
+    end = min(da.true_route_m[-1], db.true_route_m[-1])
+    grid = np.arange(0.0, end, 1.0)
+    ea = along_error_on_grid(da, ra, grid)
+    eb = along_error_on_grid(db, rb, grid)
+    both = np.isfinite(ea) & np.isfinite(eb)
+    assert both.mean() > 0.9
+    diff = np.abs(ea - eb)[both]
+    assert np.median(diff) <= 2.0
+    # Without refinement, the fixes of the two drives disagree by metres.
+    assert np.percentile(diff, 90) <= 5.0
+
+
+# --------------------------------------------------------------------------- structure
+def test_passes_hand_over_at_nodes_without_overlap() -> None:
+    net = monaco()
+    r = matched(0)
+    assert r.passes
+    covered = np.zeros(r.segment_index.size, dtype=bool)
+    prev = None
+    for p in r.passes:
+        assert 0 <= p.start < p.stop <= r.segment_index.size
+        assert not covered[p.start : p.stop].any()  # no sample in two passes
+        covered[p.start : p.stop] = True
+        sl = slice(p.start, p.stop)
+        assert (r.segment_index[sl] == p.segment_index).all()
+        assert (r.direction[sl] == p.direction).all()
+        length = net.length_m[p.segment_index]
+        dist = r.distance_m[sl]
+        assert ((dist >= 0) & (dist <= length)).all()
+        travel = dist if p.direction > 0 else length - dist
+        assert (np.diff(travel) >= 0).all()  # never backwards within a pass
+        assert travel[-1] - travel[0] >= PARAMS.min_pass_m
+        if prev is not None and prev.stop == p.start:
+            # Adjacent passes meet at a node: the first leaves where the second enters.
+            plen = net.length_m[prev.segment_index]
+            pdist = r.distance_m[prev.stop - 1]
+            ptravel = pdist if prev.direction > 0 else plen - pdist
+            assert plen - ptravel < 0.2 and travel[0] < 0.2
+            exit_node = (
+                net.end_node[prev.segment_index]
+                if prev.direction > 0
+                else net.start_node[prev.segment_index]
+            )
+            entry_node = (
+                net.start_node[p.segment_index]
+                if p.direction > 0
+                else net.end_node[p.segment_index]
+            )
+            assert exit_node == entry_node
+        prev = p
+    starts = [p.start for p in r.passes]
+    assert starts == sorted(starts)
+    assert (r.segment_index[~covered] == -1).all()
+    assert (r.direction[~covered] == 0).all()
+    assert np.isnan(r.distance_m[~covered]).all()
+    assert r.segment_index.dtype == np.int32 and r.direction.dtype == np.int8
+    assert r.matched_fraction > 0.95
+
+
+def test_fix_level_results() -> None:
+    net = monaco()
+    d, r = drive(1), matched(1)
+    m = r.fix_segment_index >= 0
+    assert m.mean() > 0.98
+    assert (r.fix_offset_m[m] <= PARAMS.search_radius_m).all()
+    assert np.median(r.fix_offset_m[m]) < 8.0
+    seg = r.fix_segment_index[m]
+    assert ((r.fix_distance_m[m] >= 0) & (r.fix_distance_m[m] <= net.length_m[seg])).all()
+    assert np.isin(r.fix_direction[m], [-1, 1]).all()
+    assert np.isnan(r.fix_distance_m[~m]).all() and (r.fix_direction[~m] == 0).all()
+    # The fix's offset is the distance to its projected point.
+    x, y = net.projection.to_xy(d.fix_lon_deg[m], d.fix_lat_deg[m])
+    px, py = net.xy_at(seg, r.fix_distance_m[m])
+    np.testing.assert_allclose(np.hypot(x - px, y - py), r.fix_offset_m[m], atol=1e-6)
+
+
+def test_a_stop_keeps_the_position() -> None:
+    d = drive(5, stop_at_m=1500.0, stop_s=40.0)
+    r = run(d)
+    ok = on_truth(d, r)
+    assert ok.mean() >= 0.95
+    stopped = np.flatnonzero(np.diff(d.true_route_m) == 0)
+    inner = stopped[400:-400]  # away from the moments of stopping and starting
+    assert inner.size > 4000
+    assert np.ptp(r.distance_m[inner]) < 0.5
+    assert np.median(np.abs(r.distance_m - d.true_dist_m)[ok]) <= 2.0
+
+
+def test_fix_accuracy_is_used_and_clipped() -> None:
+    d = drive(2)
+    good = run(d, fix_accuracy_m=np.full(d.fix_t_s.size, 5.0))
+    assert on_truth(d, good).mean() >= 0.95
+    # A phone that claims 0.1 m or 1 km is clipped to the sane range instead of trusted.
+    wild = np.where(np.arange(d.fix_t_s.size) % 2, 0.1, 1000.0)
+    wild[::7] = np.nan
+    r = run(d, fix_accuracy_m=wild)
+    assert on_truth(d, r).mean() >= 0.9
+
+
+# --------------------------------------------------------------------------- off the network
+def sea_point(net: RoadNetwork, clearance_m: float) -> tuple[float, float]:
+    """A point in the plane at least ``clearance_m`` from every road (Monaco's sea)."""
+    x0, y0 = net.node_xy.min(axis=0)
+    x1, y1 = net.node_xy.max(axis=0)
+    gx, gy = np.meshgrid(np.linspace(x0, x1, 60), np.linspace(y0, y1, 60))
+    pts = shapely.points(gx.ravel(), gy.ravel())
+    _, dist = net.tree.query_nearest(pts, return_distance=True, all_matches=False)
+    best = int(np.argmax(dist))
+    assert dist[best] > clearance_m
+    return float(gx.ravel()[best]), float(gy.ravel()[best])
+
+
+def test_a_stretch_off_the_network_is_not_matched() -> None:
+    net = monaco()
+    d = drive(6)
+    cx, cy = sea_point(net, 300.0)
+    t0, t1 = 200.0, 260.0
+    off = (d.fix_t_s >= t0) & (d.fix_t_s < t1)
+    # A 60 s track circling 200 m and more from any road (the car left the map).
+    angle = np.linspace(0.0, 2 * np.pi, int(off.sum()))
+    x = cx + 50.0 * np.cos(angle)
+    y = cy + 50.0 * np.sin(angle)
+    dist = shapely.distance(shapely.points(x, y), shapely.union_all(net.lines))
+    assert dist.min() > 200.0
+    lon, lat = d.fix_lon_deg.copy(), d.fix_lat_deg.copy()
+    lon[off], lat[off] = net.projection.to_lonlat(x, y)
+    d2 = replace(d, fix_lon_deg=lon, fix_lat_deg=lat)
+    r = run(d2)
+    assert (r.fix_segment_index[off] == -1).all()
+    in_gap = (d.sample_t_s > t0 + 1.0) & (d.sample_t_s < t1 - 1.0)
+    assert (r.segment_index[in_gap] == -1).all()
+    assert np.isnan(r.distance_m[in_gap]).all()
+    # Before and after, matching carries on.
+    ok = on_truth(d, r)
+    assert ok[d.sample_t_s < t0 - 2.0].mean() >= 0.95
+    assert ok[d.sample_t_s > t1 + 10.0].mean() >= 0.95
+
+
+def test_missing_fixes_are_bridged_by_the_odometer() -> None:
+    d = drive(7)
+    lon, lat = d.fix_lon_deg.copy(), d.fix_lat_deg.copy()
+    gap = (d.fix_t_s >= 300.0) & (d.fix_t_s < 320.0)  # 20 s without a position (a tunnel)
+    lon[gap] = np.nan
+    lat[gap] = np.nan
+    r = run(replace(d, fix_lon_deg=lon, fix_lat_deg=lat))
+    assert (r.fix_segment_index[gap] == -1).all()
+    ok = on_truth(d, r)
+    assert ok.mean() >= 0.95
+    in_gap = (d.sample_t_s > 300.0) & (d.sample_t_s < 319.0)
+    assert ok[in_gap].mean() >= 0.9
+    assert np.median(np.abs(r.distance_m - d.true_dist_m)[in_gap & ok]) <= 2.0
+
+
+# --------------------------------------------------------------------------- one-way streets
+def test_one_way_streets_are_never_matched_against_their_direction() -> None:
+    net = monaco()
+    results = [matched(s) for s in (0, 1, 2, 3)]
+    # A wrong-way driver along a long one-way street.
+    oneway = [
+        i
+        for i, s in enumerate(net.segments)
+        if s.oneway == 1 and s.length_m > 150 and s.start_node != s.end_node
+    ]
+    assert oneway
+    wrong_way = simulate_drive(net, [(oneway[0], -1)], seed=11, odometer_scale=1.0)
+    results.append(run(wrong_way))
+    for r in results:
+        for seg, direction in (
+            (r.segment_index, r.direction),
+            (r.fix_segment_index, r.fix_direction),
+        ):
+            m = seg >= 0
+            ow = net.oneway[seg[m]]
+            assert not ((ow == 1) & (direction[m] < 0)).any()
+            assert not ((ow == -1) & (direction[m] > 0)).any()
+    r = results[-1]
+    assert not ((r.segment_index == oneway[0]) & (r.direction == -1)).any()
+    # Nor is the wrong-way driver forced onto the street in its legal direction.
+    assert (r.segment_index == oneway[0]).mean() < 0.05
+    assert (r.fix_segment_index == oneway[0]).mean() < 0.1
+
+
+def test_direction_on_a_two_way_street_both_ways() -> None:
+    net = monaco()
+    two_way = [
+        i
+        for i, s in enumerate(net.segments)
+        if s.oneway == 0 and s.length_m > 200 and s.start_node != s.end_node
+    ]
+    seg = two_way[0]
+    for direction in (1, -1):
+        d = simulate_drive(net, [(seg, direction)], seed=12 + direction, odometer_scale=1.01)
+        r = run(d)
+        on_seg = r.segment_index == seg
+        assert on_seg.mean() > 0.9
+        assert (r.direction[on_seg] == direction).all()
+
+
+# --------------------------------------------------------------------------- small networks
+def tiny_network(oneway_b: object = None) -> RoadNetwork:
+    """A 400 m road "a" east, then "b" 300 m north from its end (a dead end)."""
+    props_b: dict[str, object] = {"id": "b"}
+    if oneway_b is not None:
+        props_b["oneway"] = oneway_b
+    doc = {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"id": "a"},
+                "geometry": {"type": "LineString", "coordinates": [[7.40, 43.70], [7.405, 43.70]]},
+            },
+            {
+                "type": "Feature",
+                "properties": props_b,
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": [[7.405, 43.70], [7.405, 43.7027]],
+                },
+            },
+        ],
+    }
+    return build_network(roads_from_geojson(doc))
+
+
+def test_u_turn_at_a_dead_end_is_followed() -> None:
+    net = tiny_network()
+    a, b = net.index_of("a:0"), net.index_of("b:0")
+    items = [(a, 1), (b, 1), (b, -1), (a, -1)]
+    d = simulate_drive(net, items, seed=3, gm_sigma_m=3.0)
+    r = match_trip(net, d.fix_t_s, d.fix_lon_deg, d.fix_lat_deg, d.sample_t_s, d.odometer_m, PARAMS)
+    ok = (r.segment_index == d.true_seg) & (r.direction == d.true_dir)
+    assert ok.mean() >= 0.9
+    assert [(p.segment_index, p.direction) for p in r.passes] == items
+
+
+def test_match_rejects_bad_input() -> None:
+    net = tiny_network()
+    t = np.arange(5.0)
+    lon = np.full(5, 7.401)
+    lat = np.full(5, 43.70)
+    ts = np.arange(0.0, 5.0, 0.005)
+    odo = ts * 10.0
+    with pytest.raises(MatchingError, match="fix_lon_deg has 4 values"):
+        match_trip(net, t, lon[:4], lat, ts, odo, PARAMS)
+    with pytest.raises(MatchingError, match="fix_t_s must be strictly increasing"):
+        match_trip(net, t[::-1], lon, lat, ts, odo, PARAMS)
+    with pytest.raises(MatchingError, match="odometer_m decreases"):
+        match_trip(net, t, lon, lat, ts, odo[::-1], PARAMS)
+    with pytest.raises(MatchingError, match="odometer_m has"):
+        match_trip(net, t, lon, lat, ts, odo[:-1], PARAMS)
+    with pytest.raises(MatchingError, match="outside lon"):
+        match_trip(net, t, lon, lat + 50.0, ts, odo, PARAMS)
+    with pytest.raises(MatchingError, match="fix_accuracy_m has"):
+        match_trip(net, t, lon, lat, ts, odo, PARAMS, fix_accuracy_m=np.ones(3))
+    with pytest.raises(MatchingError, match="must be 1-D"):
+        match_trip(net, t, lon, lat, ts.reshape(-1, 2), odo, PARAMS)
+    # NaN positions are missing fixes, not errors; no fixes at all leaves everything unmatched.
+    nan_lon = lon.copy()
+    nan_lon[2] = np.nan
+    r = match_trip(net, t, nan_lon, lat, ts, odo, PARAMS)
+    assert r.fix_segment_index[2] == -1
+    empty = match_trip(net, np.zeros(0), np.zeros(0), np.zeros(0), ts, odo, PARAMS)
+    assert (empty.segment_index == -1).all() and not empty.passes
