@@ -25,11 +25,15 @@ def shared_data_dir() -> Path:
 def shared_file(relative: str) -> Path:
     """A file of the real-data folder; skips the test when the folder itself is absent.
 
-    A missing file inside a present folder is a failure, not a skip.
+    A missing file inside a present folder is a failure, not a skip, and so is a missing folder
+    in CI (``CI=true``), where the data must be provided.
     """
     root = shared_data_dir()
     if not root.is_dir():
-        pytest.skip(f"real test data folder {root} is absent (set ROADGRADE_SHARED_DATA)")
+        reason = f"real test data folder {root} is absent (set ROADGRADE_SHARED_DATA)"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(reason)
+        pytest.skip(reason)
     path = root / relative
     assert path.exists(), f"{path} is missing from the shared data folder"
     return path

@@ -503,3 +503,38 @@ def test_local_projection_round_trip_and_scale() -> None:
     assert np.hypot(xa[1] - xa[0], ya[1] - ya[0]) / geod_m - 1 < 1e-5
     with pytest.raises(RoadsError, match="latitude"):
         LocalProjection(7.0, 95.0)
+
+
+def test_turn_graph_turns_oneway_and_dead_end_u_turns() -> None:
+    # "a" east into a junction J; "b" north from J to a dead end; "c" east from J, one-way
+    # against its geometry (so only drivable west, towards J).
+    doc = collection(
+        line_feature("a", [[7.40, 43.70], [7.41, 43.70]]),
+        line_feature("b", [[7.41, 43.70], [7.41, 43.71]]),
+        line_feature("c", [[7.41, 43.70], [7.42, 43.70]], oneway=-1),
+    )
+    net = build_network(roads_from_geojson(doc))
+    tg = net.turn_graph
+    a, b, c = (net.index_of(f"{r}:0") for r in "abc")
+    state = {(s, d): int(tg.state(s, d)) for s in (a, b, c) for d in (1, -1)}
+    assert not tg.allowed[state[(c, 1)]] and tg.allowed[state[(c, -1)]]
+
+    def turns(s: int, d: int) -> set[tuple[int, int]]:
+        st = state[(s, d)]
+        nxt = tg.matrix.indices[tg.matrix.indptr[st] : tg.matrix.indptr[st + 1]]
+        segs, dirs = tg.segment_direction(nxt)
+        return set(zip(segs.tolist(), dirs.tolist(), strict=True))
+
+    assert turns(a, 1) == {(b, 1)}  # not into c against its one-way, no U-turn at J
+    assert turns(c, -1) == {(b, 1), (a, -1)}
+    assert turns(b, 1) == {(b, -1)}  # U-turn at the dead end
+    assert turns(b, -1) == {(a, -1)}
+    assert turns(a, -1) == {(a, 1)}  # a's west end is a dead end too
+    # Turn weights are the length of the segment being left.
+    st = state[(a, 1)]
+    assert tg.matrix[st, state[(b, 1)]] == pytest.approx(net.length_m[a])
+    # Unit tangents along the geometry.
+    ex, ey = net.direction_xy_at(a, 10.0)
+    nx, ny = net.direction_xy_at(b, 10.0)
+    assert ex == pytest.approx(1.0, abs=1e-3) and abs(ey) < 1e-3
+    assert ny == pytest.approx(1.0, abs=1e-3) and abs(nx) < 2e-3

@@ -1,6 +1,6 @@
 """Transition probabilities and the Viterbi decoder (Newson & Krumm 2009, with an odometer).
 
-Transition (Newson & Krumm, Eq. 2 of their paper): ``p = exp(-|route - reference| / beta)``.
+Transition, as in Newson & Krumm: ``p = exp(-|route - reference| / beta)`` (up to a constant).
 Their reference is the great-circle distance between the two fixes; here it is the odometer
 delta, the distance the vehicle actually drove between the fixes from its integrated speed.
 The straight line is shorter than the route through every bend and its error is the difference
@@ -138,6 +138,7 @@ def viterbi(
     back = np.full((n_fix, k), -1, dtype=np.int64)
     ends: list[tuple[int, int]] = []  # (fix, state) where a chain ends
     cols = np.arange(k)
+    scores = np.empty((k, k))
     delta = emission[0].copy() if n_fix else np.zeros(0)
     alive = bool(n_fix) and bool(np.isfinite(delta).any())
     for t0 in range(0, max(n_fix - 1, 0), BLOCK_STEPS):
@@ -146,16 +147,19 @@ def viterbi(
         for t in range(t0, t1):
             nxt = emission[t + 1]
             if alive:
-                scores = delta[:, None] + logp[t - t0]
+                np.add(delta[:, None], logp[t - t0], out=scores)
                 best = scores.argmax(axis=0)
-                new = scores[best, cols] + nxt
-                if np.isfinite(new).any():
+                new = scores[best, cols]
+                new += nxt
+                top = new.max()
+                if top > -np.inf:
                     back[t + 1] = best
-                    delta = new - new.max()
+                    new -= top  # keep the scores near 0 over long chains
+                    delta = new
                     continue
                 ends.append((t, int(delta.argmax())))
             delta = nxt.copy()
-            alive = bool(np.isfinite(delta).any())
+            alive = bool(delta.max() > -np.inf) if k else False
     if alive:
         ends.append((n_fix - 1, int(delta.argmax())))
 
