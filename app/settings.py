@@ -32,7 +32,8 @@ class Settings(BaseSettings):
 
     environment: Literal["development", "production"] = Field(
         default="development",
-        description="'production' refuses weak operator tokens and the development defaults.",
+        description="'production' refuses placeholder operator tokens (shorter than 16 characters "
+        "or well-known words such as 'changeme').",
     )
     data_dir: Path = Field(default=Path("var"), description="Embedded database and demo files.")
     database_url: str | None = Field(

@@ -48,8 +48,8 @@ def _digest(ctx: ProcessingContext, inp: store_segments.AggregationInput) -> str
         h.update(f"|{pass_id}".encode())
     # Pass rows are rewritten (new ids) whenever a trip is reprocessed; the offsets are stored
     # with the passes, but a trip-level offset change is folded in too.
-    for p in inp.passes:
-        h.update(f"|{p.offset_deg:.9g}".encode())
+    for offset in inp.pass_offsets_deg:
+        h.update(f"|{offset:.9g}".encode())
     for trip_id in sorted(inp.offsets_deg):
         h.update(f"|{trip_id}={inp.offsets_deg[trip_id]:.9g}".encode())
     return h.hexdigest()
@@ -66,14 +66,18 @@ def aggregate_one(ctx: ProcessingContext, segment_id: str) -> SegmentOutcome:
         if not store_segments.try_lock_segment(session, segment_id):
             return "locked"  # another worker is aggregating it right now
         generation = seg.dirty_gen
-        inp = store_segments.aggregation_input(session, segment_id, ALGORITHM_VERSION)
-        digest = _digest(ctx, inp)
+        light = store_segments.aggregation_input(
+            session, segment_id, ALGORITHM_VERSION, with_arrays=False
+        )
+        digest = _digest(ctx, light)
         existing = store_segments.get_estimate(session, segment_id)
         if existing is not None and existing.input_digest == digest:
             store_segments.clear_dirty(session, segment_id, generation)
             return "unchanged"
         estimate = None
-        if inp.passes:
+        inp = light
+        if light.pass_ids:
+            inp = store_segments.aggregation_input(session, segment_id, ALGORITHM_VERSION)
             # offsets_deg=None: each pass carries its own Sec. 4.2 offset (per pass for the
             # paper's method, the trip's for the DEM method).
             result = aggregate_segment(segment_id, seg.length_m, inp.passes, None, ctx.params)

@@ -230,16 +230,25 @@ def try_lock_segment(session: Session, segment_id: str) -> bool:
 
 @dataclass(frozen=True)
 class AggregationInput:
-    passes: list[PassProduct]
-    offsets_deg: dict[str, float]
-    devices: set[str]
+    passes: list[PassProduct]  # empty when read without arrays
+    offsets_deg: dict[str, float]  # trip_id -> the trip's offset
+    devices: set[str]  # registered devices behind the passes
     pass_ids: list[int]
+    pass_offsets_deg: list[float]
 
 
-def aggregation_input(session: Session, segment_id: str, version: str) -> AggregationInput:
-    """The segment's passes of processed trips for `version`, with the trips' offsets."""
+def aggregation_input(
+    session: Session, segment_id: str, version: str, *, with_arrays: bool = True
+) -> AggregationInput:
+    """The segment's passes of processed trips for `version`, with the trips' offsets.
+
+    `with_arrays=False` reads only ids and offsets (enough for the input digest, cheap).
+    """
+    cols: tuple[Any, ...] = (
+        (PassRow,) if with_arrays else (PassRow.id, PassRow.trip_id, PassRow.offset_deg)
+    )
     stmt = (
-        select(PassRow, TripResultRow.offset_deg, TripRow.device_id)
+        select(*cols, TripResultRow.offset_deg, TripRow.device_id)
         .join(
             TripResultRow,
             (TripResultRow.trip_id == PassRow.trip_id)
@@ -257,12 +266,20 @@ def aggregation_input(session: Session, segment_id: str, version: str) -> Aggreg
     offsets: dict[str, float] = {}
     devices: set[str] = set()
     ids: list[int] = []
-    for row, offset, device_id in session.execute(stmt):
-        passes.append(row_to_pass(row))
-        offsets[row.trip_id] = float(offset)
+    pass_offsets: list[float] = []
+    for row in session.execute(stmt):
+        trip_offset, device_id = row[-2], row[-1]
+        if with_arrays:
+            pass_row: PassRow = row[0]
+            passes.append(row_to_pass(pass_row))
+            pass_id, trip_id, pass_offset = pass_row.id, pass_row.trip_id, pass_row.offset_deg
+        else:
+            pass_id, trip_id, pass_offset = row[0], row[1], row[2]
+        offsets[trip_id] = float(trip_offset)
         devices.add(device_id)
-        ids.append(int(row.id))
-    return AggregationInput(passes=passes, offsets_deg=offsets, devices=devices, pass_ids=ids)
+        ids.append(int(pass_id))
+        pass_offsets.append(float(pass_offset))
+    return AggregationInput(passes, offsets, devices, ids, pass_offsets)
 
 
 def get_estimate(session: Session, segment_id: str) -> SegmentEstimateRow | None:
