@@ -392,6 +392,10 @@ def test_match_rejects_bad_input() -> None:
         match_trip(net, t, lon, lat, ts, odo, PARAMS, fix_accuracy_m=np.ones(3))
     with pytest.raises(MatchingError, match="must be 1-D"):
         match_trip(net, t, lon, lat, ts.reshape(-1, 2), odo, PARAMS)
+    with pytest.raises(MatchingError, match=r"MatchParams\.search_radius_m"):
+        match_trip(net, t, lon, lat, ts, odo, replace(PARAMS, search_radius_m=-1.0))
+    with pytest.raises(MatchingError, match="max_candidates"):
+        match_trip(net, t, lon, lat, ts, odo, replace(PARAMS, max_candidates=0))
     # NaN positions are missing fixes, not errors; no fixes at all leaves everything unmatched.
     nan_lon = lon.copy()
     nan_lon[2] = np.nan

@@ -4,9 +4,10 @@
    at most ``max_candidates``, one state per drivable direction; Gaussian emission on the
    perpendicular offset with sigma = ``gps_sigma_m`` or the fix's reported accuracy clipped to
    [``min_sigma_m``, ``max_sigma_m``].
-2. Viterbi over the states with odometer-based transitions (`app.matching.hmm`); chains break
-   where a fix has no candidate or no transition is possible, so stretches off the network stay
-   unmatched instead of being forced onto a road.
+2. Viterbi over the states with transitions that compare the route distance with the
+   odometer delta (`app.matching.hmm`); chains break where a fix has no candidate or no
+   transition is possible, so stretches off the network stay unmatched instead of being forced
+   onto a road. Fixes without a position (NaN) are skipped, so an outage is bridged.
 3. Per chain, the route through the matched segments (shortest routes fill the gaps between
    fixes) and a robust fit of route position against the odometer (`app.matching.refine`)
    that places every IMU sample; passes shorter than ``min_pass_m`` are dropped.
@@ -55,6 +56,35 @@ def _check_increasing(name: str, t: np.ndarray) -> None:
         raise MatchingError(f"{name} must be strictly increasing")
 
 
+def _check_params(params: MatchParams) -> None:
+    positive = (
+        "gps_sigma_m",
+        "search_radius_m",
+        "transition_beta_m",
+        "min_sigma_m",
+        "max_sigma_m",
+        "max_transition_cost",
+        "odometer_slope_sd",
+        "odometer_slope_change_sd",
+        "odometer_slope_change_per_m",
+        "gnss_tau_s",
+        "gnss_white_sigma_m",
+        "lane_offset_sigma_m",
+    )
+    for name in positive:
+        value = getattr(params, name)
+        if not (np.isfinite(value) and value > 0):
+            raise MatchingError(f"MatchParams.{name} must be a positive number, got {value!r}")
+    for name in ("min_pass_m", "max_backtrack_m", "odometer_rel_tolerance"):
+        value = getattr(params, name)
+        if not (np.isfinite(value) and value >= 0):
+            raise MatchingError(f"MatchParams.{name} must be >= 0, got {value!r}")
+    if int(params.max_candidates) < 1:
+        raise MatchingError(f"MatchParams.max_candidates must be >= 1, got {params.max_candidates}")
+    if params.min_sigma_m > params.max_sigma_m:
+        raise MatchingError("MatchParams.min_sigma_m must not exceed max_sigma_m")
+
+
 def match_trip(
     network: RoadNetwork,
     fix_t_s: ArrayLike,
@@ -82,13 +112,22 @@ def match_trip(
     Returns
     -------
     MatchResult
+        Fix-level fields are the HMM's choice with the fix projected onto its segment;
+        sample-level fields and passes come from the odometer fit of each chain.
 
     Raises
     ------
     MatchingError
         Arrays of the wrong shape, unsorted times, a decreasing odometer, coordinates out of
-        range.
+        range, parameters out of range.
+
+    Notes
+    -----
+    The transition model uses the odometer delta between fixes as the reference for the route
+    distance, not the straight-line distance between the fixes (see `app.matching.hmm`).
+    Chains of fewer than three fixes are left unmatched.
     """
+    _check_params(params)
     t_fix = _as_1d("fix_t_s", fix_t_s)
     n_fix = t_fix.size
     lon = _as_1d("fix_lon_deg", fix_lon_deg, n_fix)
