@@ -53,8 +53,10 @@ def _rows_by_source(rows: list[np.ndarray], keys: list[str]) -> tuple[np.ndarray
             out.append(rows[idx[0]])
         else:
             stack = np.vstack([rows[i] for i in idx])
-            with np.errstate(all="ignore"):
-                out.append(np.nanmean(stack, axis=0))
+            ok = np.isfinite(stack)
+            cnt = ok.sum(axis=0)
+            tot = np.where(ok, stack, 0.0).sum(axis=0)
+            out.append(np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan))
     return (np.vstack(out) if out else np.zeros((0, rows[0].size if rows else 0))), list(order)
 
 

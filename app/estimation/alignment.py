@@ -76,8 +76,6 @@ def find_stationary(
     still = (acc_std < params.stationary_acc_std_mps2) & (gyro_std < params.stationary_gyro_rate_rps / 3.0)
     if speed_mps is not None:
         still &= speed_mps < params.stationary_speed_mps
-    # erode by half a window: the rolling statistics spread each motion over the window
-    still = ndimage.binary_erosion(still, np.ones(win // 2 * 2 + 1, dtype=bool), border_value=1)
     min_len = int(params.min_stationary_s * rate_hz)
     return [(a, b) for a, b in _runs(still) if b - a >= min_len]
 

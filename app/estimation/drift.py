@@ -23,7 +23,8 @@ def window_m(segment_length_m: float, anchor_x_m: np.ndarray, params: DriftParam
 
 def fit_drift(
     x_m: np.ndarray, diff_deg: np.ndarray, x0_m: float, x1_m: float, window: float,
-    weights: np.ndarray | None = None,
+    weights: np.ndarray | None = None, slope_prior_deg_per_m: float = 0.005,
+    anchor_sigma_deg: float = 0.4,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Continuous piecewise-linear least-squares fit of `diff_deg` at `x_m`.
 
@@ -42,13 +43,20 @@ def fit_drift(
     rows = np.arange(x_m.size)
     A[rows, j] = 1.0 - u
     A[rows, j + 1] = u
-    # curvature penalty on knot values (second differences), scaled to the data weight
-    D = np.diff(np.eye(n_k), 2, axis=0) if n_k >= 3 else np.zeros((0, n_k))
-    lam = 1e-3 * max(float(w.sum()), 1.0) / max(n_k, 1)
+    # Prior: after the bias is re-measured at every stop the remaining gyro bias is small, so
+    # the drift's slope (deg per m) is ~N(0, slope_prior_deg_per_m). With anchors of noise
+    # anchor_sigma_deg that is a ridge of weight (anchor_sigma / slope_prior)^2 / h^2 on each
+    # knot difference: negligible for long, well-anchored windows, decisive for windows with
+    # few anchors (no slope extrapolated from noise). A light curvature term smooths the rest.
+    h = float(knots[1] - knots[0])
+    D1 = np.diff(np.eye(n_k), 1, axis=0)
+    D2 = np.diff(np.eye(n_k), 2, axis=0) if n_k >= 3 else np.zeros((0, n_k))
+    lam1 = (anchor_sigma_deg / slope_prior_deg_per_m) ** 2 / (h * h)
+    lam2 = 1e-3 * max(float(w.sum()), 1.0) / max(n_k, 1)
     c = np.zeros(n_k)
     for it in range(2):
         AtW = A.T * w
-        M = AtW @ A + lam * (D.T @ D) + 1e-9 * np.eye(n_k)
+        M = AtW @ A + lam1 * (D1.T @ D1) + lam2 * (D2.T @ D2) + 1e-9 * np.eye(n_k)
         c = np.linalg.solve(M, AtW @ diff_deg)
         if it == 0:
             r = diff_deg - A @ c
@@ -82,6 +90,6 @@ def correct_profile(
     x0 = float(min(valid_x.min(), xa.min()))
     x1 = float(max(valid_x.max(), xa.max()))
     win = window_m(segment_length_m, xa, params)
-    knots, vals = fit_drift(xa, d, x0, x1, win)
+    knots, vals = fit_drift(xa, d, x0, x1, win, None, params.slope_prior_deg_per_m, params.anchor_sigma_deg)
     drift = np.interp(profile_x_m, knots, vals)
     return profile_deg - drift

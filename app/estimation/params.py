@@ -32,7 +32,7 @@ class AlignmentParams:
     stationary_acc_std_mps2: float = 0.06  # accelerometer std within the window
     stationary_gyro_rate_rps: float = 0.03  # gyroscope magnitude within the window
     stationary_speed_mps: float = 0.3
-    min_stationary_s: float = 2.0  # shortest stop usable for z_u and the gyro bias
+    min_stationary_s: float = 1.5  # shortest stop usable for the gyro bias (z_u wants >= 5 s)
     straight_yaw_rate_rps: float = 0.04  # "straight stretch": |yaw rate| below this
     min_forward_acc_mps2: float = 0.8  # |longitudinal acceleration| used to find y_u
     min_forward_samples: int = 400
@@ -59,6 +59,8 @@ class DriftParams:
     min_window_m: float = 60.0  # and never shorter than this (short segments)
     max_window_m: float = 600.0
     min_anchors: int = 2
+    slope_prior_deg_per_m: float = 0.005  # prior std of the drift's slope (residual gyro bias)
+    anchor_sigma_deg: float = 0.4  # typical noise of one anchor snapshot
 
 
 @dataclass(frozen=True)

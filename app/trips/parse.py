@@ -299,12 +299,24 @@ def _obd_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits
     return SpeedSeries(t, np.clip(v, 0.0, None))
 
 
-def _fix_accelerometer_units(acc: Vector3Series, notes: list[str]) -> Vector3Series:
+def _still_magnitude(acc: Vector3Series) -> float:
+    """Median magnitude over the steadiest tenth of ~1 s windows (the phone at rest or
+    cruising), where only gravity remains if it is included."""
     mag = np.linalg.norm(acc.xyz, axis=1)
-    med = float(np.median(mag))
+    win = max(int(round(acc.rate_hz)), 5)
+    n_win = mag.size // win
+    if n_win < 3:
+        return float(np.median(mag))
+    blocks = mag[: n_win * win].reshape(n_win, win)
+    steady = np.argsort(blocks.std(axis=1))[: max(n_win // 10, 1)]
+    return float(np.median(blocks[steady]))
+
+
+def _fix_accelerometer_units(acc: Vector3Series, notes: list[str]) -> Vector3Series:
+    med = _still_magnitude(acc)
     if 0.8 <= med <= 1.25:
         notes.append(
-            f"streams.accelerometer: median magnitude {med:.3f} looks like g; converted to m/s^2"
+            f"streams.accelerometer: magnitude at rest {med:.3f} looks like g; converted to m/s^2"
         )
         return Vector3Series(acc.t_s, acc.xyz * GRAVITY_MPS2)
     if 8.0 <= med <= 11.8:
@@ -312,12 +324,12 @@ def _fix_accelerometer_units(acc: Vector3Series, notes: list[str]) -> Vector3Ser
     if med < 3.0:
         raise TripError(
             "streams.accelerometer",
-            f"median magnitude {med:.2f} m/s^2: gravity seems to be removed "
+            f"magnitude at rest {med:.2f} m/s^2: gravity seems to be removed "
             "(the contract wants acceleration including gravity, e.g. Android TYPE_ACCELEROMETER)",
         )
     raise TripError(
         "streams.accelerometer",
-        f"median magnitude {med:.2f} is neither m/s^2 (~9.81) nor g (~1) with gravity included",
+        f"magnitude at rest {med:.2f} is neither m/s^2 (~9.81) nor g (~1) with gravity included",
     )
 
 

@@ -1,0 +1,61 @@
+"""The offline batch run behind `roadgrade estimate`: the same two stages as the service."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from app.aggregation.segment import aggregate_segment
+from app.estimation.params import EstimationParams
+from app.estimation.pipeline import DemSegmentCache, process_trip
+from app.estimation.products import PassProduct, SegmentEstimate, TripResult
+from app.trips import TripError, load_trip
+
+if TYPE_CHECKING:
+    from app.elevation import Dem
+    from app.roads import RoadNetwork
+
+
+@dataclass
+class BatchResult:
+    trips: list[TripResult] = field(default_factory=list)
+    estimates: dict[str, SegmentEstimate] = field(default_factory=dict)
+    failed: dict[str, str] = field(default_factory=dict)  # file -> reason (unreadable/invalid)
+
+
+def run_batch(
+    trip_paths: Sequence[str | Path],
+    network: RoadNetwork | None,
+    dem: Dem | None,
+    params: EstimationParams,
+    on_trip: Callable[[str, TripResult | None, str | None], None] | None = None,
+) -> BatchResult:
+    """Process every trip file, then aggregate every segment that got passes."""
+    out = BatchResult()
+    cache = DemSegmentCache(dem, params.offset.dem_grade_window_m, params.anchors.bin_m) if dem is not None else None
+    for path in trip_paths:
+        name = str(path)
+        try:
+            trip = load_trip(path)
+        except TripError as exc:
+            out.failed[name] = str(exc)
+            if on_trip:
+                on_trip(name, None, str(exc))
+            continue
+        res = process_trip(trip, network, dem, params, dem_cache=cache)
+        out.trips.append(res)
+        if on_trip:
+            on_trip(name, res, res.reason)
+    if network is not None:
+        by_seg: dict[str, list[PassProduct]] = {}
+        for r in out.trips:
+            for p in r.passes:
+                by_seg.setdefault(p.segment_id, []).append(p)
+        for sid, passes in sorted(by_seg.items()):
+            seg = network.segment(sid)
+            est = aggregate_segment(sid, seg.length_m, passes, params=params)
+            if est is not None and est.coverage > 0:
+                out.estimates[sid] = est  # type: ignore[assignment]
+    return out

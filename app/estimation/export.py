@@ -1,0 +1,70 @@
+"""GeoJSON output of `roadgrade estimate` (contract section 4) and of the trip-only mode."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from app.estimation.products import SegmentEstimate, TrackProfile
+
+
+def _nullable(values: np.ndarray, decimals: int = 4) -> list[float | None]:
+    return [None if not math.isfinite(v) else round(float(v), decimals) for v in np.asarray(values, float)]
+
+
+def segment_feature(segment: Any, est: SegmentEstimate, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One Feature per segment: geometry in the segment's direction, profile at i * step_m."""
+    props: dict[str, Any] = {
+        "segment_id": segment.segment_id,
+        "length_m": round(float(segment.length_m), 3),
+        "n_trips": int(est.n_trips),
+        "n_devices": int(est.n_devices),
+        "profile": {
+            "step_m": float(est.step_m),
+            "grade_deg": _nullable(est.grade_deg),
+            "spread_deg": _nullable(est.spread_deg),
+        },
+        "method": est.method,
+        "coverage": round(est.coverage, 4),
+    }
+    if extra:
+        props.update(extra)
+    coords = np.asarray(segment.coords_lonlat)
+    return {
+        "type": "Feature",
+        "geometry": {"type": "LineString", "coordinates": np.round(coords, 8).tolist()},
+        "properties": props,
+    }
+
+
+def track_feature(trip_id: str, track: TrackProfile, step_m: float = 1.0) -> dict[str, Any]:
+    """The trip-only profile: a LineString through the profile's points (one coordinate per
+    profile value), distances measured along the trip by its speed (odometer)."""
+    k = max(int(round(step_m / track.step_m)), 1)
+    n = track.grade_deg.size // k
+    g = track.grade_deg[: n * k].reshape(n, k)
+    cnt = np.isfinite(g).sum(axis=1)
+    with np.errstate(all="ignore"):
+        grade = np.where(cnt > 0, np.nanmean(g, axis=1), np.nan)
+    lon = track.lon_deg[: n * k : k]
+    lat = track.lat_deg[: n * k : k]
+    return {
+        "type": "Feature",
+        "geometry": {"type": "LineString", "coordinates": np.round(np.column_stack([lon, lat]), 8).tolist()},
+        "properties": {
+            "trip_id": trip_id,
+            "length_m": round(float(n * step_m), 3),
+            "n_trips": 1,
+            "profile": {"step_m": float(step_m), "grade_deg": _nullable(grade)},
+            "distance": "along the trip, from its speed",
+        },
+    }
+
+
+def feature_collection(features: list[dict[str, Any]], **meta: Any) -> dict[str, Any]:
+    fc: dict[str, Any] = {"type": "FeatureCollection", "features": features}
+    if meta:
+        fc["roadgrade"] = meta
+    return fc
