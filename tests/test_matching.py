@@ -403,3 +403,41 @@ def test_match_rejects_bad_input() -> None:
     assert r.fix_segment_index[2] == -1
     empty = match_trip(net, np.zeros(0), np.zeros(0), np.zeros(0), ts, odo, PARAMS)
     assert (empty.segment_index == -1).all() and not empty.passes
+
+
+# --------------------------------------------------------------------------- the chain fit
+def test_chain_fit_separates_gnss_error_from_position_at_a_turn() -> None:
+    from app.matching.refine import GnssErrorModel, fit_chain
+
+    # 300 s at 10 m/s on a staircase: 300 m east, 300 m north, ...; a constant GNSS error of
+    # 3 m east, i.e. along-track on the east legs and sideways on the north legs.
+    t = np.arange(300.0)
+    true_route = 10.0 * t
+    odo = 1.02 * true_route  # the odometer reads 2 % long
+    east = (true_route // 300.0) % 2 == 0
+    tangent = np.where(east[:, None], [1.0, 0.0], [0.0, 1.0])
+    err = np.array([3.0, 0.0])
+    along = tangent @ err  # +3 m along the east leg, 0 on the north leg
+    left = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    side = left @ err  # 0 on the east leg, -3 m (to the right) on the north leg
+    model = GnssErrorModel(
+        correlated_sigma_m=4.0,
+        tau_s=45.0,
+        white_sigma_m=1.0,
+        lane_sigma_m=3.0,
+        slope_sd=0.05,
+        slope_change_sd=0.002,
+        slope_change_per_m=2000.0,
+    )
+    use = np.ones(t.size, dtype=bool)
+    g = fit_chain(odo, true_route + along, side, tangent, t, use, model)
+    error = g(odo) - true_route
+    assert np.abs(error).max() < 0.5
+    # Without the sideways offsets the along-track error stays in g.
+    g_blind = fit_chain(odo, true_route + along, np.zeros(t.size), tangent, t, use, model)
+    assert np.median(np.abs(g_blind(odo) - true_route)) > 1.0
+    assert np.median(g.slopes) == pytest.approx(1 / 1.02, abs=1e-3)
+    # On a straight road alone the same error is indistinguishable from a shift of g.
+    straight = np.tile([1.0, 0.0], (t.size, 1))
+    g_straight = fit_chain(odo, true_route + 3.0, np.zeros(t.size), straight, t, use, model)
+    assert np.median(g_straight(odo) - true_route) > 2.0

@@ -241,7 +241,7 @@ def match_trip(
             side[lo:hi],
             tangent[lo:hi],
             t_fix[fixes],
-            ~route.fix_at_end,
+            ~route.fix_at_end if (~route.fix_at_end).sum() >= 2 else np.ones(fixes.size, bool),
             error_model,
         )
         _place_samples(network, route, g, t_fix, t_smp, odo, params, result)

@@ -47,8 +47,9 @@ class ChainRoute:
     item_seg, item_dir : (m,) segment index and direction of each route item, in driving order.
     item_start_m : (m + 1,) route coordinate of each item's entry node; the last is the total.
     fix_route_m : (n,) route coordinate of each fix.
-    fix_at_end : (n,) bool, the fix projects onto an end of its segment (its along-track
-        position is censored there, so it is left out of the fit when others are available).
+    fix_at_end : (n,) bool, the fix projects onto an end of its segment: its along-track
+        position is censored there and its offset is not perpendicular, so the fit leaves it
+        out (when at least two others remain).
     """
 
     fixes: np.ndarray
@@ -255,6 +256,9 @@ def fit_chain(
     s2 = model.correlated_sigma_m**2
 
     def prior_rows(eq: _Normal) -> None:
+        # A vague prior on where the chain starts keeps the system definite even when few
+        # fixes are usable.
+        eq.add([col_g[:1]], [1.0], float(route_m[0]), 1e-6)
         eq.add([col_b[:1]], [1.0], 1.0, 1.0 / model.slope_sd**2)
         eq.add([col_x[:1]], [1.0], 0.0, 1.0 / s2)
         eq.add([col_y[:1]], [1.0], 0.0, 1.0 / s2)
