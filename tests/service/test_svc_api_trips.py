@@ -222,18 +222,8 @@ def test_get_trip_visibility(server: LiveServer, device: httpx.Client) -> None:
     ),
     gz=st.booleans(),
 )
-def test_no_client_input_gives_a_500(server: LiveServer, body: bytes, gz: bool) -> None:
-    _, token = (
-        server.new_device("fuzz")
-        if not hasattr(server, "_fuzz_token")
-        else (
-            None,
-            server._fuzz_token,  # type: ignore[attr-defined]
-        )
-    )
-    server._fuzz_token = token  # type: ignore[attr-defined]
+def test_no_client_input_gives_a_500(device: httpx.Client, body: bytes, gz: bool) -> None:
     payload = gzip.compress(body) if gz else body
-    with server.client(token) as c:
-        r = c.post("/v1/trips", content=payload, headers=GZIP if gz else JSON)
+    r = device.post("/v1/trips", content=payload, headers=GZIP if gz else JSON)
     assert r.status_code in (202, 400, 409, 413, 415, 422), r.text
     assert "Traceback" not in r.text

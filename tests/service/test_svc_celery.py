@@ -21,7 +21,13 @@ import sqlalchemy as sa
 
 from .conftest import LiveServer, World
 
-pytestmark = [pytest.mark.redis, pytest.mark.celery, pytest.mark.postgis, pytest.mark.slow]
+pytestmark = [
+    pytest.mark.redis,
+    pytest.mark.celery,
+    pytest.mark.postgis,
+    pytest.mark.slow,
+    pytest.mark.timeout(400),
+]
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 GZIP = {"Content-Type": "application/json", "Content-Encoding": "gzip"}

@@ -17,7 +17,7 @@ from app.evaluation.metrics import ErrorSample
 
 from .conftest import OPERATOR_TOKEN, World, free_port
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 # The per-bin error bounds of the published profiles on the 'small' world (4 trips): a profile

@@ -20,6 +20,7 @@ from app.processing.decode import (
     media_type_of,
 )
 from app.processing.names import PROCESS_TRIP
+from app.processing.queue import TaskQueue
 from app.processing.uploads import accept_trip
 from app.store import trips as store_trips
 from app.trips.parse import TripLimits
@@ -52,10 +53,10 @@ _UPLOAD_BODY = {
 }
 
 
-def enqueue_quietly(queue: object, name: str, **kwargs: object) -> None:
+def enqueue_quietly(queue: TaskQueue, name: str, **kwargs: object) -> None:
     """Publish after the commit; if the broker is down the row stays queued for the sweeper."""
     try:
-        queue.send(name, **kwargs)  # type: ignore[attr-defined]
+        queue.send(name, **kwargs)
     except Exception:
         log.exception("could not enqueue %s %s; the sweeper will requeue it", name, kwargs)
 
