@@ -71,44 +71,46 @@ def transition_log_prob(
     -------
     (t1 - t0, K, K) float64: [step, state at t, state at t+1], -inf where impossible.
     """
-    sl_i = slice(t0, t1)
-    sl_j = slice(t0 + 1, t1 + 1)
-    seg_i = states.seg[sl_i][:, :, None]
-    seg_j = states.seg[sl_j][:, None, :]
-    dir_i = states.direction[sl_i][:, :, None]
-    dir_j = states.direction[sl_j][:, None, :]
-    trav_i = states.travel_m[sl_i][:, :, None]
-    trav_j = states.travel_m[sl_j][:, None, :]
-    d_odo = (odo_fix_m[sl_j] - odo_fix_m[sl_i])[:, None, None]
+    n_steps = t1 - t0
+    k = states.seg.shape[1]
+    logp = np.full((n_steps, k, k), -np.inf)
+    # Work on the pairs of real states only (padding is most of the (K, K) block).
+    n_i = states.n_states[t0:t1]
+    n_j = states.n_states[t0 + 1 : t1 + 1]
+    valid = (np.arange(k)[None, :, None] < n_i[:, None, None]) & (
+        np.arange(k)[None, None, :] < n_j[:, None, None]
+    )
+    b, ci, cj = np.nonzero(valid)
+    if b.size == 0:
+        return logp
+    ti, tj = t0 + b, t0 + 1 + b
+    seg_i, seg_j = states.seg[ti, ci], states.seg[tj, cj]
+    dir_i, dir_j = states.direction[ti, ci], states.direction[tj, cj]
+    trav_i, trav_j = states.travel_m[ti, ci], states.travel_m[tj, cj]
+    d_odo = odo_fix_m[tj] - odo_fix_m[ti]
     beta = model.beta_m + model.odometer_rel_tolerance * d_odo
     slack = model.max_cost * beta
 
-    valid = (seg_i >= 0) & (seg_j >= 0)
-    same = valid & (seg_i == seg_j) & (dir_i == dir_j) & (trav_j >= trav_i - model.max_backtrack_m)
-    shape = np.broadcast_shapes(seg_i.shape, seg_j.shape)
-    route = np.full(shape, np.nan)
-    np.copyto(route, trav_j - trav_i, where=same)
-
-    si = np.broadcast_to(np.maximum(seg_i, 0), shape)
-    sj = np.broadcast_to(np.maximum(seg_j, 0), shape)
-    len_i = network.length_m[si]
+    same = (seg_i == seg_j) & (dir_i == dir_j) & (trav_j >= trav_i - model.max_backtrack_m)
+    route = np.where(same, trav_j - trav_i, np.nan)
+    len_i = network.length_m[seg_i]
     rest_i = len_i - trav_i
     # Longest turn-graph distance (which counts i's whole segment) that could still be within
     # the slack of the odometer.
     need = d_odo + slack - rest_i - trav_j + len_i
-    other = valid & ~same & (need >= 0)
-    idx = np.nonzero(other)
-    if idx[0].size:
-        state_i = TurnGraph.state(si[idx], np.broadcast_to(dir_i, shape)[idx])
-        state_j = TurnGraph.state(sj[idx], np.broadcast_to(dir_j, shape)[idx])
-        dist = route_distances(network.turn_graph, state_i, state_j, need[idx])
+    other = np.flatnonzero(~same & (need >= 0))
+    if other.size:
+        state_i = TurnGraph.state(seg_i[other], dir_i[other])
+        state_j = TurnGraph.state(seg_j[other], dir_j[other])
+        dist = route_distances(network.turn_graph, state_i, state_j, need[other])
         # Back on the same directed segment behind the last position: only by driving round a
         # loop within one fix interval, which we do not model; impossible.
         dist[state_i == state_j] = np.inf
-        route[idx] = rest_i[idx] - len_i[idx] + dist + np.broadcast_to(trav_j, shape)[idx]
+        route[other] = rest_i[other] - len_i[other] + dist + trav_j[other]
     with np.errstate(invalid="ignore"):
         cost = np.abs(route - d_odo) / beta
-        logp = np.where(cost <= model.max_cost, -cost, -np.inf)
+    ok = cost <= model.max_cost
+    logp[b[ok], ci[ok], cj[ok]] = -cost[ok]
     return logp
 
 

@@ -122,19 +122,21 @@ class OdometerMap:
     def __call__(self, odometer_m: np.ndarray, *, is_sorted: bool = False) -> np.ndarray:
         """Route coordinate at odometer values; linear extrapolation beyond the knots.
 
-        With ``is_sorted`` (non-decreasing input, e.g. a trip's odometer) the interval of every
-        value is found by searching the knots in the input, O(n + m log n) instead of
-        O(n log m).
+        ``is_sorted`` (non-decreasing input, e.g. a trip's odometer) takes a faster path.
         """
-        k = self.knots_m
+        k, v = self.knots_m, self.values_m
         if is_sorted:
-            counts = np.diff(np.searchsorted(odometer_m, k[1:-1], side="right"), prepend=0)
-            counts = np.append(counts, odometer_m.size - counts.sum())
-            i = np.repeat(np.arange(k.size - 1), counts)
-        else:
-            i = np.clip(np.searchsorted(k, odometer_m, side="right") - 1, 0, k.size - 2)
-        slope = np.diff(self.values_m) / np.diff(k)
-        return self.values_m[i] + (odometer_m - k[i]) * slope[i]
+            # np.interp walks sorted input with a guess from the previous value; only the
+            # values beyond the end knots need the extrapolation.
+            out = np.interp(odometer_m, k, v)
+            lo = int(np.searchsorted(odometer_m, k[0], side="left"))
+            hi = int(np.searchsorted(odometer_m, k[-1], side="right"))
+            out[:lo] = v[0] + (odometer_m[:lo] - k[0]) * (v[1] - v[0]) / (k[1] - k[0])
+            out[hi:] = v[-1] + (odometer_m[hi:] - k[-1]) * (v[-1] - v[-2]) / (k[-1] - k[-2])
+            return out
+        i = np.clip(np.searchsorted(k, odometer_m, side="right") - 1, 0, k.size - 2)
+        slope = np.diff(v) / np.diff(k)
+        return v[i] + (odometer_m - k[i]) * slope[i]
 
     @property
     def slopes(self) -> np.ndarray:
