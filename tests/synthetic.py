@@ -33,13 +33,14 @@ PERFECT_PHONE = replace(
 
 def straight_path(grade_deg: float, length_m: float = 1600.0, stops_m: tuple[float, ...] = (600.0, 1100.0),
                   reverse: bool = False) -> TripPath:
-    """A straight road north: 25 m level (the parking spot), a 40 m transition, then a
-    constant grade; reversed, the same road driven south from its far end."""
+    """A straight road north: 25 m level (a parking spot) at both ends, 40 m transitions, a
+    constant grade between; reversed, the same road driven south from its far end."""
     step = 0.5
     s = np.arange(0.0, length_m + step, step)
     g = np.tan(np.radians(grade_deg))
-    ramp = np.clip((s - 25.0) / 40.0, 0.0, 1.0)
-    slope = g * (3 * ramp**2 - 2 * ramp**3)
+    up = np.clip((s - 25.0) / 40.0, 0.0, 1.0)
+    down = np.clip((length_m - 25.0 - s) / 40.0, 0.0, 1.0)  # level again at the far end
+    slope = g * (3 * up**2 - 2 * up**3) * (3 * down**2 - 2 * down**3)
     z = 100.0 + np.concatenate(([0.0], np.cumsum(0.5 * (slope[1:] + slope[:-1]) * step)))
     xy = np.column_stack([np.zeros_like(s), s])
     heading = np.zeros_like(s)
@@ -56,7 +57,7 @@ def straight_path(grade_deg: float, length_m: float = 1600.0, stops_m: tuple[flo
         z_m=z,
         heading_rad=heading,
         curvature_1pm=np.zeros_like(s),
-        roll_deg=np.where(s < 25.0, 0.0, CROWN_DEG),  # a level parking spot, then the crown
+        roll_deg=np.where((s < 25.0) | (s > length_m - 25.0), 0.0, CROWN_DEG),  # level spots
         speed_limit_mps=np.full_like(s, 14.0),
         loop_s_m=s.copy(),
         direction=-1 if reverse else 1,

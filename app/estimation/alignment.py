@@ -71,8 +71,10 @@ def find_stationary(
     when a speed is known, the vehicle slower than `stationary_speed_mps`.
     """
     win = max(int(params.stationary_window_s * rate_hz), 3)
-    acc_std = _rolling_std(acc, win).max(axis=1)
-    gyro_std = _rolling_std(gyro, win).max(axis=1)
+    # the norm of the per-axis std (sqrt of the covariance's trace) does not depend on how
+    # the phone is oriented
+    acc_std = np.linalg.norm(_rolling_std(acc, win), axis=1)
+    gyro_std = np.linalg.norm(_rolling_std(gyro, win), axis=1)
     still = (acc_std < params.stationary_acc_std_mps2) & (gyro_std < params.stationary_gyro_rate_rps / 3.0)
     if speed_mps is not None:
         still &= speed_mps < params.stationary_speed_mps

@@ -75,6 +75,7 @@ class ElevationFit:
 def elevation_offset(
     distance_m: np.ndarray, grade_deg: np.ndarray, dem_elevation_m: np.ndarray, weight: np.ndarray,
     step_m: float, params: OffsetParams, max_gap_m: float = 40.0,
+    xy_m: np.ndarray | None = None,
 ) -> ElevationFit | None:
     """Fit the per-trip grade offset from the DEM's elevation along the trip.
 
@@ -84,9 +85,13 @@ def elevation_offset(
     grade_deg : (n,) the trip's drift-corrected grade (anchors not offset-corrected), NaN gaps.
     dem_elevation_m : (n,) DEM elevation at the bins' positions, NaN where void/outside.
     weight : (n,) in [0, 1] trust in the DEM at each bin (e.g. shape similarity).
+    xy_m : (n, 2) positions in a metric plane; when given, the DEM's error is modelled as a
+        spatially correlated field (`dem_error_sigma_m`, `dem_error_length_m`), so that places
+        the trip passes twice see the same DEM error and it cancels (generalised least squares).
 
-    The model h(s) - E(s) = c_chain + b s, with h the integrated grade, is solved by iteratively
-    reweighted least squares (Tukey biweight on a MAD scale); the grade offset is b in degrees.
+    Model: h(s) - E(s) = c_chain + b s + e, with h the integrated grade; a robust pass (Tukey
+    biweight on a MAD scale) drops what the DEM gets wrong (bridges, overpasses, canopy), then
+    b is estimated by GLS on the rest. The grade offset is b in degrees.
     """
     g = np.asarray(grade_deg, float)
     finite = np.isfinite(g)
@@ -102,7 +107,7 @@ def elevation_offset(
     for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
         if (b - a) * step_m > max_gap_m:
             chain_break[a:b] = True
-    chain = np.cumsum(np.concatenate(([0], np.diff(chain_break.astype(np.int8)) == -1))) 
+    chain = np.cumsum(np.concatenate(([0], np.diff(chain_break.astype(np.int8)) == -1)))
     h = np.cumsum(np.sin(np.radians(filled))) * step_m
     use = ~chain_break & np.isfinite(dem_elevation_m) & (weight > 0)
     if use.sum() < 20:
@@ -112,10 +117,10 @@ def elevation_offset(
     ch = chain[use]
     chains, ch_idx = np.unique(ch, return_inverse=True)
     w0 = np.clip(weight[use], 0.0, 1.0)
-    # design: one intercept per chain and the common slope
+    # design: one intercept per chain and the common slope (per km, for conditioning)
     X = np.zeros((s.size, chains.size + 1))
     X[np.arange(s.size), ch_idx] = 1.0
-    X[:, -1] = (s - s.mean()) / 1000.0  # km, for conditioning
+    X[:, -1] = (s - s.mean()) / 1000.0
     w = w0.copy()
     beta = np.zeros(X.shape[1])
     scale = 1.0
@@ -128,14 +133,44 @@ def elevation_offset(
         w = w0 * np.where(np.abs(u) < 1.0, (1 - u * u) ** 2, 0.0)
         if w.sum() < 10:
             return None
-    slope = beta[-1] / 1000.0  # m per m
-    used = s[w > 0.05]
-    if used.size < 10:
+    inlier = w > 0.05
+    if inlier.sum() < 10:
         return None
+    slope = beta[-1] / 1000.0  # m per m
+    if xy_m is not None:
+        gls = _gls_slope(X[inlier], y[inlier], xy_m[use][inlier], w0[inlier], params)
+        if gls is not None:
+            slope = gls
+    used = s[inlier]
     span = float(used.max() - used.min())
     if span < 3 * params.min_region_m:
         return None
     off = float(np.degrees(np.arctan(slope)))
     if abs(off) > params.max_offset_deg:
         return None
-    return ElevationFit(off, float((w > 0.05).sum() * step_m), span, scale)
+    return ElevationFit(off, float(inlier.sum() * step_m), span, scale)
+
+
+def _gls_slope(X: np.ndarray, y: np.ndarray, xy: np.ndarray, w: np.ndarray, params: OffsetParams) -> float | None:
+    """Slope of the elevation fit by generalised least squares under a spatially correlated
+    DEM error: Cov = sigma^2 exp(-d^2 / 2 L^2) + white / weight. Points are thinned to about
+    one per L / 10 along the trip to keep the system small."""
+    step = max(int(round(params.dem_error_length_m / 10.0 / 2.0)), 1)
+    sel = np.arange(0, y.size, step)
+    Xs, ys, ps, ws = X[sel], y[sel], xy[sel], np.maximum(w[sel], 0.05)
+    keep = np.abs(Xs).sum(axis=0) > 0
+    Xs = Xs[:, keep]
+    if ys.size < Xs.shape[1] + 5:
+        return None
+    d2 = ((ps[:, None, :] - ps[None, :, :]) ** 2).sum(axis=-1)
+    L = params.dem_error_length_m
+    K = params.dem_error_sigma_m**2 * np.exp(-0.5 * d2 / (L * L))
+    K[np.diag_indices_from(K)] += params.dem_white_sigma_m**2 / ws
+    try:
+        c = np.linalg.cholesky(K)
+    except np.linalg.LinAlgError:
+        return None
+    Xw = np.linalg.solve(c, Xs)
+    yw = np.linalg.solve(c, ys)
+    beta, *_ = np.linalg.lstsq(Xw, yw, rcond=None)
+    return float(beta[-1] / 1000.0)

@@ -86,6 +86,11 @@ class OffsetParams:
     dem_grade_window_m: float = 60.0  # D of Eq. 6 (two DEM postings)
     min_region_m: float = 60.0
     max_offset_deg: float = 8.0
+    # elevation offset fit (not in the paper): the DEM's error as a correlated random field
+    dem_error_sigma_m: float = 3.0
+    dem_error_length_m: float = 250.0
+    dem_white_sigma_m: float = 1.0
+    min_weight: float = 0.4  # weight of the DEM where its shape disagrees with the gyro's
 
 
 @dataclass(frozen=True)

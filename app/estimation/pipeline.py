@@ -292,8 +292,14 @@ def _trip_offset(
     dem_grade = grade_from_elevation(x2, elev, op.dem_grade_window_m)
     sim = similarity(dem_grade, track.grade_deg_2m, track.anchor_step_m, op.d_sim_m)
     if op.method == "elevation":
-        weight = np.where(np.nan_to_num(sim) >= op.s_thresh, 1.0, 0.15 * np.nan_to_num(sim))
-        fit = elevation_offset(x2, track.grade_deg_2m, elev, weight, track.anchor_step_m, op)
+        sim0 = np.nan_to_num(sim)
+        weight = np.where(sim0 >= op.s_thresh, 1.0, np.maximum(op.min_weight, sim0))
+        lat0 = float(np.nanmedian(lat2))
+        xy = np.column_stack([
+            np.radians(lon2 - np.nanmedian(lon2)) * np.cos(np.radians(lat0)) * 6_371_000.0,
+            np.radians(lat2 - lat0) * 6_371_000.0,
+        ])
+        fit = elevation_offset(x2, track.grade_deg_2m, elev, weight, track.anchor_step_m, op, xy_m=xy)
         if fit is not None:
             return fit.offset_deg, "elevation", sim
         notes.append("elevation offset fit not possible (too little usable road); using Eq. 8")
