@@ -42,7 +42,9 @@ def main() -> None:
     """Console-script entry point: errors are one clear line unless --debug is given."""
     _register()
     try:
-        app(standalone_mode=False)
+        rc = app(standalone_mode=False)
+        if isinstance(rc, int) and rc:
+            sys.exit(rc)  # click returns a raised Exit's code when not standalone
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except typer.Abort:
