@@ -51,12 +51,6 @@ class Alignment:
         return m
 
 
-def _rolling_std(x: np.ndarray, win: int) -> np.ndarray:
-    m = ndimage.uniform_filter1d(x, win, axis=0, mode="nearest")
-    m2 = ndimage.uniform_filter1d(x * x, win, axis=0, mode="nearest")
-    return np.sqrt(np.clip(m2 - m * m, 0.0, None))
-
-
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
@@ -68,14 +62,34 @@ def find_stationary(
     """Stationary periods (sample ranges) at least `min_stationary_s` long.
 
     Stationary: accelerometer and gyroscope nearly constant over `stationary_window_s`, and,
-    when a speed is known, the vehicle slower than `stationary_speed_mps`.
+    when a speed is known, the vehicle slower than `stationary_speed_mps`. The statistics are
+    computed on 20 Hz blocks (block sums of x and x^2 give exact window variances).
     """
-    win = max(int(params.stationary_window_s * rate_hz), 3)
-    # the norm of the per-axis std (sqrt of the covariance's trace) does not depend on how
-    # the phone is oriented
-    acc_std = np.linalg.norm(_rolling_std(acc, win), axis=1)
-    gyro_std = np.linalg.norm(_rolling_std(gyro, win), axis=1)
-    still = (acc_std < params.stationary_acc_std_mps2) & (gyro_std < params.stationary_gyro_rate_rps / 3.0)
+    n = acc.shape[0]
+    blk = max(int(rate_hz // 20), 1)
+    nb = n // blk
+    if nb < 3:
+        return []
+
+    def block_moments(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xb = x[: nb * blk].reshape(nb, blk, 3)
+        return xb.mean(axis=1), (xb * xb).mean(axis=1)
+
+    win = max(int(round(params.stationary_window_s * rate_hz / blk)), 3)
+
+    def window_std(x: np.ndarray) -> np.ndarray:
+        m1, m2 = block_moments(x)
+        m = ndimage.uniform_filter1d(m1, win, axis=0, mode="nearest")
+        mm = ndimage.uniform_filter1d(m2, win, axis=0, mode="nearest")
+        # the norm of the per-axis std (sqrt of the covariance's trace) does not depend on
+        # how the phone is oriented
+        return np.sqrt(np.clip(mm - m * m, 0.0, None).sum(axis=1))
+
+    still_b = (window_std(acc) < params.stationary_acc_std_mps2) & (
+        window_std(gyro) < params.stationary_gyro_rate_rps / 3.0
+    )
+    still = np.repeat(still_b, blk)
+    still = np.concatenate([still, np.full(n - still.size, still_b[-1])])
     if speed_mps is not None:
         still &= speed_mps < params.stationary_speed_mps
     min_len = int(params.min_stationary_s * rate_hz)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from app.estimation.params import AnchorParams
-from app.estimation.preprocess import lowpass
+from app.estimation.preprocess import lowpass_slow
 
 
 def jerk(accel_mps2: np.ndarray, rate_hz: float, cutoff_hz: float = 0.5) -> np.ndarray:
     """Rate of change of the longitudinal acceleration (m/s^3), smoothed before differencing."""
-    return np.gradient(lowpass(accel_mps2, cutoff_hz, rate_hz), 1.0 / rate_hz)
+    return np.gradient(lowpass_slow(accel_mps2, cutoff_hz, rate_hz), 1.0 / rate_hz)
 
 
 def stable_mask(

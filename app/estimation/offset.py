@@ -110,6 +110,9 @@ def elevation_offset(
     chain = np.cumsum(np.concatenate(([0], np.diff(chain_break.astype(np.int8)) == -1)))
     h = np.cumsum(np.sin(np.radians(filled))) * step_m
     use = ~chain_break & np.isfinite(dem_elevation_m) & (weight > 0)
+    # a point every ~10 m is plenty for an elevation fit against a 30 m DEM
+    thin = max(int(round(10.0 / step_m)), 1)
+    use &= (np.arange(g.size) % thin) == 0
     if use.sum() < 20:
         return None
     s = distance_m[use]
@@ -148,14 +151,15 @@ def elevation_offset(
     off = float(np.degrees(np.arctan(slope)))
     if abs(off) > params.max_offset_deg:
         return None
-    return ElevationFit(off, float(inlier.sum() * step_m), span, scale)
+    return ElevationFit(off, float(inlier.sum() * step_m * thin), span, scale)
 
 
 def _gls_slope(X: np.ndarray, y: np.ndarray, xy: np.ndarray, w: np.ndarray, params: OffsetParams) -> float | None:
     """Slope of the elevation fit by generalised least squares under a spatially correlated
     DEM error: Cov = sigma^2 exp(-d^2 / 2 L^2) + white / weight. Points are thinned to about
-    one per L / 10 along the trip to keep the system small."""
-    step = max(int(round(params.dem_error_length_m / 10.0 / 2.0)), 1)
+    one per L / 5 along the trip to keep the system small."""
+    spacing = np.hypot(*np.diff(xy, axis=0).T) if xy.shape[0] > 1 else np.ones(1)
+    step = max(int(round(params.dem_error_length_m / 5.0 / max(float(np.median(spacing)), 1e-3))), 1)
     sel = np.arange(0, y.size, step)
     Xs, ys, ps, ws = X[sel], y[sel], xy[sel], np.maximum(w[sel], 0.05)
     keep = np.abs(Xs).sum(axis=0) > 0

@@ -62,8 +62,8 @@ class TripSignals:
     stable: np.ndarray
     stationary: np.ndarray
     use: np.ndarray
-    lon_deg: np.ndarray
-    lat_deg: np.ndarray
+    track_lon_deg: np.ndarray  # positions of the 2 m track bins
+    track_lat_deg: np.ndarray
     extras: dict[str, Any] = field(default_factory=dict)
 
 
@@ -143,11 +143,6 @@ def _speed(trip: Trip, t: np.ndarray, params: EstimationParams, notes: list[str]
     return v, "gps", 0.0
 
 
-def _gps_at(trip: Trip, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    g = trip.gps
-    return np.interp(t, g.t_s, g.lon_deg), np.interp(t, g.t_s, g.lat_deg)
-
-
 def _process(
     trip: Trip, network: RoadNetwork | None, dem: Dem | None, params: EstimationParams,
     dem_cache: DemSegmentCache | None, notes: list[str],
@@ -219,18 +214,13 @@ def _process(
         lap("matching")
         if not match.passes:
             raise TripDataError("no part of the trip matches the road network")
-    lon, lat = _gps_at(trip, t)
-    if match is not None:
-        for p in match.passes:
-            sl = slice(p.start, p.stop)
-            lo, la = network.lonlat_at(p.segment_index, match.distance_m[sl])  # type: ignore[union-attr]
-            lon[sl], lat[sl] = lo, la
+    lon2, lat2 = _track_positions(trip, track, t, odometer, match, network)
     lap("positions")
 
     # Sec. 4.2 offset, per trip
-    offset_deg, offset_method, track_sim = _trip_offset(track, t, odometer, lon, lat, use, dem, params, notes)
+    offset_deg, offset_method = _trip_offset(track, lon2, lat2, dem, params, notes)
     lap("offset")
-    signals = TripSignals(t, rate, v, a, odometer, theta_gyro, theta_acc, stable, stationary, use, lon, lat)
+    signals = TripSignals(t, rate, v, a, odometer, theta_gyro, theta_acc, stable, stationary, use, lon2, lat2)
     signals.extras.update({"roll_rad": roll, "suspension": susp, "alignment": al, "track": track, "match": match})
 
     passes: list[PassProduct] = []
@@ -249,8 +239,8 @@ def _process(
         step_m=track.step_m,
         distance_m=track.distance_m,
         grade_deg=track.with_offset(offset_deg),
-        lon_deg=np.interp(track.distance_m, odometer, lon),
-        lat_deg=np.interp(track.distance_m, odometer, lat),
+        lon_deg=np.interp(track.distance_m, track.distance_2m, lon2),
+        lat_deg=np.interp(track.distance_m, track.distance_2m, lat2),
         time_s=track.time_s,
     )
     result = TripResult(
@@ -270,24 +260,41 @@ def _process(
         notes=notes,
         stage_seconds=stage,
     )
-    del track_sim
     return result, signals
 
 
+def _track_positions(
+    trip: Trip, track: TrackBins, t: np.ndarray, odometer: np.ndarray, match: Any,
+    network: RoadNetwork | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Position of every 2 m track bin: on the matched road where matched, else from GNSS."""
+    x2 = track.distance_2m
+    i = np.clip(np.searchsorted(odometer, x2), 0, odometer.size - 1)
+    t2 = t[i]
+    g = trip.gps
+    lon = np.interp(t2, g.t_s, g.lon_deg)
+    lat = np.interp(t2, g.t_s, g.lat_deg)
+    if match is not None and network is not None:
+        seg = match.segment_index[i]
+        on = seg >= 0
+        if on.any():
+            lo, la = network.lonlat_at(seg[on], match.distance_m[i[on]])
+            lon[on], lat[on] = lo, la
+    return lon, lat
+
+
 def _trip_offset(
-    track: TrackBins, t: np.ndarray, odometer: np.ndarray, lon: np.ndarray, lat: np.ndarray,
-    use: np.ndarray, dem: Dem | None, params: EstimationParams, notes: list[str],
-) -> tuple[float, str, np.ndarray | None]:
+    track: TrackBins, lon2: np.ndarray, lat2: np.ndarray, dem: Dem | None, params: EstimationParams,
+    notes: list[str],
+) -> tuple[float, str]:
     op = params.offset
     if dem is None or op.method == "none":
         if dem is None and op.method != "none":
             notes.append("no DEM: anchors are not offset-corrected (Sec. 4.2)")
-        return 0.0, "none", None
+        return 0.0, "none"
     from app.elevation import grade_from_elevation
 
     x2 = track.distance_2m
-    lon2 = np.interp(x2, odometer, lon)
-    lat2 = np.interp(x2, odometer, lat)
     elev = dem.elevation_m(lon2, lat2)
     dem_grade = grade_from_elevation(x2, elev, op.dem_grade_window_m)
     sim = similarity(dem_grade, track.grade_deg_2m, track.anchor_step_m, op.d_sim_m)
@@ -301,16 +308,16 @@ def _trip_offset(
         ])
         fit = elevation_offset(x2, track.grade_deg_2m, elev, weight, track.anchor_step_m, op, xy_m=xy)
         if fit is not None:
-            return fit.offset_deg, "elevation", sim
+            return fit.offset_deg, "elevation"
         notes.append("elevation offset fit not possible (too little usable road); using Eq. 8")
     regions = high_similarity_regions(sim, track.anchor_step_m, op)
     offs = [paper_offset(track.anchor_deg[a:b], dem_grade[a:b]) for a, b in regions]
     good = [(o, b - a) for o, (a, b) in zip(offs, regions, strict=True) if o is not None]
     if not good:
         notes.append("no high-similarity region between DEM and gyroscope: no offset correction")
-        return 0.0, "none", sim
+        return 0.0, "none"
     o = float(np.average([g[0] for g in good], weights=[g[1] for g in good]))
-    return o, "paper", sim
+    return o, "paper"
 
 
 def _paper_offsets_per_pass(passes: list[PassProduct], params: EstimationParams) -> None:

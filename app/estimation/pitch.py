@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.estimation.preprocess import lowpass
+from app.estimation.preprocess import lowpass_slow
 
 
 @dataclass
@@ -37,12 +37,20 @@ class VehicleSignals:
     stationary: np.ndarray
 
 
+def _rotate(v: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """rotation @ v for every row of v (n, 3): column arithmetic beats (n,3)@(3,3) matmul."""
+    out = np.empty_like(v)
+    for i in range(3):
+        out[:, i] = rotation[i, 0] * v[:, 0] + rotation[i, 1] * v[:, 1] + rotation[i, 2] * v[:, 2]
+    return out
+
+
 def to_vehicle_frame(
     t_s: np.ndarray, rate_hz: float, acc: np.ndarray, gyro: np.ndarray, gyro_bias: np.ndarray,
     rotation: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray, stationary: np.ndarray,
 ) -> VehicleSignals:
-    f = acc @ rotation.T
-    w = (gyro - gyro_bias) @ rotation.T
+    f = _rotate(acc, rotation)
+    w = _rotate(gyro - gyro_bias, rotation)
     # zero-rate update: a stationary vehicle does not rotate
     w[stationary] = 0.0
     yaw_rate = -w[:, 2]  # heading rate, clockwise positive
@@ -56,7 +64,7 @@ def roll_estimate(sig: VehicleSignals, time_constant_s: float = 2.0) -> np.ndarr
     acc_roll = np.arctan2(-(sig.f[:, 0] - sig.lateral_mps2), sig.f[:, 2])
     gyro_roll = np.cumsum(sig.w[:, 1]) / sig.rate_hz
     cutoff = 1.0 / (2 * np.pi * time_constant_s)
-    return gyro_roll + lowpass(acc_roll - gyro_roll, cutoff, sig.rate_hz)
+    return gyro_roll + lowpass_slow(acc_roll - gyro_roll, cutoff, sig.rate_hz)
 
 
 def gyro_pitch(sig: VehicleSignals, roll_rad: np.ndarray) -> np.ndarray:

@@ -53,6 +53,26 @@ def lowpass(x: np.ndarray, cutoff_hz: float, rate_hz: float, order: int = 2, axi
     return signal.sosfiltfilt(sos, x, axis=axis, padlen=padlen)
 
 
+def lowpass_slow(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
+    """`lowpass` for cut-offs far below the sample rate, computed at a reduced rate.
+
+    The signal is block-averaged to about 20x the cut-off (the boxcar is the anti-alias
+    filter), low-passed there and interpolated back at the block centres, so the result keeps
+    zero phase; 10-100x cheaper than filtering every sample of an hour at 200 Hz.
+    """
+    factor = int(rate_hz // max(20.0 * cutoff_hz, 10.0))
+    if factor < 4 or x.shape[0] < 64 * factor:
+        return lowpass(x, cutoff_hz, rate_hz)
+    n = x.shape[0] // factor * factor
+    blocks = x[:n].reshape(n // factor, factor, *x.shape[1:]).mean(axis=1)
+    low = lowpass(blocks, cutoff_hz, rate_hz / factor)
+    centres = (np.arange(blocks.shape[0]) + 0.5) * factor - 0.5
+    idx = np.arange(x.shape[0])
+    if x.ndim == 1:
+        return np.interp(idx, centres, low)
+    return np.column_stack([np.interp(idx, centres, low[:, k]) for k in range(x.shape[1])])
+
+
 def _resample_vector(series: Vector3Series, t: np.ndarray) -> np.ndarray:
     out = np.empty((t.size, 3))
     for k in range(3):
@@ -103,7 +123,7 @@ def gps_speed(gps: GpsSeries) -> tuple[np.ndarray, np.ndarray]:
 def speed_on_timeline(t_src: np.ndarray, v_src: np.ndarray, t: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
     """Interpolate a speed stream onto the timeline and smooth it (zero phase)."""
     v = np.interp(t, t_src, v_src, left=v_src[0], right=v_src[-1])
-    return np.clip(lowpass(v, cutoff_hz, rate_hz), 0.0, None)
+    return np.clip(lowpass_slow(v, cutoff_hz, rate_hz), 0.0, None)
 
 
 def _xcorr_lag(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[int, float]:

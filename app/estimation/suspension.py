@@ -31,12 +31,20 @@ class SuspensionFit:
         return self.k_deg_per_mps2 * mode_response(accel_mps2, self.freq_hz, self.damping, rate_hz)
 
 
-def mode_response(x: np.ndarray, freq_hz: float, damping: float, rate_hz: float) -> np.ndarray:
-    """Causal unit-gain response of a damped 2nd-order mode (bilinear transform)."""
+def _mode_filter(freq_hz: float, damping: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     w = 2 * np.pi * freq_hz
     b, a = signal.bilinear([w * w], [1.0, 2 * damping * w, w * w], fs=rate_hz)
-    zi = signal.lfilter_zi(b, a) * (x[0] if x.size else 0.0)
-    y, _ = signal.lfilter(b, a, x, zi=zi)
+    return b, a, signal.lfilter_zi(b, a)
+
+
+def mode_response(
+    x: np.ndarray, freq_hz: float, damping: float, rate_hz: float,
+    coeffs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Causal unit-gain response of a damped 2nd-order mode (bilinear transform), starting in
+    equilibrium with the first input value."""
+    b, a, zi = coeffs if coeffs is not None else _mode_filter(freq_hz, damping, rate_hz)
+    y, _ = signal.lfilter(b, a, x, zi=zi * (x[0] if x.size else 0.0))
     return y
 
 
@@ -78,12 +86,14 @@ def _event_fit(
         return None
     best: SuspensionFit | None = None
     best_score = -np.inf
+    lead = int(5.0 * rate_hz)  # the mode forgets its start within a few seconds
+    ctx = [slice(max(w.start - lead, 0), w.stop) for w in wins]
     for f in (0.9, 1.1, 1.3, 1.5, 1.8):
         for z in (0.3, 0.45, 0.65):
-            resp = mode_response(accel_mps2, f, z, rate_hz)
             xs, ys = [], []
-            for w in wins:
-                x = resp[w]
+            coeffs = _mode_filter(f, z, rate_hz)
+            for w, c in zip(wins, ctx, strict=True):
+                x = mode_response(accel_mps2[c], f, z, rate_hz, coeffs)[w.start - c.start :]
                 y = pitch_deg[w]
                 xs.append(x - x.mean())
                 ys.append(y - y.mean())

@@ -52,17 +52,17 @@ def _hermite(z0: float, g0: float, z1: float, g1: float, s: np.ndarray) -> np.nd
 
 def build_trip_path(world: World, direction: int, fleet: FleetConfig, rng: np.random.Generator) -> TripPath:
     loop = world.loop
+    laps = max(int(fleet.laps), 1)
     n_loop = loop.s_m.size
     step = LOOP_STEP_M
     # loop lap in the chosen direction, starting and ending at junction 0 (loop s = 0)
     if direction > 0:
-        idx = np.arange(0, n_loop + 1) % n_loop
+        idx = np.arange(0, laps * n_loop + 1) % n_loop
     else:
-        idx = (-np.arange(0, n_loop + 1)) % n_loop
+        idx = (-np.arange(0, laps * n_loop + 1)) % n_loop
     lap_xy = loop.xy_m[idx]
     lap_z = loop.z_m[idx]
     lap_loop_s = loop.s_m[idx].astype(float)
-    lap_loop_s[-1] = loop.length_m if direction > 0 else 0.0
     lap_limit = loop.speed_limit_mps[idx]
     lap_super = loop.superelevation[idx] * direction  # tilt into right turns of the driven direction
     acc_xy = world.access_xy_m  # lot -> junction 0
@@ -103,21 +103,22 @@ def build_trip_path(world: World, direction: int, fleet: FleetConfig, rng: np.ra
     stops: list[tuple[float, float]] = []
     s_join = (n_acc - 1) * step
     stops.append((s_join - 1.0, float(rng.uniform(1.0, 4.0))))  # yield before entering the loop
-    for j in world.loop.junctions:
-        if j.s_m < 1.0:
-            continue  # junction 0 is where the lap starts and ends
-        d_lap = j.s_m if direction > 0 else loop.length_m - j.s_m
-        s_here = s_join + d_lap - 6.0  # the stop line is a few metres before the junction
-        if j.control == "stop":
-            stops.append((s_here, float(rng.uniform(0.8, 3.5))))
-        elif j.control == "light" and rng.uniform() < fleet.red_light_probability:
-            stops.append((s_here, float(rng.uniform(6.0, 40.0))))
     lap_len = loop.length_m
-    n_cong = rng.poisson(fleet.congestion_events_per_km * lap_len / 1000.0)
+    for lap in range(laps):
+        for j in world.loop.junctions:
+            if j.s_m < 1.0 and lap == 0:
+                continue  # junction 0 is where the trip joins the loop
+            d_lap = j.s_m if direction > 0 else (lap_len - j.s_m) % lap_len
+            s_here = s_join + lap * lap_len + d_lap - 6.0  # stop lines are before junctions
+            if j.control == "stop":
+                stops.append((s_here, float(rng.uniform(0.8, 3.5))))
+            elif j.control == "light" and rng.uniform() < fleet.red_light_probability:
+                stops.append((s_here, float(rng.uniform(6.0, 40.0))))
+    n_cong = rng.poisson(fleet.congestion_events_per_km * laps * lap_len / 1000.0)
     for _ in range(n_cong):
-        s_c = s_join + rng.uniform(150.0, lap_len - 150.0)
+        s_c = s_join + rng.uniform(150.0, laps * lap_len - 150.0)
         stops.append((s_c, float(rng.uniform(0.5, 12.0))))
-    s_lap_end = s_join + lap_len
+    s_lap_end = s_join + laps * lap_len
     stops.append((s_lap_end - 6.0, float(rng.uniform(1.0, 3.0))))  # turn back into the access road
     stops.append((float(s[-1]) - 1.0, 1e9))  # park
     stops.sort()

@@ -153,6 +153,7 @@ class FleetConfig:
     obd_latency_s: tuple[float, float] = (0.15, 0.35)
     obd_clock_offset_s: float = 1.5  # max |offset| of the OBD time stamps from the phone clock
     trip_start_epoch_s: float = 1_557_000_000.0  # May 2019, as the paper's data collection
+    laps: int = 1  # laps of the loop per trip
 
 
 @dataclass(frozen=True)
@@ -194,6 +195,11 @@ SCENARIOS: dict[str, Scenario] = {
         "A 2.5 km loop with 4 trips: for tests and quick looks.",
         world=WorldConfig(loop_length_m=2500.0, n_side_roads=4, junction_spacing_m=(300.0, 700.0)),
         fleet=FleetConfig(n_trips=4, n_vehicles=2, stationary_s=(20.0, 25.0)),
+    ),
+    "hour": Scenario(
+        "hour",
+        "The paper's world, one trip of five laps (over an hour of driving): the benchmark.",
+        fleet=FleetConfig(n_trips=1, n_vehicles=1, laps=5, reverse_fraction=0.0),
     ),
     "demo": Scenario(
         "demo",
