@@ -426,14 +426,11 @@ def published_near(
 
 
 def estimate_counts(session: Session, min_devices: int) -> tuple[int, int]:
-    """(segments with an estimate, of which published)."""
-    total = session.scalar(select(func.count()).select_from(SegmentEstimateRow)) or 0
-    published = (
-        session.scalar(
-            select(func.count())
-            .select_from(SegmentEstimateRow)
-            .where(SegmentEstimateRow.n_devices >= min_devices)
-        )
-        or 0
+    """(segments with an estimate, of which published), from one statement (one snapshot)."""
+    published = func.coalesce(
+        func.sum(case((SegmentEstimateRow.n_devices >= min_devices, 1), else_=0)), 0
     )
-    return int(total), int(published)
+    total, n_published = session.execute(
+        select(func.count(), published).select_from(SegmentEstimateRow)
+    ).one()
+    return int(total), int(n_published)

@@ -152,13 +152,19 @@ def upload_world(api: LiveServer, world: World, n: int | None = None) -> list[st
     return ids
 
 
-def wait_for(predicate: Callable[[], Any], timeout_s: float, what: str, worker: Worker) -> Any:
+def wait_for(
+    predicate: Callable[[], Any],
+    timeout_s: float,
+    what: str,
+    worker: Worker,
+    poll_s: float = 0.2,
+) -> Any:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
-        time.sleep(0.2)
+        time.sleep(poll_s)
     raise AssertionError(f"timed out waiting for {what}; worker log:\n{worker.log()[-4000:]}")
 
 
@@ -186,13 +192,14 @@ def test_worker_processes_uploads_then_beat_aggregates(
             lambda: (
                 (s := op.get("/v1/admin/stats").json())["published_segments"] > 0
                 and s["dirty_segments"] == 0
+                and s["estimates"] == s["published_segments"]
                 and s
             ),
             60,
             "periodic aggregation",
             worker,
         )
-        assert stats["estimates"] == stats["published_segments"]
+        assert stats["trips"]["processed"] == 2
         # an operator's job through the worker: queued -> running -> succeeded
         job = op.post("/v1/admin/aggregations").json()
         done = wait_for(
@@ -229,7 +236,15 @@ def test_killed_worker_mid_task_still_processes_the_trip_once(
     first = start_worker("victim", beat=False)
     trip_id = upload_world(celery_api, small_world, n=1)[0]
     status_sql = "SELECT count(*) FROM trips WHERE trip_id = :t AND status = 'processing'"
-    wait_for(lambda: count(url, status_sql, t=trip_id) == 1, 60, "processing to start", first)
+    engine = sa.create_engine(url)
+
+    def processing() -> bool:
+        with engine.connect() as conn:
+            return bool(conn.execute(sa.text(status_sql), {"t": trip_id}).scalar_one())
+
+    # poll tightly: the kill must land while the core is computing (about a second)
+    wait_for(processing, 60, "processing to start", first, poll_s=0.005)
+    engine.dispose()
     first.kill()
     assert count(url, status_sql, t=trip_id) == 1, "the trip finished before the kill"
     assert count(url, "SELECT count(*) FROM passes WHERE trip_id = :t", t=trip_id) == 0
