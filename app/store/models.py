@@ -249,3 +249,69 @@ class AggregationJobRow(Base):
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
     __table_args__ = (Index("ix_aggregation_jobs_scope_key_status", "scope_key", "status"),)
+
+
+class PushSessionStatus:
+    OPEN = "open"
+    CLOSED = "closed"
+
+
+class PushSessionRow(Base):
+    """One part of a Sensor Logger HTTP Push recording (device + sessionId).
+
+    A session is open while batches arrive and is closed into one trip when the device starts a
+    new sessionId or falls silent for the idle timeout. A batch that arrives after its session
+    was closed opens the next `part` (a phone that lost the network for longer than the timeout),
+    which becomes a trip of its own.
+    """
+
+    __tablename__ = "push_sessions"
+
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    device_id: Mapped[str] = mapped_column(ForeignKey("devices.device_id"))
+    session_id: Mapped[str] = mapped_column(String(128))
+    part: Mapped[int] = mapped_column(Integer())
+    status: Mapped[str] = mapped_column(String(16))
+    reported_device_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    n_messages: Mapped[int] = mapped_column(Integer(), default=0)
+    n_bytes: Mapped[int] = mapped_column(BigInteger(), default=0)
+    # the push sensor names seen so far (lower case), to tell the user what is not enabled
+    sensors: Mapped[list[str]] = mapped_column(JSON())
+    # the 499 text last shown to the user for this session, if any
+    notice: Mapped[str | None] = mapped_column(Text(), nullable=True)
+    close_reason: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    trip_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    first_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    last_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    closed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+    __table_args__ = (
+        UniqueConstraint("device_id", "session_id", "part"),
+        Index("ix_push_sessions_status_last_seen_at", "status", "last_seen_at"),
+        Index("ix_push_sessions_device_id_status", "device_id", "status"),
+    )
+
+
+class PushMessageRow(Base):
+    """One HTTP Push batch as received (gzip of the JSON body), unique per device+session+id.
+
+    `body_gzip` is cleared once the batch's session part has become a trip (the trip's raw body
+    then holds the data); the row stays so that a late retry of the batch is still a duplicate.
+    """
+
+    __tablename__ = "push_messages"
+
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    device_id: Mapped[str] = mapped_column(ForeignKey("devices.device_id"))
+    session_id: Mapped[str] = mapped_column(String(128))
+    message_id: Mapped[int] = mapped_column(BigInteger())
+    part: Mapped[int] = mapped_column(Integer())
+    body_gzip: Mapped[bytes | None] = deferred(mapped_column(LargeBinary(), nullable=True))
+    body_sha256: Mapped[str] = mapped_column(String(64))
+    n_bytes: Mapped[int] = mapped_column(Integer())
+    received_at: Mapped[datetime] = mapped_column(UTCDateTime())
+
+    __table_args__ = (
+        UniqueConstraint("device_id", "session_id", "message_id"),
+        Index("ix_push_messages_device_id_session_id_part", "device_id", "session_id", "part"),
+    )
