@@ -91,8 +91,9 @@ def discover_truth(
     if method not in ("crh", "gtm", "catd", "mean", "median"):
         raise ValueError(f"unknown truth-discovery method {method!r}")
     if method == "median" and n_src:
-        with np.errstate(all="ignore"):
-            truth = np.nanmedian(np.where(mask, claims, np.nan), axis=0)
+        truth = np.full(claims.shape[1], np.nan)
+        has = n_obs > 0
+        truth[has] = np.nanmedian(np.where(mask[:, has], claims[:, has], np.nan), axis=0)
         return TruthResult(truth, _spread(x0, mf, truth, ones, spread_floor), n_obs, ones, 0, method)
     informative = n_obs >= max(min_sources, 3)
     claims_per_source = mf @ informative.astype(float)

@@ -115,7 +115,7 @@ def process_trip(
     params = params or EstimationParams()
     notes = list(trip.notes)
     try:
-        result, sig = _process(trip, network, dem, params, dem_cache, notes)
+        result, sig = _process(trip, network, dem, params, dem_cache, notes, keep_signals)
     except (AlignmentError, TripDataError) as exc:
         return _rejected(trip, str(exc), notes)
     if keep_signals:
@@ -145,7 +145,7 @@ def _speed(trip: Trip, t: np.ndarray, params: EstimationParams, notes: list[str]
 
 def _process(
     trip: Trip, network: RoadNetwork | None, dem: Dem | None, params: EstimationParams,
-    dem_cache: DemSegmentCache | None, notes: list[str],
+    dem_cache: DemSegmentCache | None, notes: list[str], keep_signals: bool = False,
 ) -> tuple[TripResult, TripSignals]:
     stage: dict[str, float] = {}
     clock = time.perf_counter()
@@ -221,7 +221,11 @@ def _process(
     offset_deg, offset_method = _trip_offset(track, lon2, lat2, dem, params, notes)
     lap("offset")
     signals = TripSignals(t, rate, v, a, odometer, theta_gyro, theta_acc, stable, stationary, use, lon2, lat2)
-    signals.extras.update({"roll_rad": roll, "suspension": susp, "alignment": al, "track": track, "match": match})
+    if keep_signals:
+        signals.extras.update({
+            "roll_rad": roll, "suspension": susp, "alignment": al, "track": track, "match": match,
+            "vehicle": sig, "gyro_vehicle_raw": tl.gyro @ al.rotation.T,
+        })
 
     passes: list[PassProduct] = []
     if match is not None and network is not None:

@@ -137,7 +137,10 @@ def generate(scenario: str | Scenario, seed: int, progress: Callable[[str], None
     n_rev = int(round(fleet.reverse_fraction * fleet.n_trips))
     directions = np.array([1] * (fleet.n_trips - n_rev) + [-1] * n_rev)
     rng.shuffle(directions)
-    loose_trips = set(rng.choice(fleet.n_trips, size=fleet.loose_mount_trips, replace=False).tolist()) if fleet.loose_mount_trips else set()
+    # the loose holders are drawn apart from everything else, so that a fleet with a bad
+    # source differs from the clean fleet only in that source's mount
+    pick = np.random.default_rng(np.random.SeedSequence([seed, 77]))
+    loose_trips = set(pick.choice(fleet.n_trips, size=min(fleet.loose_mount_trips, fleet.n_trips), replace=False).tolist())
     sim = SimulatedWorld(sc, seed, world, geo, truth)
     underpass_xy = None
     if world.loop.underpass_m is not None:
@@ -149,12 +152,13 @@ def generate(scenario: str | Scenario, seed: int, progress: Callable[[str], None
         vehicle = VEHICLES[veh_i % len(VEHICLES)]
         driver = drivers[veh_i % len(drivers)]
         phone = PHONES[phone_names[veh_i % len(phone_names)]]
-        trip_rng = np.random.default_rng(rng.integers(1 << 63))
+        trip_seed = int(rng.integers(1 << 62))
+        trip_rng = np.random.default_rng(trip_seed)
         path = build_trip_path(world, int(directions[k]), fleet, trip_rng)
         stationary = float(trip_rng.uniform(*fleet.stationary_s))
         motion = drive(path, driver, stationary, trip_rng, SIM_RATE_HZ)
         loose = k in loose_trips
-        mount = _mount(trip_rng, base_mounts[veh_i], loose, float(motion.t_s[-1]))
+        mount = _mount(np.random.default_rng(trip_seed + 1), base_mounts[veh_i], loose, float(motion.t_s[-1]))
         kin = simulate_kinematics(path, motion, vehicle, mount, trip_rng, SIM_RATE_HZ)
         imu = phone_imu(kin, phone, fleet, trip_rng, SIM_RATE_HZ, EARTH_FIELD_UT, hard_iron[veh_i], mount.rotation.as_matrix())
         gps = gnss(kin, fleet, trip_rng, underpass_xy)
