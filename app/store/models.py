@@ -252,7 +252,11 @@ class AggregationJobRow(Base):
 
 
 class PushSessionStatus:
+    """open: batches are added; due for finalisation at `due_at`. closing: a finaliser holds it
+    until `due_at` (a lease). closed: it became a trip (`trip_id`)."""
+
     OPEN = "open"
+    CLOSING = "closing"
     CLOSED = "closed"
 
 
@@ -260,9 +264,10 @@ class PushSessionRow(Base):
     """One part of a Sensor Logger HTTP Push recording (device + sessionId).
 
     A session is open while batches arrive and is closed into one trip when the device starts a
-    new sessionId or falls silent for the idle timeout. A batch that arrives after its session
-    was closed opens the next `part` (a phone that lost the network for longer than the timeout),
-    which becomes a trip of its own.
+    new sessionId or falls silent for the idle timeout: `due_at` is when the finaliser takes it
+    (last batch + idle timeout, or at once). A batch that arrives after its session was closed
+    opens the next `part` (a phone that lost the network for longer than the timeout), which
+    becomes a trip of its own.
     """
 
     __tablename__ = "push_sessions"
@@ -283,11 +288,12 @@ class PushSessionRow(Base):
     trip_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
     first_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
     last_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    due_at: Mapped[datetime] = mapped_column(UTCDateTime())
     closed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
     __table_args__ = (
         UniqueConstraint("device_id", "session_id", "part"),
-        Index("ix_push_sessions_status_last_seen_at", "status", "last_seen_at"),
+        Index("ix_push_sessions_status_due_at", "status", "due_at"),
         Index("ix_push_sessions_device_id_status", "device_id", "status"),
     )
 

@@ -38,6 +38,7 @@ def upgrade() -> None:
         sa.Column("trip_id", sa.String(128), nullable=True),
         sa.Column("first_seen_at", UTCDateTime(), nullable=False),
         sa.Column("last_seen_at", UTCDateTime(), nullable=False),
+        sa.Column("due_at", UTCDateTime(), nullable=False),
         sa.Column("closed_at", UTCDateTime(), nullable=True),
         sa.ForeignKeyConstraint(
             ["device_id"], ["devices.device_id"], name="fk_push_sessions_device_id_devices"
@@ -47,9 +48,7 @@ def upgrade() -> None:
             "device_id", "session_id", "part", name="uq_push_sessions_device_id_session_id_part"
         ),
     )
-    op.create_index(
-        "ix_push_sessions_status_last_seen_at", "push_sessions", ["status", "last_seen_at"]
-    )
+    op.create_index("ix_push_sessions_status_due_at", "push_sessions", ["status", "due_at"])
     op.create_index("ix_push_sessions_device_id_status", "push_sessions", ["device_id", "status"])
 
     op.create_table(
