@@ -59,9 +59,11 @@ def main() -> int:
     params = EstimationParams()
     trip = load_trip(trip_path)
     minutes = trip.duration_s / 60.0
-    print(f"trip: {trip_path.name}, {minutes:.1f} min, {len(trip.accelerometer)} accelerometer + "
-          f"{len(trip.gyroscope)} gyroscope samples at {trip.accelerometer.rate_hz:.0f} Hz, "
-          f"{len(trip.gps)} GNSS fixes, {trip_path.stat().st_size / 1e6:.1f} MB gzip")
+    print(
+        f"trip: {trip_path.name}, {minutes:.1f} min, {len(trip.accelerometer)} accelerometer + "
+        f"{len(trip.gyroscope)} gyroscope samples at {trip.accelerometer.rate_hz:.0f} Hz, "
+        f"{len(trip.gps)} GNSS fixes, {trip_path.stat().st_size / 1e6:.1f} MB gzip"
+    )
     # warm-up (imports, caches)
     process_trip(trip, network, dem, params)
     raw, full_load, proc = [], [], []
@@ -89,7 +91,9 @@ def main() -> int:
     print(f"  per-trip pipeline (process_trip):  {med(proc) * scale:.3f} s")
     print(f"  load + pipeline / load only:       {(med(full_load) + med(proc)) / med(raw):.2f}x")
     print(f"  pipeline / load only:              {med(proc) / med(raw):.2f}x")
-    print("  stages (s per hour):", ", ".join(f"{k} {med(v) * scale:.3f}" for k, v in stages.items()))
+    print(
+        "  stages (s per hour):", ", ".join(f"{k} {med(v) * scale:.3f}" for k, v in stages.items())
+    )
     # CRH over 100 trips x 5,000 bins
     rng = np.random.default_rng(0)
     truth = rng.normal(0, 2, 5000)
@@ -101,7 +105,10 @@ def main() -> int:
         t = time.perf_counter()
         discover_truth(c, "crh")
         times.append(time.perf_counter() - t)
-    print(f"\nCRH, 100 sources x 5,000 bins: median {med(times) * 1000:.1f} ms (min {min(times) * 1000:.1f} ms)")
+    print(
+        f"\nCRH, 100 sources x 5,000 bins: median {med(times) * 1000:.1f} ms "
+        f"(min {min(times) * 1000:.1f} ms)"
+    )
     return 0
 
 

@@ -31,8 +31,12 @@ PERFECT_PHONE = replace(
 )
 
 
-def straight_path(grade_deg: float, length_m: float = 1600.0, stops_m: tuple[float, ...] = (600.0, 1100.0),
-                  reverse: bool = False) -> TripPath:
+def straight_path(
+    grade_deg: float,
+    length_m: float = 1600.0,
+    stops_m: tuple[float, ...] = (600.0, 1100.0),
+    reverse: bool = False,
+) -> TripPath:
     """A straight road north: 25 m level (a parking spot) at both ends, 40 m transitions, a
     constant grade between; reversed, the same road driven south from its far end."""
     step = 0.5
@@ -67,8 +71,14 @@ def straight_path(grade_deg: float, length_m: float = 1600.0, stops_m: tuple[flo
     )
 
 
-def synthetic_doc(path: TripPath, mount: Rotation | None = None, seed: int = 0, phone=PERFECT_PHONE,
-                  with_obd: bool = True, vehicle=VEHICLES[0]) -> tuple[dict, dict]:
+def synthetic_doc(
+    path: TripPath,
+    mount: Rotation | None = None,
+    seed: int = 0,
+    phone=PERFECT_PHONE,
+    with_obd: bool = True,
+    vehicle=VEHICLES[0],
+) -> tuple[dict, dict]:
     """A roadgrade.trip/v1 document for a drive along `path`, and its truth series."""
     rng = np.random.default_rng(seed)
     fleet = FleetConfig(gps_sigma_m=(1.0, 1.0), gps_white_m=0.3)
@@ -82,14 +92,35 @@ def synthetic_doc(path: TripPath, mount: Rotation | None = None, seed: int = 0, 
     lon, lat = proj.to_lonlat(g.x_m, g.y_m)
     t0 = 1_700_000_000.0
     streams: dict = {
-        "accelerometer": {"t": imu.t_s + t0, "x": imu.acc[:, 0], "y": imu.acc[:, 1], "z": imu.acc[:, 2]},
-        "gyroscope": {"t": imu.t_s + t0, "x": imu.gyro[:, 0], "y": imu.gyro[:, 1], "z": imu.gyro[:, 2]},
-        "gps": {"t": g.t_s + t0, "lat": lat, "lon": lon, "speed": g.speed_mps, "accuracy": g.accuracy_m},
+        "accelerometer": {
+            "t": imu.t_s + t0,
+            "x": imu.acc[:, 0],
+            "y": imu.acc[:, 1],
+            "z": imu.acc[:, 2],
+        },
+        "gyroscope": {
+            "t": imu.t_s + t0,
+            "x": imu.gyro[:, 0],
+            "y": imu.gyro[:, 1],
+            "z": imu.gyro[:, 2],
+        },
+        "gps": {
+            "t": g.t_s + t0,
+            "lat": lat,
+            "lon": lon,
+            "speed": g.speed_mps,
+            "accuracy": g.accuracy_m,
+        },
     }
     if with_obd:
         ob = obd(kin, vehicle, replace(fleet, obd_clock_offset_s=0.0), rng)
         streams["obd_speed"] = {"t": ob.t_s + t0, "speed": ob.speed_mps}
-    doc = {"schema": SCHEMA, "trip_id": f"synthetic-{seed}", "device_id": "synthetic", "streams": streams}
+    doc = {
+        "schema": SCHEMA,
+        "trip_id": f"synthetic-{seed}",
+        "device_id": "synthetic",
+        "streams": streams,
+    }
     grade = np.degrees(np.arctan(np.gradient(path.z_m, path.s_m)))
     truth = {
         "t_s": kin.t_s + t0,

@@ -25,13 +25,25 @@ def run(*args: str, ok: bool = True) -> subprocess.CompletedProcess[str]:
     return proc
 
 
-def test_estimate_on_a_simulated_world_meets_the_contract_and_the_truth(small_world, tmp_path: Path) -> None:
+def test_estimate_on_a_simulated_world_meets_the_contract_and_the_truth(
+    small_world, tmp_path: Path
+) -> None:
     _, world = small_world
     trips = sorted(str(p) for p in (world / "trips").glob("*.json.gz"))
     out = tmp_path / "grades.geojson"
     ind = tmp_path / "individual"
-    run("estimate", "--roads", str(world / "roads.geojson"), "--dem", str(world / "dem.tif"),
-        "--out", str(out), "--individual", str(ind), *trips)
+    run(
+        "estimate",
+        "--roads",
+        str(world / "roads.geojson"),
+        "--dem",
+        str(world / "dem.tif"),
+        "--out",
+        str(out),
+        "--individual",
+        str(ind),
+        *trips,
+    )
     fc = orjson.loads(out.read_bytes())
     assert fc["type"] == "FeatureCollection" and fc["features"]
     network = build_network(read_roads(world / "roads.geojson"))
@@ -83,7 +95,15 @@ def test_bad_trip_file_is_one_clear_line(tmp_path: Path) -> None:
 def test_unknown_parameter_is_refused_by_name(small_world, tmp_path: Path) -> None:
     _, world = small_world
     trip = sorted((world / "trips").glob("*.json.gz"))[0]
-    proc = run("estimate", "--out", str(tmp_path / "o.geojson"), "--param", "anchors.acc_treshold=1", str(trip), ok=False)
+    proc = run(
+        "estimate",
+        "--out",
+        str(tmp_path / "o.geojson"),
+        "--param",
+        "anchors.acc_treshold=1",
+        str(trip),
+        ok=False,
+    )
     assert proc.returncode != 0 and "acc_treshold" in proc.stderr and "Traceback" not in proc.stderr
 
 

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from synthetic import PERFECT_PHONE, straight_path, synthetic_doc
 
 from app.estimation.alignment import AlignmentError, align, find_stationary
 from app.estimation.drift import correct_profile
+from app.estimation.offset import elevation_offset, similarity
 from app.estimation.params import AlignmentParams, DriftParams, EstimationParams, OffsetParams
 from app.estimation.pipeline import process_trip
-from app.estimation.preprocess import build_timeline, lowpass, speed_on_timeline
-from app.estimation.offset import elevation_offset, similarity
+from app.estimation.preprocess import lowpass, speed_on_timeline
 from app.trips import parse_trip
-from synthetic import PERFECT_PHONE, straight_path, synthetic_doc
 
 
 def track_error(result, truth: dict, lo_m: float, hi_m: float) -> np.ndarray:
@@ -110,7 +110,9 @@ def test_drift_without_anchors_gives_nothing_and_one_anchor_a_level_shift() -> N
     x = (np.arange(100) + 0.5) * 0.2
     xa = (np.arange(10) + 0.5) * 2.0
     g2 = np.zeros(10)
-    assert correct_profile(np.zeros(100), x, np.full(10, np.nan), xa, g2, 20.0, DriftParams()) is None
+    assert (
+        correct_profile(np.zeros(100), x, np.full(10, np.nan), xa, g2, 20.0, DriftParams()) is None
+    )
     a = np.full(10, np.nan)
     a[4] = 1.5
     out = correct_profile(np.zeros(100), x, a, xa, g2, 20.0, DriftParams())

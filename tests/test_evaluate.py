@@ -16,16 +16,37 @@ import pytest
 def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("report")
     proc = subprocess.run(
-        [sys.executable, "-m", "app", "evaluate", "--scenario", "small", "--seeds", "5", "--out", str(out)],
-        capture_output=True, text=True, timeout=900,
+        [
+            sys.executable,
+            "-m",
+            "app",
+            "evaluate",
+            "--scenario",
+            "small",
+            "--seeds",
+            "5",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     assert proc.returncode == 0, proc.stderr
     return out
 
 
 def test_report_files_exist(report: Path) -> None:
-    for name in ("index.html", "results.json", "fig12a_ae_cdf.png", "fig12b_ge_cdf.png", "table1_thresholds.png",
-                 "fig15_offset.png", "fig17_aggregation.png", "fig11_profiles.png"):
+    for name in (
+        "index.html",
+        "results.json",
+        "fig12a_ae_cdf.png",
+        "fig12b_ge_cdf.png",
+        "table1_thresholds.png",
+        "fig15_offset.png",
+        "fig17_aggregation.png",
+        "fig11_profiles.png",
+    ):
         p = report / name
         assert p.exists() and p.stat().st_size > 1000, name
     page = (report / "index.html").read_text()
@@ -38,14 +59,27 @@ def test_results_hold_the_numbers_shown(report: Path) -> None:
     res = orjson.loads((report / "results.json").read_bytes())
     page = (report / "index.html").read_text()
     methods = res["pooled"]["methods"]
-    for name in ("DEM", "3RD", "Indiv-Prof", "Indiv-Prof-GPS", "Agg-Prof-Final", "Agg-Prof-Final-GPS"):
+    for name in (
+        "DEM",
+        "3RD",
+        "Indiv-Prof",
+        "Indiv-Prof-GPS",
+        "Agg-Prof-Final",
+        "Agg-Prof-Final-GPS",
+    ):
         row = re.search(rf"<tr><td>{re.escape(name)}</td>(.*?)</tr>", page)
         assert row, name
         cells = re.findall(r"<td>([^<]*)</td>", row.group(1))
         assert cells[0] == f"{methods[name]['ae50_deg']:.3f}"
         assert cells[2] == f"{methods[name]['ae90_deg']:.3f}"
     t1 = res["worlds"][0]["table1"]
-    assert [(r["acc_thresh_mps2"], r["jerk_thresh_mps3"]) for r in t1] == [(0.5, 0.1), (0.7, 0.15), (0.9, 0.2), (1.3, 0.3), (2.0, 0.5)]
+    assert [(r["acc_thresh_mps2"], r["jerk_thresh_mps3"]) for r in t1] == [
+        (0.5, 0.1),
+        (0.7, 0.15),
+        (0.9, 0.2),
+        (1.3, 0.3),
+        (2.0, 0.5),
+    ]
     for r in t1:
         assert f"{r['density_per_500m']:.3f}" in page
 

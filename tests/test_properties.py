@@ -7,10 +7,10 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
+from synthetic import straight_path, synthetic_doc
 
 from app.estimation.pipeline import process_trip
 from app.trips import parse_trip
-from synthetic import straight_path, synthetic_doc
 
 _BASE = {}
 
@@ -36,7 +36,9 @@ def _rotated(doc: dict, rot: Rotation) -> dict:
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda q: np.linalg.norm(q) > 0.1))
+@given(
+    st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda q: np.linalg.norm(q) > 0.1)
+)
 def test_profile_does_not_depend_on_mount_orientation(q: list[float]) -> None:
     base = _base()
     rot = Rotation.from_quat(np.asarray(q) / np.linalg.norm(q))
@@ -51,7 +53,9 @@ def test_profile_does_not_depend_on_mount_orientation(q: list[float]) -> None:
 
 def test_reversing_the_direction_flips_the_sign() -> None:
     fwd_doc, _ = synthetic_doc(straight_path(3.0, length_m=1200.0, stops_m=(450.0, 800.0)), seed=5)
-    rev_doc, _ = synthetic_doc(straight_path(3.0, length_m=1200.0, stops_m=(450.0, 800.0), reverse=True), seed=5)
+    rev_doc, _ = synthetic_doc(
+        straight_path(3.0, length_m=1200.0, stops_m=(450.0, 800.0), reverse=True), seed=5
+    )
     f = process_trip(parse_trip(fwd_doc)).track
     r = process_trip(parse_trip(rev_doc)).track
     # the same road: forward distance x is reverse distance L - x

@@ -10,19 +10,25 @@ from pathlib import Path
 import numpy as np
 import pyproj
 import pytest
+from shared_data import require_shared
 
 from app.estimation.pipeline import process_trip
 from app.trips import parse_trip
-from shared_data import require_shared
 
 
 def comma_trip(base: Path) -> tuple[dict, np.ndarray, np.ndarray]:
     def load(p: str) -> np.ndarray:
         return np.load(base / p)
 
-    acc_t, acc = load("processed_log/IMU/accelerometer/t"), load("processed_log/IMU/accelerometer/value")
+    acc_t, acc = (
+        load("processed_log/IMU/accelerometer/t"),
+        load("processed_log/IMU/accelerometer/value"),
+    )
     gyr_t, gyr = load("processed_log/IMU/gyro/t"), load("processed_log/IMU/gyro/value")
-    gnss_t, gnss = load("processed_log/GNSS/live_gnss_ublox/t"), load("processed_log/GNSS/live_gnss_ublox/value")
+    gnss_t, gnss = (
+        load("processed_log/GNSS/live_gnss_ublox/t"),
+        load("processed_log/GNSS/live_gnss_ublox/value"),
+    )
     can_t, can = load("processed_log/CAN/speed/t"), load("processed_log/CAN/speed/value")[:, 0]
     # u-blox rows: lat, lon, speed m/s, UTC ms, bearing deg, accuracy m; its UTC stamp maps
     # the logs' boot clock to the UNIX epoch
@@ -34,17 +40,30 @@ def comma_trip(base: Path) -> tuple[dict, np.ndarray, np.ndarray]:
         "vehicle_id": "toyota-rav4",
         "streams": {
             # device axes forward/right/down, right-handed, specific force with gravity
-            "accelerometer": {"t": acc_t + to_epoch, "x": acc[:, 0], "y": acc[:, 1], "z": acc[:, 2]},
+            "accelerometer": {
+                "t": acc_t + to_epoch,
+                "x": acc[:, 0],
+                "y": acc[:, 1],
+                "z": acc[:, 2],
+            },
             "gyroscope": {"t": gyr_t + to_epoch, "x": gyr[:, 0], "y": gyr[:, 1], "z": gyr[:, 2]},
-            "gps": {"t": gnss_t + to_epoch, "lat": gnss[:, 0], "lon": gnss[:, 1], "speed": gnss[:, 2],
-                    "bearing": gnss[:, 4], "accuracy": gnss[:, 5]},
+            "gps": {
+                "t": gnss_t + to_epoch,
+                "lat": gnss[:, 0],
+                "lon": gnss[:, 1],
+                "speed": gnss[:, 2],
+                "bearing": gnss[:, 4],
+                "accuracy": gnss[:, 5],
+            },
             "obd_speed": {"t": can_t + to_epoch, "speed": can},
         },
     }
     # truth: grade from the INS/GNSS pose's ECEF velocity against the local geodetic up
     pos, vel = load("global_pose/frame_positions"), load("global_pose/frame_velocities")
     t_pose = load("global_pose/frame_times") + to_epoch
-    lon, lat, _ = pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True).transform(*pos.T)
+    lon, lat, _ = pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True).transform(
+        *pos.T
+    )
     la, lo = np.radians(lat), np.radians(lon)
     up = np.column_stack([np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)])
     v_up = (vel * up).sum(axis=1)
@@ -69,9 +88,10 @@ def test_trip_only_profile_on_the_comma2k19_drive() -> None:
     ae = np.abs(err[ok])
     shape = np.abs(err[ok] - bias)
     print(
-        f"\ncomma2k19 trip-only: AE50 {np.percentile(ae, 50):.3f} AE90 {np.percentile(ae, 90):.3f} deg "
-        f"(offset {bias:+.3f} deg); shape AE50 {np.percentile(shape, 50):.3f} "
-        f"AE90 {np.percentile(shape, 90):.3f} deg; k={res.suspension_k_deg_per_mps2:.2f} deg/(m/s^2)"
+        f"\ncomma2k19 trip-only: AE50 {np.percentile(ae, 50):.3f} "
+        f"AE90 {np.percentile(ae, 90):.3f} deg (offset {bias:+.3f} deg); "
+        f"shape AE50 {np.percentile(shape, 50):.3f} AE90 {np.percentile(shape, 90):.3f} deg; "
+        f"k={res.suspension_k_deg_per_mps2:.2f} deg/(m/s^2)"
     )
     assert np.percentile(shape, 50) < 0.25
     assert np.percentile(shape, 90) < 0.5

@@ -29,9 +29,24 @@ def make_doc(n: int = 4000, rate: float = 100.0, gps_n: int = 40) -> dict:
         "trip_id": "t-1",
         "device_id": "d-1",
         "streams": {
-            "accelerometer": {"t": t.tolist(), "x": acc[:, 0].tolist(), "y": acc[:, 1].tolist(), "z": acc[:, 2].tolist()},
-            "gyroscope": {"t": t.tolist(), "x": gyro[:, 0].tolist(), "y": gyro[:, 1].tolist(), "z": gyro[:, 2].tolist()},
-            "gps": {"t": tg.tolist(), "lat": lat.tolist(), "lon": lon.tolist(), "speed": [8.0] * gps_n},
+            "accelerometer": {
+                "t": t.tolist(),
+                "x": acc[:, 0].tolist(),
+                "y": acc[:, 1].tolist(),
+                "z": acc[:, 2].tolist(),
+            },
+            "gyroscope": {
+                "t": t.tolist(),
+                "x": gyro[:, 0].tolist(),
+                "y": gyro[:, 1].tolist(),
+                "z": gyro[:, 2].tolist(),
+            },
+            "gps": {
+                "t": tg.tolist(),
+                "lat": lat.tolist(),
+                "lon": lon.tolist(),
+                "speed": [8.0] * gps_n,
+            },
         },
     }
 
@@ -66,12 +81,46 @@ def test_round_trip_bytes_and_gzip() -> None:
         (lambda d: d["streams"]["accelerometer"].pop("z"), "streams.accelerometer.z", "missing"),
         (lambda d: d["streams"]["gyroscope"]["x"].pop(), "streams.gyroscope.x", "values"),
         (lambda d: d["streams"]["gps"].update(lat="north"), "streams.gps.lat", "array"),
-        (lambda d: d["streams"]["gps"]["lat"].__setitem__(3, [1, 2]), "streams.gps.lat", "flat array"),
-        (lambda d: d["streams"]["gps"]["lat"].__setitem__(3, 123.0), "streams.gps.lat", "out of range"),
-        (lambda d: d["streams"]["accelerometer"].update(t=d["streams"]["accelerometer"]["t"][:100], x=d["streams"]["accelerometer"]["x"][:100], y=d["streams"]["accelerometer"]["y"][:100], z=d["streams"]["accelerometer"]["z"][:100]), "streams.accelerometer", "samples"),
-        (lambda d: d["streams"]["gps"].update(t=d["streams"]["gps"]["t"][:5], lat=d["streams"]["gps"]["lat"][:5], lon=d["streams"]["gps"]["lon"][:5], speed=d["streams"]["gps"]["speed"][:5]), "streams.gps", "fixes"),
-        (lambda d: d["streams"]["gps"].update(t=[x + 1e6 for x in d["streams"]["gps"]["t"]]), "streams.gps.t", "one clock"),
-        (lambda d: d["streams"].update(streams=None) or d.update(streams=[1, 2]), "streams", "object"),
+        (
+            lambda d: d["streams"]["gps"]["lat"].__setitem__(3, [1, 2]),
+            "streams.gps.lat",
+            "flat array",
+        ),
+        (
+            lambda d: d["streams"]["gps"]["lat"].__setitem__(3, 123.0),
+            "streams.gps.lat",
+            "out of range",
+        ),
+        (
+            lambda d: d["streams"]["accelerometer"].update(
+                t=d["streams"]["accelerometer"]["t"][:100],
+                x=d["streams"]["accelerometer"]["x"][:100],
+                y=d["streams"]["accelerometer"]["y"][:100],
+                z=d["streams"]["accelerometer"]["z"][:100],
+            ),
+            "streams.accelerometer",
+            "samples",
+        ),
+        (
+            lambda d: d["streams"]["gps"].update(
+                t=d["streams"]["gps"]["t"][:5],
+                lat=d["streams"]["gps"]["lat"][:5],
+                lon=d["streams"]["gps"]["lon"][:5],
+                speed=d["streams"]["gps"]["speed"][:5],
+            ),
+            "streams.gps",
+            "fixes",
+        ),
+        (
+            lambda d: d["streams"]["gps"].update(t=[x + 1e6 for x in d["streams"]["gps"]["t"]]),
+            "streams.gps.t",
+            "one clock",
+        ),
+        (
+            lambda d: d["streams"].update(streams=None) or d.update(streams=[1, 2]),
+            "streams",
+            "object",
+        ),
     ],
 )
 def test_malformed_trip_names_the_field(mutate, field: str, words: str) -> None:
@@ -123,7 +172,9 @@ def test_nan_and_infinity_in_json_text_are_rejected_as_bad_json() -> None:
 def test_accelerometer_in_g_is_converted() -> None:
     doc = make_doc()
     for k in "xyz":
-        doc["streams"]["accelerometer"][k] = [v / GRAVITY_MPS2 for v in doc["streams"]["accelerometer"][k]]
+        doc["streams"]["accelerometer"][k] = [
+            v / GRAVITY_MPS2 for v in doc["streams"]["accelerometer"][k]
+        ]
     trip = parse_trip(doc)
     assert abs(np.median(np.linalg.norm(trip.accelerometer.xyz, axis=1)) - 9.84) < 0.05
     assert any("g" in n and "m/s^2" in n for n in trip.notes)

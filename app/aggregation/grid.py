@@ -5,14 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 
-def profile_points(grade_bins: np.ndarray, bin_m: float, step_m: float, length_m: float) -> np.ndarray:
+def profile_points(
+    grade_bins: np.ndarray, bin_m: float, step_m: float, length_m: float
+) -> np.ndarray:
     """Values at distances i * step_m (the contract's profile points) from bins of `bin_m`.
 
     The bins are first averaged over `step_m` (a moving mean), then interpolated at the points;
     points with no bin data within half a step stay NaN.
     """
     g = np.asarray(grade_bins, float)
-    k = max(int(round(step_m / bin_m)), 1)
+    k = max(round(step_m / bin_m), 1)
     ok = np.isfinite(g)
     x = np.where(ok, g, 0.0)
     if k > 1:

@@ -48,7 +48,7 @@ def _rows_by_source(rows: list[np.ndarray], keys: list[str]) -> tuple[np.ndarray
     for i, k in enumerate(keys):
         order.setdefault(k, []).append(i)
     out = []
-    for k, idx in order.items():
+    for idx in order.values():
         if len(idx) == 1:
             out.append(rows[idx[0]])
         else:
@@ -66,16 +66,27 @@ def aggregate_segment(
     passes: Sequence[PassProduct],
     offsets_deg: Mapping[str, float] | None = None,
     params: EstimationParams | None = None,
-    return_stages: bool = False,
-) -> SegmentEstimate | tuple[SegmentEstimate, SegmentStages] | None:
-    """Aggregate the passes of one segment into its grade profile.
+) -> SegmentEstimate | None:
+    """Aggregate the passes of one segment into its grade profile (see the module doc).
 
     Parameters
     ----------
-    offsets_deg : per-trip offsets overriding each pass's own `offset_deg` (the cross-trip
-        paper offsets of `app.evaluation`); None uses the passes' own.
+    offsets_deg : per-trip offsets overriding each pass's own `offset_deg`; None uses the
+        passes' own.
     Returns None when no pass carries anything usable.
     """
+    out = aggregate_segment_with_stages(segment_id, length_m, passes, offsets_deg, params)
+    return None if out is None else out[0]
+
+
+def aggregate_segment_with_stages(
+    segment_id: str,
+    length_m: float,
+    passes: Sequence[PassProduct],
+    offsets_deg: Mapping[str, float] | None = None,
+    params: EstimationParams | None = None,
+) -> tuple[SegmentEstimate, SegmentStages] | None:
+    """`aggregate_segment` with its intermediate stages (Agg-Anch, the claims, the sources)."""
     params = params or EstimationParams()
     ag = params.aggregation
     passes = [p for p in passes if p.segment_id == segment_id]
@@ -83,7 +94,7 @@ def aggregate_segment(
         return None
     a_step = passes[0].anchor_step_m
     p_step = passes[0].profile_step_m
-    factor = int(round(a_step / p_step))
+    factor = round(a_step / p_step)
     m = int(np.ceil(length_m / a_step))
     n = int(np.ceil(length_m / p_step))
     keys = [p.trip_id for p in passes]
@@ -91,13 +102,19 @@ def aggregate_segment(
     def off(p: PassProduct) -> float:
         # offsets are in the trip's own pitch (its direction of travel); the pass's grades are
         # in the segment's geometry direction, where a pitch offset changes sign with direction
-        o = offsets_deg[p.trip_id] if offsets_deg is not None and p.trip_id in offsets_deg else p.offset_deg
+        o = (
+            offsets_deg[p.trip_id]
+            if offsets_deg is not None and p.trip_id in offsets_deg
+            else p.offset_deg
+        )
         return float(p.direction) * float(o)
 
     # 1. Agg-Anch
     a_rows = [_place(p.anchor_deg.astype(float) - off(p), p.anchor_i0, m) for p in passes]
     claims_a, src = _rows_by_source(a_rows, keys)
-    anch = discover_truth(claims_a, ag.method, ag.spread_floor_deg, ag.min_sources_for_weights, ag.max_iterations)
+    anch = discover_truth(
+        claims_a, ag.method, ag.spread_floor_deg, ag.min_sources_for_weights, ag.max_iterations
+    )
     agg_anchor = anch.truth
     # 2. Agg-Anch-Prof: each pass against the aggregated anchors
     p_rows = []
@@ -122,12 +139,16 @@ def aggregate_segment(
             corr = np.full(fine.size, np.nan)
         p_rows.append(_place(corr, p.profile_i0, n))
     claims_p, _ = _rows_by_source(p_rows, keys)
-    prof = discover_truth(claims_p, ag.method, ag.spread_floor_deg, ag.min_sources_for_weights, ag.max_iterations)
+    prof = discover_truth(
+        claims_p, ag.method, ag.spread_floor_deg, ag.min_sources_for_weights, ag.max_iterations
+    )
     # 3. publish: the contract's profile holds the grade AT distances i * step_m
     out_step = ag.output_step_m
     grade = profile_points(prof.truth, p_step, out_step, length_m)
     spread = profile_points(prof.spread, p_step, out_step, length_m)
-    idx = np.clip(np.rint(np.arange(grade.size) * out_step / p_step).astype(np.int64), 0, max(n - 1, 0))
+    idx = np.clip(
+        np.rint(np.arange(grade.size) * out_step / p_step).astype(np.int64), 0, max(n - 1, 0)
+    )
     n_obs = prof.n_obs[idx].astype(np.int32) if n else np.zeros(grade.size, np.int32)
     devices = {p.source_id.split("|", 1)[0] for p in passes}
     weights = {sid: float(w) for sid, w in zip(src, prof.weights, strict=True)}
@@ -145,6 +166,4 @@ def aggregate_segment(
         method=prof.method,
         source_weights=weights,
     )
-    if return_stages:
-        return est, SegmentStages(anch, prof, claims_a, claims_p, src)
-    return est
+    return est, SegmentStages(anch, prof, claims_a, claims_p, src)

@@ -53,7 +53,9 @@ def _weighted_mean(x0: np.ndarray, mf: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out
 
 
-def _spread(x0: np.ndarray, mf: np.ndarray, truth: np.ndarray, w: np.ndarray, floor: float) -> np.ndarray:
+def _spread(
+    x0: np.ndarray, mf: np.ndarray, truth: np.ndarray, w: np.ndarray, floor: float
+) -> np.ndarray:
     t = np.nan_to_num(truth)
     d2 = (x0 - t[None, :]) ** 2 * mf
     den = w @ mf
@@ -94,18 +96,22 @@ def discover_truth(
         truth = np.full(claims.shape[1], np.nan)
         has = n_obs > 0
         truth[has] = np.nanmedian(np.where(mask[:, has], claims[:, has], np.nan), axis=0)
-        return TruthResult(truth, _spread(x0, mf, truth, ones, spread_floor), n_obs, ones, 0, method)
+        return TruthResult(
+            truth, _spread(x0, mf, truth, ones, spread_floor), n_obs, ones, 0, method
+        )
     informative = n_obs >= max(min_sources, 3)
     claims_per_source = mf @ informative.astype(float)
     active = claims_per_source > 0
     truth = _weighted_mean(x0, mf, ones)
     if method == "mean" or active.sum() < 3:
         # plain averaging, or two (or fewer) sources: no way to tell who is right
-        return TruthResult(truth, _spread(x0, mf, truth, ones, spread_floor), n_obs, ones, 0, "mean")
+        return TruthResult(
+            truth, _spread(x0, mf, truth, ones, spread_floor), n_obs, ones, 0, "mean"
+        )
     mi = mf * informative[None, :]
     w = ones.copy()
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 (the count is reported)
         t = np.nan_to_num(truth)
         d2 = (x0 - t[None, :]) ** 2 * mi
         if method == "crh":

@@ -21,23 +21,42 @@ def _safe_name(trip_id: str) -> str:
 def estimate_cmd(
     trips: Annotated[list[Path], typer.Argument(help="Trip files (.json or .json.gz).")],
     out: Annotated[Path, typer.Option("--out", help="Output GeoJSON.")],
-    roads: Annotated[Path | None, typer.Option("--roads", help="Road network: GeoJSON, OSM XML or PBF.")] = None,
-    dem: Annotated[Path | None, typer.Option("--dem", help="DEM: GeoTIFF, .hgt(.zip) or a folder.")] = None,
-    individual: Annotated[Path | None, typer.Option("--individual", help="Also write one GeoJSON per trip (Indiv-Prof) here.")] = None,
-    config: Annotated[Path | None, typer.Option("--config", help="Parameters file (TOML or JSON).")] = None,
-    param: Annotated[list[str] | None, typer.Option("--param", help="Override a parameter: group.name=value (repeatable).")] = None,
-    method: Annotated[str | None, typer.Option(help="Aggregation: crh | mean | median | gtm | catd.")] = None,
+    roads: Annotated[
+        Path | None, typer.Option("--roads", help="Road network: GeoJSON, OSM XML or PBF.")
+    ] = None,
+    dem: Annotated[
+        Path | None, typer.Option("--dem", help="DEM: GeoTIFF, .hgt(.zip) or a folder.")
+    ] = None,
+    individual: Annotated[
+        Path | None,
+        typer.Option("--individual", help="Also write one GeoJSON per trip (Indiv-Prof) here."),
+    ] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="Parameters file (TOML or JSON).")
+    ] = None,
+    param: Annotated[
+        list[str] | None,
+        typer.Option("--param", help="Override a parameter: group.name=value (repeatable)."),
+    ] = None,
+    method: Annotated[
+        str | None, typer.Option(help="Aggregation: crh | mean | median | gtm | catd.")
+    ] = None,
 ) -> None:
     """Estimate road grade from trip files.
 
     With --roads: one Feature per road segment with an aggregated profile (contract section 4).
     Without: the trip's own grade along its path (trip-only mode).
 
-    Example: roadgrade estimate --roads roads.geojson --dem dem.tif --out grades.geojson trips/*.json.gz
+    Example: roadgrade estimate --roads roads.geojson --dem dem.tif --out out.geojson t/*.json.gz
     """
     from app.estimation.batch import run_batch
     from app.estimation.config import load_params
-    from app.estimation.export import feature_collection, segment_feature, track_feature
+    from app.estimation.export import (
+        feature_collection,
+        individual_features,
+        segment_feature,
+        track_feature,
+    )
 
     overrides = list(param or [])
     if method:
@@ -66,27 +85,28 @@ def estimate_cmd(
         typer.echo(f"rejected {line}", err=True)
     processed = [r for r in result.trips if r.status == "processed"]
     if network is not None:
-        feats = [segment_feature(network.segment(sid), est) for sid, est in result.estimates.items()]
+        feats = [
+            segment_feature(network.segment(sid), est) for sid, est in result.estimates.items()
+        ]
     else:
-        feats = [track_feature(r.trip_id, r.track, params.aggregation.output_step_m) for r in processed if r.track is not None]
-    fc = feature_collection(feats, trips_processed=len(processed), trips_rejected=len(rejected), method=params.aggregation.method)
+        feats = [
+            track_feature(r.trip_id, r.track, params.aggregation.output_step_m)
+            for r in processed
+            if r.track is not None
+        ]
+    fc = feature_collection(
+        feats,
+        trips_processed=len(processed),
+        trips_rejected=len(rejected),
+        method=params.aggregation.method,
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(orjson.dumps(fc))
     if individual is not None:
         individual.mkdir(parents=True, exist_ok=True)
         for r in processed:
             if network is not None:
-                feats_i = []
-                for p in r.passes:
-                    seg = network.segment(p.segment_id)
-                    from app.aggregation.grid import profile_points
-                    import numpy as np
-
-                    n = int(np.ceil(seg.length_m / p.profile_step_m))
-                    row = np.full(n, np.nan)
-                    row[p.profile_i0 : p.profile_i0 + p.indiv_deg.size] = p.indiv_deg
-                    grade = profile_points(row, p.profile_step_m, params.aggregation.output_step_m, seg.length_m)
-                    feats_i.append(_indiv_feature(seg, grade, params.aggregation.output_step_m, p.direction))
+                feats_i = individual_features(r, network, params.aggregation.output_step_m)
             else:
                 assert r.track is not None
                 feats_i = [track_feature(r.trip_id, r.track, params.aggregation.output_step_m)]
@@ -99,20 +119,3 @@ def estimate_cmd(
     )
     if not processed:
         raise typer.Exit(2)
-
-
-def _indiv_feature(seg: object, grade: object, step_m: float, direction: int) -> dict:
-    from app.estimation.export import _nullable
-    import numpy as np
-
-    return {
-        "type": "Feature",
-        "geometry": {"type": "LineString", "coordinates": np.round(np.asarray(seg.coords_lonlat), 8).tolist()},  # type: ignore[attr-defined]
-        "properties": {
-            "segment_id": seg.segment_id,  # type: ignore[attr-defined]
-            "length_m": round(float(seg.length_m), 3),  # type: ignore[attr-defined]
-            "n_trips": 1,
-            "direction": direction,
-            "profile": {"step_m": step_m, "grade_deg": _nullable(grade)},  # type: ignore[arg-type]
-        },
-    }

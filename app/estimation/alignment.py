@@ -57,7 +57,11 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def find_stationary(
-    acc: np.ndarray, gyro: np.ndarray, speed_mps: np.ndarray | None, rate_hz: float, params: AlignmentParams
+    acc: np.ndarray,
+    gyro: np.ndarray,
+    speed_mps: np.ndarray | None,
+    rate_hz: float,
+    params: AlignmentParams,
 ) -> list[tuple[int, int]]:
     """Stationary periods (sample ranges) at least `min_stationary_s` long.
 
@@ -75,7 +79,7 @@ def find_stationary(
         xb = x[: nb * blk].reshape(nb, blk, 3)
         return xb.mean(axis=1), (xb * xb).mean(axis=1)
 
-    win = max(int(round(params.stationary_window_s * rate_hz / blk)), 3)
+    win = max(round(params.stationary_window_s * rate_hz / blk), 3)
 
     def window_std(x: np.ndarray) -> np.ndarray:
         m1, m2 = block_moments(x)
@@ -136,7 +140,9 @@ def align(
         z_u = _unit(acc[a:b].mean(axis=0))
         method = "stationary"
         bias_t = np.array([0.5 * (t_s[s0] + t_s[s1 - 1]) for s0, s1 in stops])
-        bias = np.array([gyro[s0 + trim : max(s1 - trim, s0 + trim + 1)].mean(axis=0) for s0, s1 in stops])
+        bias = np.array(
+            [gyro[s0 + trim : max(s1 - trim, s0 + trim + 1)].mean(axis=0) for s0, s1 in stops]
+        )
         stationary_s = float(sum(s1 - s0 for s0, s1 in stops) / rate_hz)
         ref_s = (ref[1] - ref[0]) / rate_hz
     else:
@@ -150,7 +156,9 @@ def align(
         bias_t = np.array([t_s[n // 2]])
         stationary_s = 0.0
         ref_s = 0.0
-        notes.append("no stationary period: z_u from the mean specific force, gyro bias from the mean rate")
+        notes.append(
+            "no stationary period: z_u from the mean specific force, gyro bias from the mean rate"
+        )
     bias_at = np.empty((n, 3))
     for k in range(3):
         bias_at[:, k] = np.interp(t_s, bias_t, bias[:, k])

@@ -14,19 +14,26 @@ def jerk(accel_mps2: np.ndarray, rate_hz: float, cutoff_hz: float = 0.5) -> np.n
 
 
 def stable_mask(
-    accel_mps2: np.ndarray, jerk_mps3: np.ndarray, speed_mps: np.ndarray, yaw_rate_rps: np.ndarray,
+    accel_mps2: np.ndarray,
+    jerk_mps3: np.ndarray,
+    speed_mps: np.ndarray,
+    yaw_rate_rps: np.ndarray,
     params: AnchorParams,
 ) -> np.ndarray:
     """Samples whose vehicle dynamics are stable: |a| < acc_thresh and |jerk| < jerk_thresh
     (the paper's two metrics), plus |yaw rate| < max_yaw_rate_rps (lateral compensation is only
     as good as the speed; infinite by default disables it)."""
-    ok = (np.abs(accel_mps2) < params.acc_thresh_mps2) & (np.abs(jerk_mps3) < params.jerk_thresh_mps3)
+    ok = (np.abs(accel_mps2) < params.acc_thresh_mps2) & (
+        np.abs(jerk_mps3) < params.jerk_thresh_mps3
+    )
     ok &= speed_mps >= params.min_speed_mps
     ok &= np.abs(yaw_rate_rps) < params.max_yaw_rate_rps
     return ok
 
 
-def bin_mean(index: np.ndarray, values: np.ndarray, n_bins: int, min_count: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def bin_mean(
+    index: np.ndarray, values: np.ndarray, n_bins: int, min_count: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean of `values` per integer bin `index` in [0, n_bins). Returns (mean with NaN, count)."""
     ok = (index >= 0) & (index < n_bins) & np.isfinite(values)
     cnt = np.bincount(index[ok], minlength=n_bins).astype(float)

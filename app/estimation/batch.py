@@ -34,7 +34,11 @@ def run_batch(
 ) -> BatchResult:
     """Process every trip file, then aggregate every segment that got passes."""
     out = BatchResult()
-    cache = DemSegmentCache(dem, params.offset.dem_grade_window_m, params.anchors.bin_m) if dem is not None else None
+    cache = (
+        DemSegmentCache(dem, params.offset.dem_grade_window_m, params.anchors.bin_m)
+        if dem is not None
+        else None
+    )
     for path in trip_paths:
         name = str(path)
         try:
@@ -57,5 +61,5 @@ def run_batch(
             seg = network.segment(sid)
             est = aggregate_segment(sid, seg.length_m, passes, params=params)
             if est is not None and est.coverage > 0:
-                out.estimates[sid] = est  # type: ignore[assignment]
+                out.estimates[sid] = est
     return out

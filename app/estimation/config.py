@@ -26,7 +26,9 @@ def _parse_value(text: str) -> Any:
         return text.strip()
 
 
-def load_params(config: str | Path | None = None, overrides: list[str] | None = None) -> EstimationParams:
+def load_params(
+    config: str | Path | None = None, overrides: list[str] | None = None
+) -> EstimationParams:
     """EstimationParams from defaults, an optional config file, then `group.name=value` pairs.
 
     Unknown groups or names are an error naming them (a typo must not silently do nothing).
@@ -44,7 +46,9 @@ def load_params(config: str | Path | None = None, overrides: list[str] | None = 
         for item in overrides:
             key, sep, value = item.partition("=")
             if not sep or "." not in key:
-                raise ValueError(f"--param {item!r}: expected group.name=value, e.g. anchors.acc_thresh_mps2=0.9")
+                raise ValueError(
+                    f"--param {item!r}: expected group.name=value, e.g. anchors.acc_thresh_mps2=0.9"
+                )
             dotted[key.strip()] = _parse_value(value)
         params = params.with_overrides(dotted)
     return params

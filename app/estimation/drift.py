@@ -22,8 +22,13 @@ def window_m(segment_length_m: float, anchor_x_m: np.ndarray, params: DriftParam
 
 
 def fit_drift(
-    x_m: np.ndarray, diff_deg: np.ndarray, x0_m: float, x1_m: float, window: float,
-    weights: np.ndarray | None = None, slope_prior_deg_per_m: float = 0.005,
+    x_m: np.ndarray,
+    diff_deg: np.ndarray,
+    x0_m: float,
+    x1_m: float,
+    window: float,
+    weights: np.ndarray | None = None,
+    slope_prior_deg_per_m: float = 0.005,
     anchor_sigma_deg: float = 0.4,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Continuous piecewise-linear least-squares fit of `diff_deg` at `x_m`.
@@ -67,8 +72,13 @@ def fit_drift(
 
 
 def correct_profile(
-    profile_deg: np.ndarray, profile_x_m: np.ndarray, anchor_deg: np.ndarray, anchor_x_m: np.ndarray,
-    gyro_at_anchor_deg: np.ndarray, segment_length_m: float, params: DriftParams,
+    profile_deg: np.ndarray,
+    profile_x_m: np.ndarray,
+    anchor_deg: np.ndarray,
+    anchor_x_m: np.ndarray,
+    gyro_at_anchor_deg: np.ndarray,
+    segment_length_m: float,
+    params: DriftParams,
 ) -> np.ndarray | None:
     """Drift-correct a gyroscope profile against anchors (NaN anchors are ignored).
 
@@ -90,6 +100,8 @@ def correct_profile(
     x0 = float(min(valid_x.min(), xa.min()))
     x1 = float(max(valid_x.max(), xa.max()))
     win = window_m(segment_length_m, xa, params)
-    knots, vals = fit_drift(xa, d, x0, x1, win, None, params.slope_prior_deg_per_m, params.anchor_sigma_deg)
+    knots, vals = fit_drift(
+        xa, d, x0, x1, win, None, params.slope_prior_deg_per_m, params.anchor_sigma_deg
+    )
     drift = np.interp(profile_x_m, knots, vals)
     return profile_deg - drift

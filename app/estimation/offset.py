@@ -22,7 +22,9 @@ from scipy import ndimage
 from app.estimation.params import OffsetParams
 
 
-def similarity(dem_grade_deg: np.ndarray, gyro_grade_deg: np.ndarray, step_m: float, d_sim_m: float) -> np.ndarray:
+def similarity(
+    dem_grade_deg: np.ndarray, gyro_grade_deg: np.ndarray, step_m: float, d_sim_m: float
+) -> np.ndarray:
     """Shape similarity s = 1 / 2^var(P - Q) over centred windows of `d_sim_m` (Sec. 4.2).
 
     Inputs are on one grid of `step_m`; NaN where either is unknown. var is in deg^2; s is NaN
@@ -31,7 +33,7 @@ def similarity(dem_grade_deg: np.ndarray, gyro_grade_deg: np.ndarray, step_m: fl
     diff = dem_grade_deg - gyro_grade_deg
     ok = np.isfinite(diff)
     x = np.where(ok, diff, 0.0)
-    win = max(int(round(d_sim_m / step_m)), 3)
+    win = max(round(d_sim_m / step_m), 3)
     cnt = ndimage.uniform_filter1d(ok.astype(float), win, mode="constant")
     m1 = ndimage.uniform_filter1d(x, win, mode="constant")
     m2 = ndimage.uniform_filter1d(x * x, win, mode="constant")
@@ -43,7 +45,9 @@ def similarity(dem_grade_deg: np.ndarray, gyro_grade_deg: np.ndarray, step_m: fl
     return s
 
 
-def high_similarity_regions(sim: np.ndarray, step_m: float, params: OffsetParams) -> list[tuple[int, int]]:
+def high_similarity_regions(
+    sim: np.ndarray, step_m: float, params: OffsetParams
+) -> list[tuple[int, int]]:
     """Runs of bins with similarity above s_thresh, at least `min_region_m` long: [start, end)."""
     hi = np.nan_to_num(sim, nan=0.0) > params.s_thresh
     d = np.diff(np.concatenate(([0], hi.astype(np.int8), [0])))
@@ -73,8 +77,13 @@ class ElevationFit:
 
 
 def elevation_offset(
-    distance_m: np.ndarray, grade_deg: np.ndarray, dem_elevation_m: np.ndarray, weight: np.ndarray,
-    step_m: float, params: OffsetParams, max_gap_m: float = 40.0,
+    distance_m: np.ndarray,
+    grade_deg: np.ndarray,
+    dem_elevation_m: np.ndarray,
+    weight: np.ndarray,
+    step_m: float,
+    params: OffsetParams,
+    max_gap_m: float = 40.0,
     xy_m: np.ndarray | None = None,
 ) -> ElevationFit | None:
     """Fit the per-trip grade offset from the DEM's elevation along the trip.
@@ -111,7 +120,7 @@ def elevation_offset(
     h = np.cumsum(np.sin(np.radians(filled))) * step_m
     use = ~chain_break & np.isfinite(dem_elevation_m) & (weight > 0)
     # a point every ~10 m is plenty for an elevation fit against a 30 m DEM
-    thin = max(int(round(10.0 / step_m)), 1)
+    thin = max(round(10.0 / step_m), 1)
     use &= (np.arange(g.size) % thin) == 0
     if use.sum() < 20:
         return None
@@ -154,12 +163,14 @@ def elevation_offset(
     return ElevationFit(off, float(inlier.sum() * step_m * thin), span, scale)
 
 
-def _gls_slope(X: np.ndarray, y: np.ndarray, xy: np.ndarray, w: np.ndarray, params: OffsetParams) -> float | None:
+def _gls_slope(
+    X: np.ndarray, y: np.ndarray, xy: np.ndarray, w: np.ndarray, params: OffsetParams
+) -> float | None:
     """Slope of the elevation fit by generalised least squares under a spatially correlated
     DEM error: Cov = sigma^2 exp(-d^2 / 2 L^2) + white / weight. Points are thinned to about
     one per L / 5 along the trip to keep the system small."""
     spacing = np.hypot(*np.diff(xy, axis=0).T) if xy.shape[0] > 1 else np.ones(1)
-    step = max(int(round(params.dem_error_length_m / 5.0 / max(float(np.median(spacing)), 1e-3))), 1)
+    step = max(round(params.dem_error_length_m / 5.0 / max(float(np.median(spacing)), 1e-3)), 1)
     sel = np.arange(0, y.size, step)
     Xs, ys, ps, ws = X[sel], y[sel], xy[sel], np.maximum(w[sel], 0.05)
     keep = np.abs(Xs).sum(axis=0) > 0

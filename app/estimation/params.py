@@ -148,7 +148,11 @@ class EstimationParams:
         out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            out[f.name] = {g.name: getattr(v, g.name) for g in fields(v)} if hasattr(v, "__dataclass_fields__") else v
+            out[f.name] = (
+                {g.name: getattr(v, g.name) for g in fields(v)}
+                if hasattr(v, "__dataclass_fields__")
+                else v
+            )
         return out
 
     @classmethod
@@ -167,7 +171,9 @@ class EstimationParams:
                 sub_known = {g.name for g in fields(current)}
                 for k in value:
                     if k not in sub_known:
-                        raise ValueError(f"unknown parameter {key}.{k}; known: {', '.join(sorted(sub_known))}")
+                        raise ValueError(
+                            f"unknown parameter {key}.{k}; known: {', '.join(sorted(sub_known))}"
+                        )
                 updates[key] = replace(current, **value)
             else:
                 updates[key] = value

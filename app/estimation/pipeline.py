@@ -22,7 +22,12 @@ import numpy as np
 from app.estimation.alignment import AlignmentError, align, find_stationary
 from app.estimation.anchors import bin_mean, jerk, stable_mask
 from app.estimation.drift import correct_profile
-from app.estimation.offset import elevation_offset, high_similarity_regions, paper_offset, similarity
+from app.estimation.offset import (
+    elevation_offset,
+    high_similarity_regions,
+    paper_offset,
+    similarity,
+)
 from app.estimation.params import EstimationParams
 from app.estimation.pitch import accel_pitch, gyro_pitch, roll_estimate, to_vehicle_frame
 from app.estimation.preprocess import (
@@ -119,11 +124,13 @@ def process_trip(
     except (AlignmentError, TripDataError) as exc:
         return _rejected(trip, str(exc), notes)
     if keep_signals:
-        result.signals = sig  # type: ignore[attr-defined]
+        result.signals = sig
     return result
 
 
-def _speed(trip: Trip, t: np.ndarray, params: EstimationParams, notes: list[str]) -> tuple[np.ndarray, str, float]:
+def _speed(
+    trip: Trip, t: np.ndarray, params: EstimationParams, notes: list[str]
+) -> tuple[np.ndarray, str, float]:
     pp = params.preprocess
     use_obd = trip.obd_speed is not None and params.speed_source in ("auto", "obd")
     if params.speed_source == "obd" and trip.obd_speed is None:
@@ -131,11 +138,19 @@ def _speed(trip: Trip, t: np.ndarray, params: EstimationParams, notes: list[str]
     g_t, g_v = gps_speed(trip.gps)
     if use_obd:
         assert trip.obd_speed is not None
-        off, corr = estimate_obd_offset_from_gps(trip.obd_speed, trip.gps, pp.max_obd_clock_offset_s)
+        off, corr = estimate_obd_offset_from_gps(
+            trip.obd_speed, trip.gps, pp.max_obd_clock_offset_s
+        )
         if corr < 0.3:
             notes.append(f"OBD clock offset uncertain (correlation {corr:.2f}); assumed 0")
             off = 0.0
-        v = speed_on_timeline(trip.obd_speed.t_s + off, trip.obd_speed.speed_mps, t, pp.speed_lowpass_cutoff_hz, pp.rate_hz)
+        v = speed_on_timeline(
+            trip.obd_speed.t_s + off,
+            trip.obd_speed.speed_mps,
+            t,
+            pp.speed_lowpass_cutoff_hz,
+            pp.rate_hz,
+        )
         return v, "obd", off
     if np.isfinite(trip.gps.speed_mps).mean() < 0.5:
         notes.append("GNSS speed missing: speed derived from positions")
@@ -144,8 +159,13 @@ def _speed(trip: Trip, t: np.ndarray, params: EstimationParams, notes: list[str]
 
 
 def _process(
-    trip: Trip, network: RoadNetwork | None, dem: Dem | None, params: EstimationParams,
-    dem_cache: DemSegmentCache | None, notes: list[str], keep_signals: bool = False,
+    trip: Trip,
+    network: RoadNetwork | None,
+    dem: Dem | None,
+    params: EstimationParams,
+    dem_cache: DemSegmentCache | None,
+    notes: list[str],
+    keep_signals: bool = False,
 ) -> tuple[TripResult, TripSignals]:
     stage: dict[str, float] = {}
     clock = time.perf_counter()
@@ -173,11 +193,24 @@ def _process(
         assert trip.obd_speed is not None
         fwd = tl.acc @ al.rotation[1]
         fine, corr = refine_offset_with_accelerometer(
-            t, fwd, trip.obd_speed.t_s, trip.obd_speed.speed_mps, obd_offset, 0.8, rate, pp.speed_lowpass_cutoff_hz
+            t,
+            fwd,
+            trip.obd_speed.t_s,
+            trip.obd_speed.speed_mps,
+            obd_offset,
+            0.8,
+            rate,
+            pp.speed_lowpass_cutoff_hz,
         )
         if corr > 0.3 and abs(fine - obd_offset) <= 0.8:
             obd_offset = fine
-            v = speed_on_timeline(trip.obd_speed.t_s + obd_offset, trip.obd_speed.speed_mps, t, pp.speed_lowpass_cutoff_hz, rate)
+            v = speed_on_timeline(
+                trip.obd_speed.t_s + obd_offset,
+                trip.obd_speed.speed_mps,
+                t,
+                pp.speed_lowpass_cutoff_hz,
+                rate,
+            )
             a = np.gradient(v, 1.0 / rate)
         lap("obd_offset")
     stationary = al.stationary_mask(t.size)
@@ -199,9 +232,22 @@ def _process(
     use = tl.valid.copy()
     if params.trim_m > 0:
         use &= (odometer >= params.trim_m) & (odometer <= total_m - params.trim_m)
-    stop_odo = np.array([odometer[(s0 + s1) // 2] for s0, s1 in al.stops]) if al.stops else np.zeros(0)
-    track = track_bins(t, odometer, theta_gyro, theta_acc, stable, use, stop_odo, params.drift,
-                       params.aggregation.profile_bin_m, params.anchors.bin_m, params.anchors.min_samples_per_bin)
+    stop_odo = (
+        np.array([odometer[(s0 + s1) // 2] for s0, s1 in al.stops]) if al.stops else np.zeros(0)
+    )
+    track = track_bins(
+        t,
+        odometer,
+        theta_gyro,
+        theta_acc,
+        stable,
+        use,
+        stop_odo,
+        params.drift,
+        params.aggregation.profile_bin_m,
+        params.anchors.bin_m,
+        params.anchors.min_samples_per_bin,
+    )
     lap("anchors")
 
     match = None
@@ -210,7 +256,9 @@ def _process(
 
         g = trip.gps
         acc_m = g.accuracy_m if np.isfinite(g.accuracy_m).any() else None
-        match = match_trip(network, g.t_s, g.lon_deg, g.lat_deg, t, odometer, params.matching, fix_accuracy_m=acc_m)
+        match = match_trip(
+            network, g.t_s, g.lon_deg, g.lat_deg, t, odometer, params.matching, fix_accuracy_m=acc_m
+        )
         lap("matching")
         if not match.passes:
             raise TripDataError("no part of the trip matches the road network")
@@ -220,12 +268,21 @@ def _process(
     # Sec. 4.2 offset, per trip
     offset_deg, offset_method = _trip_offset(track, lon2, lat2, dem, params, notes)
     lap("offset")
-    signals = TripSignals(t, rate, v, a, odometer, theta_gyro, theta_acc, stable, stationary, use, lon2, lat2)
+    signals = TripSignals(
+        t, rate, v, a, odometer, theta_gyro, theta_acc, stable, stationary, use, lon2, lat2
+    )
     if keep_signals:
-        signals.extras.update({
-            "roll_rad": roll, "suspension": susp, "alignment": al, "track": track, "match": match,
-            "vehicle": sig, "gyro_vehicle_raw": tl.gyro @ al.rotation.T,
-        })
+        signals.extras.update(
+            {
+                "roll_rad": roll,
+                "suspension": susp,
+                "alignment": al,
+                "track": track,
+                "match": match,
+                "vehicle": sig,
+                "gyro_vehicle_raw": tl.gyro @ al.rotation.T,
+            }
+        )
 
     passes: list[PassProduct] = []
     if match is not None and network is not None:
@@ -268,7 +325,11 @@ def _process(
 
 
 def _track_positions(
-    trip: Trip, track: TrackBins, t: np.ndarray, odometer: np.ndarray, match: Any,
+    trip: Trip,
+    track: TrackBins,
+    t: np.ndarray,
+    odometer: np.ndarray,
+    match: Any,
     network: RoadNetwork | None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Position of every 2 m track bin: on the matched road where matched, else from GNSS."""
@@ -288,7 +349,11 @@ def _track_positions(
 
 
 def _trip_offset(
-    track: TrackBins, lon2: np.ndarray, lat2: np.ndarray, dem: Dem | None, params: EstimationParams,
+    track: TrackBins,
+    lon2: np.ndarray,
+    lat2: np.ndarray,
+    dem: Dem | None,
+    params: EstimationParams,
     notes: list[str],
 ) -> tuple[float, str]:
     op = params.offset
@@ -306,11 +371,15 @@ def _trip_offset(
         sim0 = np.nan_to_num(sim)
         weight = np.where(sim0 >= op.s_thresh, 1.0, np.maximum(op.min_weight, sim0))
         lat0 = float(np.nanmedian(lat2))
-        xy = np.column_stack([
-            np.radians(lon2 - np.nanmedian(lon2)) * np.cos(np.radians(lat0)) * 6_371_000.0,
-            np.radians(lat2 - lat0) * 6_371_000.0,
-        ])
-        fit = elevation_offset(x2, track.grade_deg_2m, elev, weight, track.anchor_step_m, op, xy_m=xy)
+        xy = np.column_stack(
+            [
+                np.radians(lon2 - np.nanmedian(lon2)) * np.cos(np.radians(lat0)) * 6_371_000.0,
+                np.radians(lat2 - lat0) * 6_371_000.0,
+            ]
+        )
+        fit = elevation_offset(
+            x2, track.grade_deg_2m, elev, weight, track.anchor_step_m, op, xy_m=xy
+        )
         if fit is not None:
             return fit.offset_deg, "elevation"
         notes.append("elevation offset fit not possible (too little usable road); using Eq. 8")
@@ -345,8 +414,8 @@ def _paper_offsets_per_pass(passes: list[PassProduct], params: EstimationParams)
 
 
 def _indiv(p: PassProduct, params: EstimationParams, length_m: float | None = None) -> None:
-    """Indiv-Prof: drift-correct the pass's gyro profile against its own offset-corrected anchors."""
-    factor = int(round(p.anchor_step_m / p.profile_step_m))
+    """Indiv-Prof: drift-correct the pass's gyro profile against its own corrected anchors."""
+    factor = round(p.anchor_step_m / p.profile_step_m)
     x = (p.profile_i0 + np.arange(p.gyro_deg.size) + 0.5) * p.profile_step_m
     xa = (p.anchor_i0 + np.arange(p.anchor_deg.size) + 0.5) * p.anchor_step_m
     g2 = _coarse_at(p.gyro_deg, p.profile_i0, factor, p.anchor_i0, p.anchor_deg.size)
@@ -356,7 +425,9 @@ def _indiv(p: PassProduct, params: EstimationParams, length_m: float | None = No
     p.indiv_deg = (np.full(p.gyro_deg.size, np.nan) if out is None else out).astype(np.float32)
 
 
-def _coarse_at(fine: np.ndarray, fine_i0: int, factor: int, coarse_i0: int, n_coarse: int) -> np.ndarray:
+def _coarse_at(
+    fine: np.ndarray, fine_i0: int, factor: int, coarse_i0: int, n_coarse: int
+) -> np.ndarray:
     """Average a fine grid (starting at bin fine_i0) over the bins of a coarse grid."""
     out = np.full(n_coarse, np.nan)
     fi = fine_i0 + np.arange(fine.size)
@@ -370,12 +441,17 @@ def _coarse_at(fine: np.ndarray, fine_i0: int, factor: int, coarse_i0: int, n_co
 
 
 def _passes(
-    trip: Trip, network: RoadNetwork, match: Any, sig: TripSignals, cache: DemSegmentCache | None,
-    offset_deg: float, params: EstimationParams,
+    trip: Trip,
+    network: RoadNetwork,
+    match: Any,
+    sig: TripSignals,
+    cache: DemSegmentCache | None,
+    offset_deg: float,
+    params: EstimationParams,
 ) -> list[PassProduct]:
     ps = params.aggregation.profile_bin_m
     asz = params.anchors.bin_m
-    factor = int(round(asz / ps))
+    factor = round(asz / ps)
     out: list[PassProduct] = []
     for mp in match.passes:
         sl = slice(mp.start, mp.stop)
@@ -401,7 +477,9 @@ def _passes(
         j0 = i0 // factor
         m = (i0 + n - 1) // factor - j0 + 1
         aloc = np.where(ok & sig.stable[sl], aidx - j0, -1)
-        anchors, _ = bin_mean(aloc, sign * sig.acc_pitch_deg[sl], m, params.anchors.min_samples_per_bin)
+        anchors, _ = bin_mean(
+            aloc, sign * sig.acc_pitch_deg[sl], m, params.anchors.min_samples_per_bin
+        )
         # a pass must be drift-correctable: the gyro's level is arbitrary
         if cache is not None:
             dem_grade_full = cache.grade(network, mp.segment_index)
@@ -432,7 +510,15 @@ def _passes(
         )
         # similarity of the DEM grade with the gyro grade, drift-corrected against the
         # uncorrected anchors (var(P - Q) ignores the offset)
-        base = correct_profile(gyro, (i0 + np.arange(n) + 0.5) * ps, anchors, (j0 + np.arange(m) + 0.5) * asz, g2, seg.length_m, params.drift)
+        base = correct_profile(
+            gyro,
+            (i0 + np.arange(n) + 0.5) * ps,
+            anchors,
+            (j0 + np.arange(m) + 0.5) * asz,
+            g2,
+            seg.length_m,
+            params.drift,
+        )
         if base is not None and cache is not None:
             q = _coarse_at(base, i0, factor, j0, m)
             pp.similarity = similarity(dem_grade, q, asz, params.offset.d_sim_m).astype(np.float32)

@@ -46,8 +46,15 @@ def _rotate(v: np.ndarray, rotation: np.ndarray) -> np.ndarray:
 
 
 def to_vehicle_frame(
-    t_s: np.ndarray, rate_hz: float, acc: np.ndarray, gyro: np.ndarray, gyro_bias: np.ndarray,
-    rotation: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray, stationary: np.ndarray,
+    t_s: np.ndarray,
+    rate_hz: float,
+    acc: np.ndarray,
+    gyro: np.ndarray,
+    gyro_bias: np.ndarray,
+    rotation: np.ndarray,
+    speed_mps: np.ndarray,
+    accel_mps2: np.ndarray,
+    stationary: np.ndarray,
 ) -> VehicleSignals:
     f = _rotate(acc, rotation)
     w = _rotate(gyro - gyro_bias, rotation)

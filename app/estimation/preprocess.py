@@ -36,7 +36,9 @@ class Timeline:
         return 1.0 / self.rate_hz
 
 
-def lowpass(x: np.ndarray, cutoff_hz: float, rate_hz: float, order: int = 2, axis: int = 0) -> np.ndarray:
+def lowpass(
+    x: np.ndarray, cutoff_hz: float, rate_hz: float, order: int = 2, axis: int = 0
+) -> np.ndarray:
     """Zero-phase Butterworth low-pass (forward-backward, so the phase is exactly zero).
 
     Parameters
@@ -120,7 +122,9 @@ def gps_speed(gps: GpsSeries) -> tuple[np.ndarray, np.ndarray]:
     return gps.t_s, np.clip(v, 0.0, 90.0)
 
 
-def speed_on_timeline(t_src: np.ndarray, v_src: np.ndarray, t: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
+def speed_on_timeline(
+    t_src: np.ndarray, v_src: np.ndarray, t: np.ndarray, cutoff_hz: float, rate_hz: float
+) -> np.ndarray:
     """Interpolate a speed stream onto the timeline and smooth it (zero phase)."""
     v = np.interp(t, t_src, v_src, left=v_src[0], right=v_src[-1])
     return np.clip(lowpass_slow(v, cutoff_hz, rate_hz), 0.0, None)
@@ -138,7 +142,9 @@ def _xcorr_lag(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[int, float]:
     return int(lags[sel][i]), float(corr[sel][i])
 
 
-def estimate_obd_offset_from_gps(obd: SpeedSeries, gps: GpsSeries, max_offset_s: float) -> tuple[float, float]:
+def estimate_obd_offset_from_gps(
+    obd: SpeedSeries, gps: GpsSeries, max_offset_s: float
+) -> tuple[float, float]:
     """Clock offset (s) to ADD to OBD time stamps so OBD speed lines up with GNSS speed.
 
     Cross-correlates the two speeds' derivatives at 10 Hz (derivatives give a sharp peak;
@@ -162,8 +168,14 @@ def estimate_obd_offset_from_gps(obd: SpeedSeries, gps: GpsSeries, max_offset_s:
 
 
 def refine_offset_with_accelerometer(
-    t: np.ndarray, forward_acc: np.ndarray, obd_t: np.ndarray, obd_v: np.ndarray, coarse_s: float,
-    search_s: float, rate_hz: float, speed_cutoff_hz: float,
+    t: np.ndarray,
+    forward_acc: np.ndarray,
+    obd_t: np.ndarray,
+    obd_v: np.ndarray,
+    coarse_s: float,
+    search_s: float,
+    rate_hz: float,
+    speed_cutoff_hz: float,
 ) -> tuple[float, float]:
     """Refine the OBD clock offset by cross-correlating OBD-derived acceleration with the
     accelerometer's forward component (both high-passed to drop the grade's contribution)."""

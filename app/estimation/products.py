@@ -165,6 +165,7 @@ class TripResult:
     track: TrackProfile | None = None
     notes: list[str] = field(default_factory=list)
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    signals: Any = field(default=None, repr=False)  # per-sample diagnostics (keep_signals)
 
     @property
     def segments_covered(self) -> list[str]:

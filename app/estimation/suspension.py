@@ -31,14 +31,19 @@ class SuspensionFit:
         return self.k_deg_per_mps2 * mode_response(accel_mps2, self.freq_hz, self.damping, rate_hz)
 
 
-def _mode_filter(freq_hz: float, damping: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _mode_filter(
+    freq_hz: float, damping: float, rate_hz: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     w = 2 * np.pi * freq_hz
     b, a = signal.bilinear([w * w], [1.0, 2 * damping * w, w * w], fs=rate_hz)
     return b, a, signal.lfilter_zi(b, a)
 
 
 def mode_response(
-    x: np.ndarray, freq_hz: float, damping: float, rate_hz: float,
+    x: np.ndarray,
+    freq_hz: float,
+    damping: float,
+    rate_hz: float,
     coeffs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Causal unit-gain response of a damped 2nd-order mode (bilinear transform), starting in
@@ -48,7 +53,9 @@ def mode_response(
     return y
 
 
-def _event_windows(speed_mps: np.ndarray, stops: list[tuple[int, int]], rate_hz: float, v_max_mps: float = 3.5) -> list[slice]:
+def _event_windows(
+    speed_mps: np.ndarray, stops: list[tuple[int, int]], rate_hz: float, v_max_mps: float = 3.5
+) -> list[slice]:
     """Sample windows around arrivals at and departures from stops, while slower than v_max.
 
     In those windows the car moves a few metres, so the road grade under it barely changes.
@@ -73,8 +80,11 @@ def _event_windows(speed_mps: np.ndarray, stops: list[tuple[int, int]], rate_hz:
 
 
 def _event_fit(
-    pitch_deg: np.ndarray, accel_mps2: np.ndarray, speed_mps: np.ndarray,
-    stops: list[tuple[int, int]], rate_hz: float,
+    pitch_deg: np.ndarray,
+    accel_mps2: np.ndarray,
+    speed_mps: np.ndarray,
+    stops: list[tuple[int, int]],
+    rate_hz: float,
 ) -> SuspensionFit | None:
     """k and the mode from the body's pitch while arriving at and leaving stops.
 
@@ -111,8 +121,12 @@ def _event_fit(
 
 
 def estimate_suspension(
-    pitch_gyro_deg: np.ndarray, accel_mps2: np.ndarray, stationary: np.ndarray, rate_hz: float,
-    params: SuspensionParams, stops: list[tuple[int, int]] | None = None,
+    pitch_gyro_deg: np.ndarray,
+    accel_mps2: np.ndarray,
+    stationary: np.ndarray,
+    rate_hz: float,
+    params: SuspensionParams,
+    stops: list[tuple[int, int]] | None = None,
     speed_mps: np.ndarray | None = None,
 ) -> SuspensionFit:
     """Fit k (deg per m/s^2) from the gyroscope pitch and the longitudinal acceleration.
@@ -130,7 +144,7 @@ def estimate_suspension(
         if fit is not None:
             fit.k_deg_per_mps2 = float(np.clip(fit.k_deg_per_mps2, 0.0, params.max_k_deg_per_mps2))
             return fit
-    dec = max(int(round(rate_hz / 20.0)), 1)
+    dec = max(round(rate_hz / 20.0), 1)
     r = rate_hz / dec
     p = lowpass(pitch_gyro_deg, 4.0, rate_hz)[::dec]
     a = accel_mps2[::dec]
@@ -145,4 +159,9 @@ def estimate_suspension(
         return default
     k = float((y[moving] * u[moving]).sum() / uu)
     corr = float(np.corrcoef(y[moving], u[moving])[0, 1])
-    return SuspensionFit(float(np.clip(k, 0.0, params.max_k_deg_per_mps2)), params.natural_frequency_hz, params.damping_ratio, corr)
+    return SuspensionFit(
+        float(np.clip(k, 0.0, params.max_k_deg_per_mps2)),
+        params.natural_frequency_hz,
+        params.damping_ratio,
+        corr,
+    )

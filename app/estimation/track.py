@@ -7,6 +7,7 @@ intersections and stop signs, Sec. 3.1.1) and each piece is drift-corrected on i
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,14 +61,22 @@ def _to_coarse(fine: np.ndarray, factor: int, n_coarse: int) -> np.ndarray:
 
 
 def track_bins(
-    t_s: np.ndarray, odometer_m: np.ndarray, gyro_deg: np.ndarray, acc_deg: np.ndarray,
-    stable: np.ndarray, use: np.ndarray, stop_odometer_m: np.ndarray, drift: DriftParams,
-    step_m: float = 0.2, anchor_step_m: float = 2.0, min_samples_per_bin: int = 5,
+    t_s: np.ndarray,
+    odometer_m: np.ndarray,
+    gyro_deg: np.ndarray,
+    acc_deg: np.ndarray,
+    stable: np.ndarray,
+    use: np.ndarray,
+    stop_odometer_m: np.ndarray,
+    drift: DriftParams,
+    step_m: float = 0.2,
+    anchor_step_m: float = 2.0,
+    min_samples_per_bin: int = 5,
 ) -> TrackBins:
     """Bin the trip along its odometer and drift-correct it piece by piece (pieces end at stops)."""
     total = float(odometer_m[use].max()) if use.any() else 0.0
     n = int(total / step_m) + 1
-    factor = int(round(anchor_step_m / step_m))
+    factor = round(anchor_step_m / step_m)
     m = int(np.ceil(n / factor))
     idx = np.floor(odometer_m / step_m).astype(np.int64)
     idx[~use] = -1
@@ -87,7 +96,7 @@ def track_bins(
             merged.append(float(c))
     if merged[-1] < total:
         merged[-1] = total
-    pieces = list(zip(merged[:-1], merged[1:], strict=False))
+    pieces = list(itertools.pairwise(merged))
     grade = np.full(n, np.nan)
     x = (np.arange(n) + 0.5) * step_m
     xa = (np.arange(m) + 0.5) * anchor_step_m

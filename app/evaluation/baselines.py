@@ -18,6 +18,13 @@ from app.estimation.pitch import accel_pitch
 from app.estimation.preprocess import lowpass_slow
 
 THIRD_CUTOFF_HZ = 0.05
+# Eq. 6's distance D for the DEM baseline: two postings of a 30 m DEM, the scale at which the
+# paper's "Google Elevation" profile resolves the road. Longer D trades the profile's shape for
+# a smaller AE on smooth roads (bench/tune_baselines.py: AE90 falls from 3.4 deg at 60 m to
+# 1.3 deg at 600 m on the tuning seeds, the grade becoming a segment's mean), so the report
+# also shows the DEM smoothed over DEM_SMOOTH_WINDOW_M.
+DEM_BASELINE_WINDOW_M = 60.0
+DEM_SMOOTH_WINDOW_M = 300.0
 
 
 def third_pitch_deg(signals: object, cutoff_hz: float = THIRD_CUTOFF_HZ) -> np.ndarray:

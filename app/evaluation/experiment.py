@@ -12,20 +12,25 @@ from typing import Any
 import numpy as np
 
 from app.aggregation.grid import profile_points
-from app.aggregation.segment import aggregate_segment
-from app.aggregation.truth_discovery import discover_truth
+from app.aggregation.segment import aggregate_segment_with_stages
 from app.elevation import Dem, grade_from_elevation, open_dem
 from app.estimation.offset import high_similarity_regions, paper_offset
-from app.estimation.params import EstimationParams
+from app.estimation.params import AggregationMethod, EstimationParams
 from app.estimation.pipeline import DemSegmentCache, _indiv, process_trip
 from app.estimation.products import PassProduct, TripResult
-from app.evaluation.baselines import third_pitch_deg
+from app.evaluation.baselines import DEM_BASELINE_WINDOW_M, DEM_SMOOTH_WINDOW_M, third_pitch_deg
 from app.evaluation.metrics import ErrorSample
 from app.roads import RoadNetwork, build_network, read_roads, roads_from_geojson
 from app.simulation.truth import Truth, load_truth
 from app.trips import Trip, load_trip, parse_trip
 
-TABLE1_SETTINGS: tuple[tuple[float, float], ...] = ((0.5, 0.1), (0.7, 0.15), (0.9, 0.2), (1.3, 0.3), (2.0, 0.5))
+TABLE1_SETTINGS: tuple[tuple[float, float], ...] = (
+    (0.5, 0.1),
+    (0.7, 0.15),
+    (0.9, 0.2),
+    (1.3, 0.3),
+    (2.0, 0.5),
+)
 TRIP_COUNTS: tuple[int, ...] = (1, 2, 4, 8, 15)
 
 Progress = Callable[[str], None]
@@ -44,7 +49,9 @@ class World:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
-def world_from_simulation(scenario: str, seed: int, work_dir: Path, with_bad_source: bool = True) -> World:
+def world_from_simulation(
+    scenario: str, seed: int, work_dir: Path, with_bad_source: bool = True
+) -> World:
     from app.simulation import get_scenario
     from app.simulation.fleet import generate, write_world
 
@@ -59,13 +66,23 @@ def world_from_simulation(scenario: str, seed: int, work_dir: Path, with_bad_sou
         bad_sim = generate(bad_sc, seed)
         bad = [parse_trip(t.doc) for t in bad_sim.trips]
     network = build_network(roads_from_geojson(sim.roads_geojson))
-    return World(f"{scenario} seed {seed}", network, open_dem(out / "dem.tif"), sim.truth, trips, bad,
-                 {"scenario": scenario, "seed": seed, "truth_trips": sim.truth.meta.get("trips", [])})
+    return World(
+        f"{scenario} seed {seed}",
+        network,
+        open_dem(out / "dem.tif"),
+        sim.truth,
+        trips,
+        bad,
+        {"scenario": scenario, "seed": seed, "truth_trips": sim.truth.meta.get("trips", [])},
+    )
 
 
 def world_from_dir(path: Path) -> World:
     """A world and fleet on disk: roads.geojson (or .osm/.pbf), dem.tif, trips/, truth.json."""
-    roads = next((path / n for n in ("roads.geojson", "roads.osm.pbf", "roads.osm") if (path / n).exists()), None)
+    roads = next(
+        (path / n for n in ("roads.geojson", "roads.osm.pbf", "roads.osm") if (path / n).exists()),
+        None,
+    )
     if roads is None:
         raise ValueError(f"{path}: no roads.geojson (or roads.osm[.pbf])")
     dem_path = next((path / n for n in ("dem.tif", "dem") if (path / n).exists()), None)
@@ -76,8 +93,15 @@ def world_from_dir(path: Path) -> World:
     files = sorted((path / "trips").glob("*.json*"))
     if not files:
         raise ValueError(f"{path}/trips: no trip files")
-    return World(path.name, build_network(read_roads(roads)), open_dem(dem_path), load_truth(path / "truth.json"),
-                 [load_trip(f) for f in files], None, {"data": str(path)})
+    return World(
+        path.name,
+        build_network(read_roads(roads)),
+        open_dem(dem_path),
+        load_truth(path / "truth.json"),
+        [load_trip(f) for f in files],
+        None,
+        {"data": str(path)},
+    )
 
 
 @dataclass
@@ -86,14 +110,20 @@ class Processed:
     signals: dict[str, Any]  # trip_id -> TripSignals (only when kept)
 
 
-def process_all(world: World, trips: Sequence[Trip], params: EstimationParams, keep: bool, progress: Progress | None) -> Processed:
+def process_all(
+    world: World,
+    trips: Sequence[Trip],
+    params: EstimationParams,
+    keep: bool,
+    progress: Progress | None,
+) -> Processed:
     cache = DemSegmentCache(world.dem, params.offset.dem_grade_window_m, params.anchors.bin_m)
     results, signals = [], {}
     for trip in trips:
         r = process_trip(trip, world.network, world.dem, params, dem_cache=cache, keep_signals=keep)
-        if keep and hasattr(r, "signals"):
-            signals[r.trip_id] = r.signals  # type: ignore[attr-defined]
-            del r.signals  # type: ignore[attr-defined]
+        if keep and r.signals is not None:
+            signals[r.trip_id] = r.signals
+            r.signals = None
         results.append(r)
         if progress:
             progress(trip.trip_id)
@@ -117,7 +147,9 @@ def _pass_row(p: PassProduct, values: np.ndarray, step: float, length_m: float) 
     return row
 
 
-def indiv_errors(world: World, results: Sequence[TripResult], attr: str = "indiv_deg") -> ErrorSample:
+def indiv_errors(
+    world: World, results: Sequence[TripResult], attr: str = "indiv_deg"
+) -> ErrorSample:
     err = ErrorSample()
     for r in results:
         for p in r.passes:
@@ -128,7 +160,9 @@ def indiv_errors(world: World, results: Sequence[TripResult], attr: str = "indiv
     return err
 
 
-def anchor_errors(world: World, results: Sequence[TripResult], with_offset: bool) -> tuple[ErrorSample, float]:
+def anchor_errors(
+    world: World, results: Sequence[TripResult], with_offset: bool
+) -> tuple[ErrorSample, float]:
     """Indiv-Anch (or -No-Off) errors on the 2 m grid, and the anchor density per 500 m."""
     err = ErrorSample()
     n_anch, length = 0, 0.0
@@ -146,7 +180,9 @@ def anchor_errors(world: World, results: Sequence[TripResult], with_offset: bool
     return err, (n_anch / length * 500.0 if length else 0.0)
 
 
-def _by_segment(results: Sequence[TripResult], trip_ids: set[str] | None = None) -> dict[str, list[PassProduct]]:
+def _by_segment(
+    results: Sequence[TripResult], trip_ids: set[str] | None = None
+) -> dict[str, list[PassProduct]]:
     out: dict[str, list[PassProduct]] = {}
     for r in results:
         if trip_ids is not None and r.trip_id not in trip_ids:
@@ -164,18 +200,26 @@ class AggErrors:
 
 
 def aggregate_errors(
-    world: World, results: Sequence[TripResult], params: EstimationParams, method: str | None = None,
-    offsets: dict[str, float] | None = None, trip_ids: set[str] | None = None,
+    world: World,
+    results: Sequence[TripResult],
+    params: EstimationParams,
+    method: AggregationMethod | None = None,
+    offsets: dict[str, float] | None = None,
+    trip_ids: set[str] | None = None,
 ) -> AggErrors:
-    prm = params if method is None else replace(params, aggregation=replace(params.aggregation, method=method))  # type: ignore[arg-type]
+    prm = (
+        params
+        if method is None
+        else replace(params, aggregation=replace(params.aggregation, method=method))
+    )
     prof, anch = ErrorSample(), ErrorSample()
     ests: dict[str, Any] = {}
     for sid, passes in sorted(_by_segment(results, trip_ids).items()):
         seg = world.network.segment(sid)
-        out = aggregate_segment(sid, seg.length_m, passes, offsets, prm, return_stages=True)
+        out = aggregate_segment_with_stages(sid, seg.length_m, passes, offsets, prm)
         if out is None:
             continue
-        est, stages = out  # type: ignore[misc]
+        est, _ = out
         ests[sid] = est
         x = np.arange(est.grade_deg.size) * est.step_m
         prof.add(est.grade_deg, _truth_points(world, sid, x), est.step_m)
@@ -188,7 +232,9 @@ def aggregate_errors(
     return AggErrors(prof, anch, ests)
 
 
-def dem_errors(world: World, segment_ids: Sequence[str], window_m: float) -> tuple[ErrorSample, dict[str, np.ndarray]]:
+def dem_errors(
+    world: World, segment_ids: Sequence[str], window_m: float
+) -> tuple[ErrorSample, dict[str, np.ndarray]]:
     """The DEM baseline: Eq. 6 along the map-matched path (the segments' centre lines)."""
     err = ErrorSample()
     grades: dict[str, np.ndarray] = {}
@@ -203,15 +249,20 @@ def dem_errors(world: World, segment_ids: Sequence[str], window_m: float) -> tup
     return err, grades
 
 
-def third_errors(world: World, processed: Processed) -> tuple[ErrorSample, dict[str, list[np.ndarray]]]:
+def third_errors(
+    world: World, processed: Processed, cutoff_hz: float | None = None
+) -> tuple[ErrorSample, dict[str, list[np.ndarray]]]:
     """3RD per pass, binned on the same segment grids as ours."""
+    from app.evaluation import baselines
+
+    cutoff = baselines.THIRD_CUTOFF_HZ if cutoff_hz is None else cutoff_hz
     err = ErrorSample()
     per_seg: dict[str, list[np.ndarray]] = {}
     for r in processed.results:
         sig = processed.signals.get(r.trip_id)
         if sig is None or r.status != "processed":
             continue
-        theta = third_pitch_deg(sig)
+        theta = third_pitch_deg(sig, cutoff)
         match = sig.extras["match"]
         for mp in match.passes:
             seg = world.network.segments[mp.segment_index]
@@ -231,10 +282,13 @@ def third_errors(world: World, processed: Processed) -> tuple[ErrorSample, dict[
     return err, per_seg
 
 
-def paper_offsets(results: Sequence[TripResult], params: EstimationParams) -> dict[str, dict[str, float]]:
+def paper_offsets(
+    results: Sequence[TripResult], params: EstimationParams
+) -> tuple[dict[str, dict[str, float]], dict[str, list[tuple[int, int]]]]:
     """Sec. 4.2 as written: similarity averaged over trips per segment, regions above
     s_thresh, Eq. 8 per trip and region; each pass takes its trip's offset from the nearest
-    region in time. Returns trip_id -> {segment_id: offset}; also used for the Fig. 15a regions."""
+    region in time. Returns (trip_id -> {segment_id: offset}, segment_id -> regions as
+    anchor-bin ranges), the regions also serving Fig. 15a."""
     by_seg = _by_segment(results)
     regions: dict[str, list[tuple[int, int]]] = {}
     for sid, passes in by_seg.items():
@@ -255,7 +309,10 @@ def paper_offsets(results: Sequence[TripResult], params: EstimationParams) -> di
                     continue
                 lo, hi = max(lo, 0), min(hi, p.anchor_deg.size)
                 # the pass's anchors are in the geometry direction: back to travel direction
-                o = paper_offset(p.direction * p.anchor_deg[lo:hi].astype(float), p.direction * p.dem_grade_deg[lo:hi].astype(float))
+                o = paper_offset(
+                    p.direction * p.anchor_deg[lo:hi].astype(float),
+                    p.direction * p.dem_grade_deg[lo:hi].astype(float),
+                )
                 if o is not None:
                     found.append((0.5 * (p.t_start_s + p.t_end_s), o))
         per_pass: dict[str, float] = {}
@@ -263,20 +320,30 @@ def paper_offsets(results: Sequence[TripResult], params: EstimationParams) -> di
             times = np.array([f[0] for f in found])
             vals = np.array([f[1] for f in found])
             for p in r.passes:
-                per_pass[p.segment_id] = float(vals[int(np.argmin(np.abs(times - 0.5 * (p.t_start_s + p.t_end_s))))])
+                per_pass[p.segment_id] = float(
+                    vals[int(np.argmin(np.abs(times - 0.5 * (p.t_start_s + p.t_end_s))))]
+                )
         out[r.trip_id] = per_pass
-    out["__regions__"] = {sid: [list(x) for x in reg] for sid, reg in regions.items()}  # type: ignore[dict-item]
-    return out
+    return out, regions
 
 
-def with_pass_offsets(results: Sequence[TripResult], offsets: dict[str, dict[str, float]] | None, params: EstimationParams) -> list[TripResult]:
+def with_pass_offsets(
+    results: Sequence[TripResult],
+    offsets: dict[str, dict[str, float]] | None,
+    params: EstimationParams,
+) -> list[TripResult]:
     """Copies of the results whose passes carry other offsets (None: no offset), Indiv-Prof
     recomputed accordingly."""
     out = []
     for r in results:
         passes = []
         for p in r.passes:
-            q = replace(p, offset_deg=0.0 if offsets is None else offsets.get(r.trip_id, {}).get(p.segment_id, 0.0))
+            q = replace(
+                p,
+                offset_deg=0.0
+                if offsets is None
+                else offsets.get(r.trip_id, {}).get(p.segment_id, 0.0),
+            )
             _indiv(q, params, None)
             passes.append(q)
         out.append(replace(r, passes=passes))
@@ -296,7 +363,9 @@ def cdf(e: ErrorSample, which: str = "ae", n: int = 200) -> dict[str, list[float
     return {"x": np.round(np.quantile(x, q), 4).tolist(), "p": np.round(q, 4).tolist()}
 
 
-def evaluate_world(world: World, params: EstimationParams, progress: Progress | None = None, seed: int = 0) -> dict[str, Any]:
+def evaluate_world(
+    world: World, params: EstimationParams, progress: Progress | None = None, seed: int = 0
+) -> dict[str, Any]:
     """Every number of the report for one world."""
     res: dict[str, Any] = {"world": world.name, **world.meta}
     res.pop("truth_trips", None)
@@ -308,8 +377,13 @@ def evaluate_world(world: World, params: EstimationParams, progress: Progress | 
 
     base = process_all(world, world.trips, params, keep=True, progress=step)
     ok = [r for r in base.results if r.status == "processed"]
-    res["trips"] = {"processed": len(ok), "rejected": {r.trip_id: r.reason for r in base.results if r.status != "processed"}}
-    res["offsets"] = {r.trip_id: {"estimated_deg": round(r.offset_deg, 4), "method": r.offset_method} for r in ok}
+    res["trips"] = {
+        "processed": len(ok),
+        "rejected": {r.trip_id: r.reason for r in base.results if r.status != "processed"},
+    }
+    res["offsets"] = {
+        r.trip_id: {"estimated_deg": round(r.offset_deg, 4), "method": r.offset_method} for r in ok
+    }
     res["suspension_k"] = {r.trip_id: round(r.suspension_k_deg_per_mps2, 4) for r in ok}
     gps_params = replace(params, speed_source="gps")
     gps = process_all(world, world.trips, gps_params, keep=False, progress=step)
@@ -318,7 +392,8 @@ def evaluate_world(world: World, params: EstimationParams, progress: Progress | 
     methods: dict[str, ErrorSample] = {}
     agg = aggregate_errors(world, ok, params)
     seg_ids = sorted(agg.estimates)
-    methods["DEM"], dem_grades = dem_errors(world, seg_ids, params.offset.dem_grade_window_m)
+    methods["DEM"], dem_grades = dem_errors(world, seg_ids, DEM_BASELINE_WINDOW_M)
+    methods[f"DEM-{DEM_SMOOTH_WINDOW_M:.0f}m"], _ = dem_errors(world, seg_ids, DEM_SMOOTH_WINDOW_M)
     methods["3RD"], third_by_seg = third_errors(world, base)
     methods["Indiv-Prof"] = indiv_errors(world, ok)
     methods["Indiv-Prof-GPS"] = indiv_errors(world, gps_ok)
@@ -333,23 +408,36 @@ def evaluate_world(world: World, params: EstimationParams, progress: Progress | 
     # Table 1: the acc/jerk threshold sweep
     table1 = []
     for acc_t, jerk_t in TABLE1_SETTINGS:
-        prm = replace(params, anchors=replace(params.anchors, acc_thresh_mps2=acc_t, jerk_thresh_mps3=jerk_t))
+        prm = replace(
+            params, anchors=replace(params.anchors, acc_thresh_mps2=acc_t, jerk_thresh_mps3=jerk_t)
+        )
         if (acc_t, jerk_t) == (params.anchors.acc_thresh_mps2, params.anchors.jerk_thresh_mps3):
             rr = ok
         else:
-            rr = [r for r in process_all(world, world.trips, prm, keep=False, progress=step).results if r.status == "processed"]
+            rr = [
+                r
+                for r in process_all(world, world.trips, prm, keep=False, progress=step).results
+                if r.status == "processed"
+            ]
         ia, density = anchor_errors(world, rr, True)
         ap = aggregate_errors(world, rr, prm).profile
-        table1.append({
-            "acc_thresh_mps2": acc_t, "jerk_thresh_mps3": jerk_t, "density_per_500m": round(density, 2),
-            "indiv_anch_mean_ae_deg": round(float(ia.ae_all.mean()), 4) if ia.ae_all.size else None,
-            "agg_prof_final_mean_ae_deg": round(float(ap.ae_all.mean()), 4) if ap.ae_all.size else None,
-        })
+        table1.append(
+            {
+                "acc_thresh_mps2": acc_t,
+                "jerk_thresh_mps3": jerk_t,
+                "density_per_500m": round(density, 2),
+                "indiv_anch_mean_ae_deg": round(float(ia.ae_all.mean()), 4)
+                if ia.ae_all.size
+                else None,
+                "agg_prof_final_mean_ae_deg": round(float(ap.ae_all.mean()), 4)
+                if ap.ae_all.size
+                else None,
+            }
+        )
     res["table1"] = table1
 
     # Fig. 15: offset correction
-    po = paper_offsets(ok, params)
-    regions = po.pop("__regions__")
+    po, regions = paper_offsets(ok, params)
     sel_err, all_err = ErrorSample(), ErrorSample()
     for sid, g in dem_grades.items():
         x = np.arange(g.size) * 1.0
@@ -357,14 +445,17 @@ def evaluate_world(world: World, params: EstimationParams, progress: Progress | 
         all_err.add(g, t)
         mask = np.zeros(g.size, dtype=bool)
         step_a = 2.0
-        for a, b in regions.get(sid, []):  # type: ignore[union-attr]
+        for a, b in regions.get(sid, []):
             mask[int(a * step_a) : int(b * step_a)] = True
         gg = np.where(mask, g, np.nan)
         sel_err.add(gg, t)
     res["offset_regions"] = {
-        "dem_in_regions": summary(sel_err), "dem_whole_route": summary(all_err),
-        "regions_m": round(sel_err.evaluated_m, 1), "route_m": round(all_err.evaluated_m, 1),
-        "cdf_in_regions": cdf(sel_err), "cdf_whole_route": cdf(all_err),
+        "dem_in_regions": summary(sel_err),
+        "dem_whole_route": summary(all_err),
+        "regions_m": round(sel_err.evaluated_m, 1),
+        "route_m": round(all_err.evaluated_m, 1),
+        "cdf_in_regions": cdf(sel_err),
+        "cdf_whole_route": cdf(all_err),
     }
     no_off = with_pass_offsets(ok, None, params)
     paper_off = with_pass_offsets(ok, po, params)
@@ -373,26 +464,44 @@ def evaluate_world(world: World, params: EstimationParams, progress: Progress | 
     agg_no = aggregate_errors(world, no_off, params)
     agg_paper = aggregate_errors(world, paper_off, params)
     res["offset_correction"] = {
-        "Indiv-Anch-No-Off": summary(ia_no), "Indiv-Anch": summary(ia),
-        "Agg-Anch-No-Off": summary(agg_no.anchors), "Agg-Anch": summary(agg.anchors),
-        "Agg-Prof-Final-No-Off": summary(agg_no.profile), "Agg-Prof-Final": summary(agg.profile),
+        "Indiv-Anch-No-Off": summary(ia_no),
+        "Indiv-Anch": summary(ia),
+        "Agg-Anch-No-Off": summary(agg_no.anchors),
+        "Agg-Anch": summary(agg.anchors),
+        "Agg-Prof-Final-No-Off": summary(agg_no.profile),
+        "Agg-Prof-Final": summary(agg.profile),
         "Indiv-Prof-Paper-Off": summary(indiv_errors(world, paper_off)),
         "Agg-Prof-Final-Paper-Off": summary(agg_paper.profile),
     }
     res["cdf_offset"] = {
-        "Indiv-Anch-No-Off": cdf(ia_no), "Indiv-Anch": cdf(ia), "Agg-Anch-No-Off": cdf(agg_no.anchors),
-        "Agg-Anch": cdf(agg.anchors), "Agg-Prof-Final-No-Off": cdf(agg_no.profile), "Agg-Prof-Final": cdf(agg.profile),
+        "Indiv-Anch-No-Off": cdf(ia_no),
+        "Indiv-Anch": cdf(ia),
+        "Agg-Anch-No-Off": cdf(agg_no.anchors),
+        "Agg-Anch": cdf(agg.anchors),
+        "Agg-Prof-Final-No-Off": cdf(agg_no.profile),
+        "Agg-Prof-Final": cdf(agg.profile),
     }
     step("offset analysis")
 
     # Fig. 17 and beyond: truth discovery methods, number of trips
     agg_avg = aggregate_errors(world, ok, params, method="mean")
-    td = {"CRH": agg, "AVG": agg_avg, "GTM": aggregate_errors(world, ok, params, method="gtm"),
-          "CATD": aggregate_errors(world, ok, params, method="catd"), "MEDIAN": aggregate_errors(world, ok, params, method="median")}
-    res["aggregation"] = {k: {"anchors": summary(v.anchors), "profile": summary(v.profile)} for k, v in td.items()}
+    td = {
+        "CRH": agg,
+        "AVG": agg_avg,
+        "GTM": aggregate_errors(world, ok, params, method="gtm"),
+        "CATD": aggregate_errors(world, ok, params, method="catd"),
+        "MEDIAN": aggregate_errors(world, ok, params, method="median"),
+    }
+    res["aggregation"] = {
+        k: {"anchors": summary(v.anchors), "profile": summary(v.profile)} for k, v in td.items()
+    }
     res["cdf_aggregation"] = {
-        "Agg-Anch-CRH": cdf(agg.anchors), "Agg-Anch-AVG": cdf(agg_avg.anchors), "Indiv-Anch": cdf(ia),
-        "Agg-Prof-Final-CRH": cdf(agg.profile), "Agg-Prof-Final-AVG": cdf(agg_avg.profile), "Indiv-Prof": cdf(methods["Indiv-Prof"]),
+        "Agg-Anch-CRH": cdf(agg.anchors),
+        "Agg-Anch-AVG": cdf(agg_avg.anchors),
+        "Indiv-Anch": cdf(ia),
+        "Agg-Prof-Final-CRH": cdf(agg.profile),
+        "Agg-Prof-Final-AVG": cdf(agg_avg.profile),
+        "Indiv-Prof": cdf(methods["Indiv-Prof"]),
     }
     rng = np.random.default_rng(seed + 991)
     by_count = []
@@ -404,9 +513,16 @@ def evaluate_world(world: World, params: EstimationParams, progress: Progress | 
             sub = set(rng.choice(ids, size=k, replace=False).tolist())
             e = aggregate_errors(world, ok, params, trip_ids=sub).profile.summary()
             if e["ae50_deg"] is not None:
-                s50.append(e["ae50_deg"])
-                s90.append(e["ae90_deg"])
-        by_count.append({"n_trips": k, "ae50_deg": round(float(np.mean(s50)), 4) if s50 else None, "ae90_deg": round(float(np.mean(s90)), 4) if s90 else None, "draws": draws})
+                s50.append(float(e["ae50_deg"]))
+                s90.append(float(e["ae90_deg"] or 0.0))
+        by_count.append(
+            {
+                "n_trips": k,
+                "ae50_deg": round(float(np.mean(s50)), 4) if s50 else None,
+                "ae90_deg": round(float(np.mean(s90)), 4) if s90 else None,
+                "draws": draws,
+            }
+        )
     res["trips_vs_accuracy"] = by_count
     step("aggregation analysis")
 
@@ -429,7 +545,12 @@ def evaluate_world(world: World, params: EstimationParams, progress: Progress | 
     return res
 
 
-def _segment_profiles(world: World, agg: AggErrors, dem_grades: dict[str, np.ndarray], third: dict[str, list[np.ndarray]]) -> list[dict[str, Any]]:
+def _segment_profiles(
+    world: World,
+    agg: AggErrors,
+    dem_grades: dict[str, np.ndarray],
+    third: dict[str, list[np.ndarray]],
+) -> list[dict[str, Any]]:
     tm = world.truth.meta
     picks: list[tuple[str, str]] = []
     loop_ids = tm.get("loop_road_ids", [])
@@ -439,7 +560,7 @@ def _segment_profiles(world: World, agg: AggErrors, dem_grades: dict[str, np.nda
         if s_loop is None or not loop_ids:
             return None
         # find the segment whose road and extent contain this loop distance
-        for sid, est in agg.estimates.items():
+        for sid, _est in agg.estimates.items():
             seg = world.network.segment(sid)
             road = world.truth.roads.get(seg.road_id)
             if road is None or seg.road_id not in loop_ids:
@@ -481,23 +602,30 @@ def _segment_profiles(world: World, agg: AggErrors, dem_grades: dict[str, np.nda
             stack = np.vstack([r[:m] for r in rows])
             cnt = np.isfinite(stack).sum(axis=0)
             third_mean = np.where(cnt > 0, np.nansum(stack, axis=0) / np.maximum(cnt, 1), np.nan)
+
         def clean(a: np.ndarray | None) -> list[float | None] | None:
             if a is None:
                 return None
             return [None if not np.isfinite(v) else round(float(v), 4) for v in a]
-        out.append({
-            "segment_id": sid, "label": label, "length_m": round(seg.length_m, 1),
-            "x_m": np.round(x, 2).tolist(),
-            "truth_deg": clean(_truth_points(world, sid, x)),
-            "ours_deg": clean(est.grade_deg),
-            "dem_deg": clean(dem_grades.get(sid)),
-            "third_deg": clean(third_mean),
-        })
+
+        out.append(
+            {
+                "segment_id": sid,
+                "label": label,
+                "length_m": round(seg.length_m, 1),
+                "x_m": np.round(x, 2).tolist(),
+                "truth_deg": clean(_truth_points(world, sid, x)),
+                "ours_deg": clean(est.grade_deg),
+                "dem_deg": clean(dem_grades.get(sid)),
+                "third_deg": clean(third_mean),
+            }
+        )
     return out
 
 
 def combine(per_world: list[dict[str, Any]]) -> dict[str, Any]:
     """Pool the worlds' numbers: medians of the per-world percentiles (each world is a seed)."""
+
     def pool(path: Sequence[str]) -> dict[str, Any] | None:
         vals = []
         for w in per_world:
@@ -511,13 +639,27 @@ def combine(per_world: list[dict[str, Any]]) -> dict[str, Any]:
         if not vals:
             return None
         keys = [k for k in vals[0] if isinstance(vals[0][k], int | float)]
-        return {k: round(float(np.median([v[k] for v in vals if v.get(k) is not None])), 4) for k in keys if any(v.get(k) is not None for v in vals)}
+        return {
+            k: round(float(np.median([v[k] for v in vals if v.get(k) is not None])), 4)
+            for k in keys
+            if any(v.get(k) is not None for v in vals)
+        }
 
     out: dict[str, Any] = {"methods": {}}
     for name in per_world[0]["methods"]:
         out["methods"][name] = pool(["methods", name])
-    out["offset_correction"] = {k: pool(["offset_correction", k]) for k in per_world[0]["offset_correction"]}
-    out["aggregation"] = {k: {"anchors": pool(["aggregation", k, "anchors"]), "profile": pool(["aggregation", k, "profile"])} for k in per_world[0]["aggregation"]}
+    out["offset_correction"] = {
+        k: pool(["offset_correction", k]) for k in per_world[0]["offset_correction"]
+    }
+    out["aggregation"] = {
+        k: {
+            "anchors": pool(["aggregation", k, "anchors"]),
+            "profile": pool(["aggregation", k, "profile"]),
+        }
+        for k in per_world[0]["aggregation"]
+    }
     if all("bad_source" in w for w in per_world):
-        out["bad_source"] = {k: pool(["bad_source", k]) for k in ("CRH", "AVG", "GTM", "CATD", "clean_CRH")}
+        out["bad_source"] = {
+            k: pool(["bad_source", k]) for k in ("CRH", "AVG", "GTM", "CATD", "clean_CRH")
+        }
     return out

@@ -29,7 +29,7 @@ class ErrorSample:
         t = np.asarray(truth_deg, float)
         ok = np.isfinite(e) & np.isfinite(t)
         self.ae.append(np.abs(e - t)[ok])
-        k = int(round(GE_DISTANCE_M / step_m))
+        k = round(GE_DISTANCE_M / step_m)
         if e.size > k:
             de = e[k:] - e[:-k]
             dt = t[k:] - t[:-k]

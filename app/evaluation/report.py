@@ -11,8 +11,8 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import orjson  # noqa: E402
+import matplotlib.pyplot as plt
+import orjson
 
 # The paper's figures (Gupta et al., Sec. 5), degrees.
 PAPER_AE = {
@@ -37,8 +37,13 @@ PAPER_TABLE1 = {  # (density per 500 m, mean AE Indiv-Anch, mean AE Agg-Prof-Fin
     (2.0, 0.5): (20.18, 0.36, 0.17),
 }
 COLORS = {
-    "DEM": "#8c564b", "3RD": "#9467bd", "Indiv-Prof": "#1f77b4", "Indiv-Prof-GPS": "#17becf",
-    "Agg-Prof-Final": "#d62728", "Agg-Prof-Final-GPS": "#ff7f0e",
+    "DEM": "#8c564b",
+    "DEM-300m": "#c49c94",
+    "3RD": "#9467bd",
+    "Indiv-Prof": "#1f77b4",
+    "Indiv-Prof-GPS": "#17becf",
+    "Agg-Prof-Final": "#d62728",
+    "Agg-Prof-Final-GPS": "#ff7f0e",
 }
 
 
@@ -51,12 +56,24 @@ def _png(fig: plt.Figure, out: Path, name: str) -> str:
     return base64.b64encode(data).decode()
 
 
-def _cdf_figure(cdfs: dict[str, dict[str, list[float]]], paper: dict[str, tuple[float, float]], title: str, xlabel: str, xmax: float) -> plt.Figure:
+def _cdf_figure(
+    cdfs: dict[str, dict[str, list[float]]],
+    paper: dict[str, tuple[float, float]],
+    title: str,
+    xlabel: str,
+    xmax: float,
+) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(7.2, 4.4))
     for name, c in cdfs.items():
         if not c["x"]:
             continue
-        ax.plot(c["x"], c["p"], label=name, color=COLORS.get(name), lw=2 if name.startswith("Agg") else 1.4)
+        ax.plot(
+            c["x"],
+            c["p"],
+            label=name,
+            color=COLORS.get(name),
+            lw=2 if name.startswith("Agg") else 1.4,
+        )
         if name in paper:
             p50, p90 = paper[name]
             ax.plot([p50, p90], [0.5, 0.9], "o", mfc="none", color=COLORS.get(name), ms=7)
@@ -87,7 +104,9 @@ def _table(rows: list[list[Any]], head: list[str]) -> str:
 def write_report(results: dict[str, Any], out: Path) -> Path:
     """Write figures, index.html and results.json into `out`; returns the index path."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_bytes(orjson.dumps(results, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
+    (out / "results.json").write_bytes(
+        orjson.dumps(results, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY)
+    )
     worlds: list[dict[str, Any]] = results["worlds"]
     pooled = results["pooled"]
     first = worlds[0]
@@ -95,34 +114,109 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     img: dict[str, str] = {}
 
     # 1. Fig. 12: AE and GE CDFs
-    img["fig12a"] = _png(_cdf_figure(first["cdf_ae"], PAPER_AE, f"Absolute error of the grade ({first['world']})", "absolute error (degrees)", 3.0), out, "fig12a_ae_cdf.png")
-    img["fig12b"] = _png(_cdf_figure(first["cdf_ge"], PAPER_GE, f"Gradient error over 10 m ({first['world']})", "gradient error (degrees per 10 m)", 1.5), out, "fig12b_ge_cdf.png")
+    img["fig12a"] = _png(
+        _cdf_figure(
+            first["cdf_ae"],
+            PAPER_AE,
+            f"Absolute error of the grade ({first['world']})",
+            "absolute error (degrees)",
+            3.0,
+        ),
+        out,
+        "fig12a_ae_cdf.png",
+    )
+    img["fig12b"] = _png(
+        _cdf_figure(
+            first["cdf_ge"],
+            PAPER_GE,
+            f"Gradient error over 10 m ({first['world']})",
+            "gradient error (degrees per 10 m)",
+            1.5,
+        ),
+        out,
+        "fig12b_ge_cdf.png",
+    )
     rows = []
     for name, s in pooled["methods"].items():
         pa = PAPER_AE.get(name, (None, None))
         pg = PAPER_GE.get(name, (None, None))
-        rows.append([name, s.get("ae50_deg"), pa[0], s.get("ae90_deg"), pa[1], s.get("ge50_deg"), pg[0], s.get("ge90_deg"), pg[1], s.get("coverage")])
+        rows.append(
+            [
+                name,
+                s.get("ae50_deg"),
+                pa[0],
+                s.get("ae90_deg"),
+                pa[1],
+                s.get("ge50_deg"),
+                pg[0],
+                s.get("ge90_deg"),
+                pg[1],
+                s.get("coverage"),
+            ]
+        )
     sections.append(
         "<h2>1. Accuracy against the baselines (Fig. 12)</h2>"
         "<p>Absolute error (AE) of the grade at every metre of road and the error of its change over 10 m (GE), "
         "medians over the seeds of the per-seed 50th/90th percentiles, next to the paper's figures.</p>"
-        + _table(rows, ["method", "AE50", "paper", "AE90", "paper", "GE50", "paper", "GE90", "paper", "coverage"])
+        + _table(
+            rows,
+            [
+                "method",
+                "AE50",
+                "paper",
+                "AE90",
+                "paper",
+                "GE50",
+                "paper",
+                "GE90",
+                "paper",
+                "coverage",
+            ],
+        )
         + f'<img src="data:image/png;base64,{img["fig12a"]}"><img src="data:image/png;base64,{img["fig12b"]}">'
     )
 
     # 2. Table 1
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
     labels = [f"{r['acc_thresh_mps2']}, {r['jerk_thresh_mps3']}" for r in first["table1"]]
-    ax[0].bar(labels, [r["density_per_500m"] for r in first["table1"]], color="#1f77b4", label="ours")
-    ax[0].plot(labels, [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][0] for r in first["table1"]], "ko", label="paper")
+    ax[0].bar(
+        labels, [r["density_per_500m"] for r in first["table1"]], color="#1f77b4", label="ours"
+    )
+    ax[0].plot(
+        labels,
+        [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][0] for r in first["table1"]],
+        "ko",
+        label="paper",
+    )
     ax[0].set_ylabel("anchor bins per 500 m")
     ax[0].set_xlabel("acc_thresh (m/s²), jerk_thresh (m/s³)")
     ax[0].legend(fontsize=8)
     ax[0].set_title("Anchor density")
-    ax[1].plot(labels, [r["indiv_anch_mean_ae_deg"] for r in first["table1"]], "o-", label="Indiv-Anch")
-    ax[1].plot(labels, [r["agg_prof_final_mean_ae_deg"] for r in first["table1"]], "s-", label="Agg-Prof-Final")
-    ax[1].plot(labels, [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][1] for r in first["table1"]], "o--", color="gray", mfc="none", label="paper Indiv-Anch")
-    ax[1].plot(labels, [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][2] for r in first["table1"]], "s--", color="gray", mfc="none", label="paper Agg-Prof-Final")
+    ax[1].plot(
+        labels, [r["indiv_anch_mean_ae_deg"] for r in first["table1"]], "o-", label="Indiv-Anch"
+    )
+    ax[1].plot(
+        labels,
+        [r["agg_prof_final_mean_ae_deg"] for r in first["table1"]],
+        "s-",
+        label="Agg-Prof-Final",
+    )
+    ax[1].plot(
+        labels,
+        [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][1] for r in first["table1"]],
+        "o--",
+        color="gray",
+        mfc="none",
+        label="paper Indiv-Anch",
+    )
+    ax[1].plot(
+        labels,
+        [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][2] for r in first["table1"]],
+        "s--",
+        color="gray",
+        mfc="none",
+        label="paper Agg-Prof-Final",
+    )
     ax[1].set_ylabel("mean AE (degrees)")
     ax[1].set_xlabel("acc_thresh (m/s²), jerk_thresh (m/s³)")
     ax[1].legend(fontsize=7)
@@ -131,18 +225,42 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     rows = []
     for r in first["table1"]:
         p = PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])]
-        rows.append([f"{r['acc_thresh_mps2']}, {r['jerk_thresh_mps3']}", r["density_per_500m"], p[0], r["indiv_anch_mean_ae_deg"], p[1], r["agg_prof_final_mean_ae_deg"], p[2]])
+        rows.append(
+            [
+                f"{r['acc_thresh_mps2']}, {r['jerk_thresh_mps3']}",
+                r["density_per_500m"],
+                p[0],
+                r["indiv_anch_mean_ae_deg"],
+                p[1],
+                r["agg_prof_final_mean_ae_deg"],
+                p[2],
+            ]
+        )
     sections.append(
         "<h2>2. Anchor thresholds (Table 1)</h2><p>Density counts 2 m anchor bins (the paper's unit is not stated; "
         f"its counts are far lower). World: {html.escape(first['world'])}.</p>"
-        + _table(rows, ["acc, jerk", "density /500 m", "paper", "mean AE Indiv-Anch", "paper", "mean AE Agg-Prof-Final", "paper"])
+        + _table(
+            rows,
+            [
+                "acc, jerk",
+                "density /500 m",
+                "paper",
+                "mean AE Indiv-Anch",
+                "paper",
+                "mean AE Agg-Prof-Final",
+                "paper",
+            ],
+        )
         + f'<img src="data:image/png;base64,{img["table1"]}">'
     )
 
     # 3. Fig. 15: offset correction
     orr = first["offset_regions"]
     fig, ax = plt.subplots(1, 2, figsize=(10.5, 3.8))
-    for key, lab in (("cdf_in_regions", "DEM in high-similarity regions"), ("cdf_whole_route", "DEM, whole route")):
+    for key, lab in (
+        ("cdf_in_regions", "DEM in high-similarity regions"),
+        ("cdf_whole_route", "DEM, whole route"),
+    ):
         c = orr[key]
         if c["x"]:
             ax[0].plot(c["x"], c["p"], label=lab)
@@ -159,7 +277,9 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     ax[1].set_title("With and without offset correction (Fig. 15b)")
     ax[1].legend(fontsize=7)
     img["fig15"] = _png(fig, out, "fig15_offset.png")
-    rows = [[k, v.get("ae50_deg"), v.get("ae90_deg")] for k, v in pooled["offset_correction"].items()]
+    rows = [
+        [k, v.get("ae50_deg"), v.get("ae90_deg")] for k, v in pooled["offset_correction"].items()
+    ]
     sections.append(
         "<h2>3. Offset correction (Fig. 15)</h2>"
         f"<p>High-similarity regions: {orr['regions_m']:.0f} m of {orr['route_m']:.0f} m of route "
@@ -191,11 +311,32 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     ax[2].set_title("More trips, better grade (Fig. 17c)")
     ax[2].legend(fontsize=8)
     img["fig17"] = _png(fig, out, "fig17_aggregation.png")
-    rows = [[k, v["anchors"].get("ae50_deg"), v["anchors"].get("ae90_deg"), v["profile"].get("ae50_deg"), v["profile"].get("ae90_deg")] for k, v in pooled["aggregation"].items()]
+    rows = [
+        [
+            k,
+            v["anchors"].get("ae50_deg"),
+            v["anchors"].get("ae90_deg"),
+            v["profile"].get("ae50_deg"),
+            v["profile"].get("ae90_deg"),
+        ]
+        for k, v in pooled["aggregation"].items()
+    ]
     sections.append(
         "<h2>4. Aggregation (Fig. 17) and truth discovery beyond CRH</h2>"
-        + _table(rows, ["method", "Agg-Anch AE50", "Agg-Anch AE90", "Agg-Prof-Final AE50", "Agg-Prof-Final AE90"])
-        + _table([[r["n_trips"], r["ae50_deg"], r["ae90_deg"], r["draws"]] for r in tv], ["trips", "AE50", "AE90", "random draws"])
+        + _table(
+            rows,
+            [
+                "method",
+                "Agg-Anch AE50",
+                "Agg-Anch AE90",
+                "Agg-Prof-Final AE50",
+                "Agg-Prof-Final AE90",
+            ],
+        )
+        + _table(
+            [[r["n_trips"], r["ae50_deg"], r["ae90_deg"], r["draws"]] for r in tv],
+            ["trips", "AE50", "AE90", "random draws"],
+        )
         + f'<img src="data:image/png;base64,{img["fig17"]}">'
     )
 
@@ -205,32 +346,67 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         fig, axes = plt.subplots(len(profs), 1, figsize=(10, 2.9 * len(profs)), squeeze=False)
         for ax_, p in zip(axes[:, 0], profs, strict=True):
             x = p["x_m"]
-            for key, lab, st in (("truth_deg", "truth", "k-"), ("dem_deg", "DEM", "-"), ("third_deg", "3RD", "-"), ("ours_deg", "Agg-Prof-Final", "-")):
+            for key, lab, st in (
+                ("truth_deg", "truth", "k-"),
+                ("dem_deg", "DEM", "-"),
+                ("third_deg", "3RD", "-"),
+                ("ours_deg", "Agg-Prof-Final", "-"),
+            ):
                 if p.get(key) is not None:
                     y = [float("nan") if v is None else v for v in p[key]]
-                    ax_.plot(x[: len(y)], y, st, label=lab, lw=2 if key in ("truth_deg", "ours_deg") else 1, alpha=0.9 if key != "dem_deg" else 0.6)
+                    ax_.plot(
+                        x[: len(y)],
+                        y,
+                        st,
+                        label=lab,
+                        lw=2 if key in ("truth_deg", "ours_deg") else 1,
+                        alpha=0.9 if key != "dem_deg" else 0.6,
+                    )
             ax_.set_title(f"{p['label']}: segment {p['segment_id']} ({p['length_m']:.0f} m)")
             ax_.set_ylabel("grade (degrees)")
             ax_.grid(alpha=0.3)
             ax_.legend(fontsize=7, ncol=4)
         axes[-1, 0].set_xlabel("distance along the segment (m)")
         img["fig11"] = _png(fig, out, "fig11_profiles.png")
-        sections.append("<h2>5. Profiles of individual segments (Fig. 11)</h2>" f'<img src="data:image/png;base64,{img["fig11"]}">')
+        sections.append(
+            "<h2>5. Profiles of individual segments (Fig. 11)</h2>"
+            f'<img src="data:image/png;base64,{img["fig11"]}">'
+        )
 
     # 6. Beyond the paper
     extra = []
     if "bad_source" in pooled:
         b = pooled["bad_source"]
-        extra.append(_table([[k, (b.get(k) or {}).get("ae50_deg"), (b.get(k) or {}).get("ae90_deg")] for k in ("clean_CRH", "CRH", "AVG", "GTM", "CATD")],
-                            ["fleet with one loose holder", "AE50", "AE90"]))
+        extra.append(
+            _table(
+                [
+                    [k, (b.get(k) or {}).get("ae50_deg"), (b.get(k) or {}).get("ae90_deg")]
+                    for k in ("clean_CRH", "CRH", "AVG", "GTM", "CATD")
+                ],
+                ["fleet with one loose holder", "AE50", "AE90"],
+            )
+        )
     m = pooled["methods"]
-    extra.append(f"<p>GPS speed only (no OBD-II): Agg-Prof-Final-GPS AE50/AE90 {m['Agg-Prof-Final-GPS'].get('ae50_deg')} / "
-                 f"{m['Agg-Prof-Final-GPS'].get('ae90_deg')} deg; Indiv-Prof-GPS {m['Indiv-Prof-GPS'].get('ae50_deg')} / {m['Indiv-Prof-GPS'].get('ae90_deg')} deg.</p>")
+    extra.append(
+        f"<p>GPS speed only (no OBD-II): Agg-Prof-Final-GPS AE50/AE90 {m['Agg-Prof-Final-GPS'].get('ae50_deg')} / "
+        f"{m['Agg-Prof-Final-GPS'].get('ae90_deg')} deg; Indiv-Prof-GPS {m['Indiv-Prof-GPS'].get('ae50_deg')} / {m['Indiv-Prof-GPS'].get('ae90_deg')} deg.</p>"
+    )
     sections.append("<h2>6. Beyond the paper: a bad source, GPS-only speed</h2>" + "".join(extra))
 
-    per_seed = _table([[w["world"], w["methods"]["Agg-Prof-Final"]["ae50_deg"], w["methods"]["Agg-Prof-Final"]["ae90_deg"],
-                        w["methods"]["Indiv-Prof"]["ae90_deg"], w["methods"]["DEM"]["ae90_deg"], w["methods"]["Agg-Prof-Final"]["coverage"]] for w in worlds],
-                      ["world", "Agg AE50", "Agg AE90", "Indiv AE90", "DEM AE90", "coverage"])
+    per_seed = _table(
+        [
+            [
+                w["world"],
+                w["methods"]["Agg-Prof-Final"]["ae50_deg"],
+                w["methods"]["Agg-Prof-Final"]["ae90_deg"],
+                w["methods"]["Indiv-Prof"]["ae90_deg"],
+                w["methods"]["DEM"]["ae90_deg"],
+                w["methods"]["Agg-Prof-Final"]["coverage"],
+            ]
+            for w in worlds
+        ],
+        ["world", "Agg AE50", "Agg AE90", "Indiv AE90", "DEM AE90", "coverage"],
+    )
     head = results.get("header", {})
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>roadgrade evaluation</title>
 <style>body{{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}
@@ -238,10 +414,10 @@ table{{border-collapse:collapse;margin:.6em 0 1.2em}}td,th{{border:1px solid #cc
 th{{background:#f3f3f3}}td:first-child{{text-align:left}}img{{max-width:100%;display:block;margin:.5em 0}}
 .note{{color:#555;font-size:.9em}}</style></head><body>
 <h1>roadgrade: the paper's evaluation, reproduced</h1>
-<p class="note">{html.escape(head.get('description', ''))}<br>Command: <code>{html.escape(head.get('command', ''))}</code>
- &middot; algorithm {html.escape(str(head.get('algorithm_version', '')))} &middot; {html.escape(str(head.get('generated', '')))}</p>
+<p class="note">{html.escape(head.get("description", ""))}<br>Command: <code>{html.escape(head.get("command", ""))}</code>
+ &middot; algorithm {html.escape(str(head.get("algorithm_version", "")))} &middot; {html.escape(str(head.get("generated", "")))}</p>
 <h2>Per seed</h2>{per_seed}
-{''.join(sections)}
+{"".join(sections)}
 <p class="note">All numbers are in results.json next to this page; figures are also PNG files here.</p>
 </body></html>"""
     index = out / "index.html"

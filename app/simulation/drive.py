@@ -50,7 +50,9 @@ def _hermite(z0: float, g0: float, z1: float, g1: float, s: np.ndarray) -> np.nd
     return h00 * z0 + h10 * L * g0 + h01 * z1 + h11 * L * g1
 
 
-def build_trip_path(world: World, direction: int, fleet: FleetConfig, rng: np.random.Generator) -> TripPath:
+def build_trip_path(
+    world: World, direction: int, fleet: FleetConfig, rng: np.random.Generator
+) -> TripPath:
     loop = world.loop
     laps = max(int(fleet.laps), 1)
     n_loop = loop.s_m.size
@@ -64,7 +66,9 @@ def build_trip_path(world: World, direction: int, fleet: FleetConfig, rng: np.ra
     lap_z = loop.z_m[idx]
     lap_loop_s = loop.s_m[idx].astype(float)
     lap_limit = loop.speed_limit_mps[idx]
-    lap_super = loop.superelevation[idx] * direction  # tilt into right turns of the driven direction
+    lap_super = (
+        loop.superelevation[idx] * direction
+    )  # tilt into right turns of the driven direction
     acc_xy = world.access_xy_m  # lot -> junction 0
     n_acc = acc_xy.shape[0]
     s_acc = np.arange(n_acc) * step
@@ -75,7 +79,9 @@ def build_trip_path(world: World, direction: int, fleet: FleetConfig, rng: np.ra
     g_loop0 = (lap_z[1] - lap_z[0]) / step
     g_loop1 = (lap_z[-1] - lap_z[-2]) / step
     z_in = _hermite(world.lot_z_m, np.tan(np.radians(lot_grade)), float(lap_z[0]), g_loop0, s_acc)
-    z_out = _hermite(float(lap_z[-1]), g_loop1, world.lot_z_m, -np.tan(np.radians(end_grade)), s_acc)
+    z_out = _hermite(
+        float(lap_z[-1]), g_loop1, world.lot_z_m, -np.tan(np.radians(end_grade)), s_acc
+    )
     xy = np.vstack([acc_xy, lap_xy[1:], acc_xy[::-1][1:]])
     z = np.concatenate([z_in, lap_z[1:], z_out[1:]])
     loop_s = np.concatenate([np.full(n_acc, np.nan), lap_loop_s[1:], np.full(n_acc - 1, np.nan)])
@@ -159,8 +165,14 @@ def _braking_envelope(v_lim: np.ndarray, step_m: float, dec: float) -> np.ndarra
     return np.sqrt(out)
 
 
-def drive(path: TripPath, driver: DriverModel, stationary_s: float, rng: np.random.Generator,
-          rate_hz: float = 200.0, idm_rate_hz: float = 100.0) -> Motion:
+def drive(
+    path: TripPath,
+    driver: DriverModel,
+    stationary_s: float,
+    rng: np.random.Generator,
+    rate_hz: float = 200.0,
+    idm_rate_hz: float = 100.0,
+) -> Motion:
     """Integrate the IDM along the path with stops and an actuator lag on acceleration."""
     step = LOOP_STEP_M
     # curve speed: comfortable lateral acceleration
@@ -194,7 +206,9 @@ def drive(path: TripPath, driver: DriverModel, stationary_s: float, rng: np.rand
     sq = 2.0 * np.sqrt(a_max * b)
     while k < n_max:
         i = min(int(s / step), v_env.size - 1)
-        wander += (-wander / 60.0) * dt + driver.speed_wander * np.sqrt(2 * dt / 60.0) * rng.standard_normal()
+        wander += (-wander / 60.0) * dt + driver.speed_wander * np.sqrt(
+            2 * dt / 60.0
+        ) * rng.standard_normal()
         v0 = max(float(v_env[i]) * (1.0 + wander), 0.5)
         a_cmd = a_max * (1.0 - (v / v0) ** 4)
         if stop_i < len(stops):

@@ -31,7 +31,9 @@ from app.trips.write import trip_to_bytes
 SIM_RATE_HZ = 200.0
 # Earth's field near Buffalo NY (NOAA WMM 2019): declination -11 deg, inclination 68.5 deg, 52 uT
 _DECL, _INCL, _F = np.radians(-11.0), np.radians(68.5), 52.0
-EARTH_FIELD_UT = _F * np.array([np.cos(_INCL) * np.sin(_DECL), np.cos(_INCL) * np.cos(_DECL), -np.sin(_INCL)])
+EARTH_FIELD_UT = _F * np.array(
+    [np.cos(_INCL) * np.sin(_DECL), np.cos(_INCL) * np.cos(_DECL), -np.sin(_INCL)]
+)
 
 
 @dataclass
@@ -59,7 +61,7 @@ class SimulatedWorld:
 
 
 def _roads_geojson(world: World) -> dict[str, Any]:
-    feats = []
+    feats: list[dict[str, Any]] = []
     proj = world.projection
     for r in world.roads:
         v = r.xy_m[r.vertex_idx]
@@ -67,8 +69,16 @@ def _roads_geojson(world: World) -> dict[str, Any]:
         feats.append(
             {
                 "type": "Feature",
-                "properties": {"id": r.road_id, "name": r.name, "highway": r.highway, "oneway": r.oneway != 0},
-                "geometry": {"type": "LineString", "coordinates": np.column_stack([lon, lat]).round(9).tolist()},
+                "properties": {
+                    "id": r.road_id,
+                    "name": r.name,
+                    "highway": r.highway,
+                    "oneway": r.oneway != 0,
+                },
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": np.column_stack([lon, lat]).round(9).tolist(),
+                },
             }
         )
     # shared junction vertices must be bit-identical: snap every vertex to the first occurrence
@@ -86,20 +96,26 @@ def _roads_geojson(world: World) -> dict[str, Any]:
 
 def _truth(world: World, geo: dict[str, Any]) -> Truth:
     roads: dict[str, RoadTruth] = {}
-    coords_by_id = {f["properties"]["id"]: np.asarray(f["geometry"]["coordinates"]) for f in geo["features"]}
+    coords_by_id = {
+        f["properties"]["id"]: np.asarray(f["geometry"]["coordinates"]) for f in geo["features"]
+    }
     for r in world.roads:
         step = LOOP_STEP_M
         grid = np.arange(0.0, r.length_m + 1e-9, step)
         z = np.interp(grid, r.s_m, r.z_m)
         grade = np.degrees(np.arctan(np.gradient(z, step)))
-        roads[r.road_id] = RoadTruth(r.road_id, step, grade, z, coords_by_id[r.road_id], r.s_m[r.vertex_idx])
+        roads[r.road_id] = RoadTruth(
+            r.road_id, step, grade, z, coords_by_id[r.road_id], r.s_m[r.vertex_idx]
+        )
     loop = world.loop
     meta = {
         "loop_road_ids": world.loop_road_ids,
         "loop_length_m": loop.length_m,
         "bridge_loop_m": loop.bridge_m,
         "underpass_loop_m": loop.underpass_m,
-        "junctions": [{"loop_s_m": j.s_m, "control": j.control, "corner": j.corner} for j in loop.junctions],
+        "junctions": [
+            {"loop_s_m": j.s_m, "control": j.control, "corner": j.corner} for j in loop.junctions
+        ],
     }
     return Truth(roads, meta)
 
@@ -114,14 +130,18 @@ def _mount(rng: np.random.Generator, base: Rotation, loose: bool, duration_s: fl
             for _ in range(int(rng.integers(2, 4)))
         ]
         return MountModel(rot, float(rng.uniform(0.3, 0.5)), 4.0, 0.15, 3.0, slips)
-    return MountModel(rot, float(rng.uniform(0.01, 0.05)), float(rng.uniform(8.0, 12.0)), 0.25, 1.0, [])
+    return MountModel(
+        rot, float(rng.uniform(0.01, 0.05)), float(rng.uniform(8.0, 12.0)), 0.25, 1.0, []
+    )
 
 
 def _round(a: np.ndarray, decimals: int) -> np.ndarray:
     return np.round(np.asarray(a, float), decimals)
 
 
-def generate(scenario: str | Scenario, seed: int, progress: Callable[[str], None] | None = None) -> SimulatedWorld:
+def generate(
+    scenario: str | Scenario, seed: int, progress: Callable[[str], None] | None = None
+) -> SimulatedWorld:
     """Build the world and simulate its fleet in memory."""
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     rng = np.random.default_rng(np.random.SeedSequence([seed, 20190501]))
@@ -132,15 +152,22 @@ def generate(scenario: str | Scenario, seed: int, progress: Callable[[str], None
     drivers = AGGRESSIVE_DRIVERS if fleet.aggressive else DRIVERS
     phone_names = fleet.phone_models
     n_veh = fleet.n_vehicles
-    base_mounts = [Rotation.random(random_state=np.random.default_rng(rng.integers(1 << 31))) for _ in range(n_veh)]
+    base_mounts = [
+        Rotation.random(random_state=np.random.default_rng(rng.integers(1 << 31)))
+        for _ in range(n_veh)
+    ]
     hard_iron = [rng.normal(0.0, 25.0, 3) for _ in range(n_veh)]
-    n_rev = int(round(fleet.reverse_fraction * fleet.n_trips))
+    n_rev = round(fleet.reverse_fraction * fleet.n_trips)
     directions = np.array([1] * (fleet.n_trips - n_rev) + [-1] * n_rev)
     rng.shuffle(directions)
     # the loose holders are drawn apart from everything else, so that a fleet with a bad
     # source differs from the clean fleet only in that source's mount
     pick = np.random.default_rng(np.random.SeedSequence([seed, 77]))
-    loose_trips = set(pick.choice(fleet.n_trips, size=min(fleet.loose_mount_trips, fleet.n_trips), replace=False).tolist())
+    loose_trips = set(
+        pick.choice(
+            fleet.n_trips, size=min(fleet.loose_mount_trips, fleet.n_trips), replace=False
+        ).tolist()
+    )
     sim = SimulatedWorld(sc, seed, world, geo, truth)
     underpass_xy = None
     if world.loop.underpass_m is not None:
@@ -158,24 +185,52 @@ def generate(scenario: str | Scenario, seed: int, progress: Callable[[str], None
         stationary = float(trip_rng.uniform(*fleet.stationary_s))
         motion = drive(path, driver, stationary, trip_rng, SIM_RATE_HZ)
         loose = k in loose_trips
-        mount = _mount(np.random.default_rng(trip_seed + 1), base_mounts[veh_i], loose, float(motion.t_s[-1]))
+        mount = _mount(
+            np.random.default_rng(trip_seed + 1), base_mounts[veh_i], loose, float(motion.t_s[-1])
+        )
         kin = simulate_kinematics(path, motion, vehicle, mount, trip_rng, SIM_RATE_HZ)
-        imu = phone_imu(kin, phone, fleet, trip_rng, SIM_RATE_HZ, EARTH_FIELD_UT, hard_iron[veh_i], mount.rotation.as_matrix())
+        imu = phone_imu(
+            kin,
+            phone,
+            fleet,
+            trip_rng,
+            SIM_RATE_HZ,
+            EARTH_FIELD_UT,
+            hard_iron[veh_i],
+            mount.rotation.as_matrix(),
+        )
         gps = gnss(kin, fleet, trip_rng, underpass_xy)
         lon, lat = world.projection.to_lonlat(gps.x_m, gps.y_m)
         t0 = fleet.trip_start_epoch_s + k * 3 * 3600.0 + float(trip_rng.uniform(0, 1800))
         digest = hashlib.sha256(f"{sc.name}:{seed}:{k}".encode()).hexdigest()
         trip_id = f"{sc.name}-s{seed}-t{k + 1:02d}-{digest[:8]}"
         streams: dict[str, Any] = {
-            "accelerometer": {"t": _round(imu.t_s + t0, 4), "x": _round(imu.acc[:, 0], 4), "y": _round(imu.acc[:, 1], 4), "z": _round(imu.acc[:, 2], 4)},
-            "gyroscope": {"t": _round(imu.t_s + t0, 4), "x": _round(imu.gyro[:, 0], 6), "y": _round(imu.gyro[:, 1], 6), "z": _round(imu.gyro[:, 2], 6)},
-            "magnetometer": {"t": _round(imu.mag_t_s + t0, 4), "x": _round(imu.mag[:, 0], 2), "y": _round(imu.mag[:, 1], 2), "z": _round(imu.mag[:, 2], 2)},
+            "accelerometer": {
+                "t": _round(imu.t_s + t0, 4),
+                "x": _round(imu.acc[:, 0], 4),
+                "y": _round(imu.acc[:, 1], 4),
+                "z": _round(imu.acc[:, 2], 4),
+            },
+            "gyroscope": {
+                "t": _round(imu.t_s + t0, 4),
+                "x": _round(imu.gyro[:, 0], 6),
+                "y": _round(imu.gyro[:, 1], 6),
+                "z": _round(imu.gyro[:, 2], 6),
+            },
+            "magnetometer": {
+                "t": _round(imu.mag_t_s + t0, 4),
+                "x": _round(imu.mag[:, 0], 2),
+                "y": _round(imu.mag[:, 1], 2),
+                "z": _round(imu.mag[:, 2], 2),
+            },
             "gps": {
                 "t": _round(gps.t_s + t0, 3),
                 "lat": _round(lat, 8),
                 "lon": _round(lon, 8),
                 "speed": _round(gps.speed_mps, 2),
-                "bearing": [None if not np.isfinite(b) else round(float(b), 1) for b in gps.bearing_deg],
+                "bearing": [
+                    None if not np.isfinite(b) else round(float(b), 1) for b in gps.bearing_deg
+                ],
                 "accuracy": _round(gps.accuracy_m, 1),
                 "altitude": _round(gps.altitude_m, 1),
             },
@@ -237,13 +292,25 @@ def write_world(sim: SimulatedWorld, out_dir: str | Path) -> Path:
         (out / "trips" / f"{t.trip_id}.json.gz").write_bytes(trip_to_bytes(t.doc, compress=True))
     (out / "truth.json").write_bytes(sim.truth.to_json_bytes())
     (out / "world.json").write_bytes(
-        orjson.dumps({"scenario": sim.scenario.name, "seed": sim.seed, "description": sim.scenario.description, "trips": len(sim.trips)})
+        orjson.dumps(
+            {
+                "scenario": sim.scenario.name,
+                "seed": sim.seed,
+                "description": sim.scenario.description,
+                "trips": len(sim.trips),
+            }
+        )
     )
     sim.out_dir = out
     return out
 
 
-def simulate(scenario: str | Scenario, seed: int, out_dir: str | Path, progress: Callable[[str], None] | None = None) -> SimulatedWorld:
+def simulate(
+    scenario: str | Scenario,
+    seed: int,
+    out_dir: str | Path,
+    progress: Callable[[str], None] | None = None,
+) -> SimulatedWorld:
     """Generate a world and its fleet and write them to `out_dir`."""
     sim = generate(scenario, seed, progress)
     write_world(sim, out_dir)

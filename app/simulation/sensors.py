@@ -36,7 +36,9 @@ def _ou(rng: np.random.Generator, t: np.ndarray, sigma: float, tau: float) -> np
     return x
 
 
-def _ou_fast(rng: np.random.Generator, t: np.ndarray, sigma: float, tau: float, coarse_dt: float = 1.0) -> np.ndarray:
+def _ou_fast(
+    rng: np.random.Generator, t: np.ndarray, sigma: float, tau: float, coarse_dt: float = 1.0
+) -> np.ndarray:
     """OU process evaluated on a coarse grid and interpolated (for slow processes)."""
     tc = np.arange(t[0], t[-1] + coarse_dt, coarse_dt)
     xc = _ou(rng, tc, sigma, tau)
@@ -60,9 +62,16 @@ class PhoneStreams:
     gyro_bias_dps: np.ndarray  # (n, 3) truth, for diagnostics
 
 
-def phone_imu(kin: Kinematics, phone: PhoneModel, fleet: FleetConfig, rng: np.random.Generator,
-              sim_rate_hz: float, mag_field_world_ut: np.ndarray, car_hard_iron_ut: np.ndarray,
-              r_body_phone: np.ndarray) -> PhoneStreams:
+def phone_imu(
+    kin: Kinematics,
+    phone: PhoneModel,
+    fleet: FleetConfig,
+    rng: np.random.Generator,
+    sim_rate_hz: float,
+    mag_field_world_ut: np.ndarray,
+    car_hard_iron_ut: np.ndarray,
+    r_body_phone: np.ndarray,
+) -> PhoneStreams:
     """Sample the ideal phone signals at the phone's rate and add its errors."""
     t_sim = kin.t_s
     rate = phone.rate_hz
@@ -125,7 +134,9 @@ class GnssStream:
     altitude_m: np.ndarray
 
 
-def gnss(kin: Kinematics, fleet: FleetConfig, rng: np.random.Generator, outage_xy: np.ndarray | None) -> GnssStream:
+def gnss(
+    kin: Kinematics, fleet: FleetConfig, rng: np.random.Generator, outage_xy: np.ndarray | None
+) -> GnssStream:
     """1 Hz fixes with correlated error; outage and multipath near `outage_xy` (the overpass)."""
     t_sim = kin.t_s
     t = np.arange(np.ceil(t_sim[0]) + rng.uniform(0, 1), t_sim[-1], 1.0)
@@ -153,7 +164,15 @@ def gnss(kin: Kinematics, fleet: FleetConfig, rng: np.random.Generator, outage_x
     bearing[v < 1.0] = np.nan  # phones report no course when not moving
     accuracy = np.clip(sigma * 1.6 + rng.normal(0.0, 0.8, t.size), 2.0, 30.0)
     alt = np.interp(t_true, t_sim, kin.z_m) + _ou(rng, t, 5.0, 120.0) - 34.0  # geoid separation
-    return GnssStream(t[keep], (x + ex)[keep], (y + ey)[keep], speed[keep], bearing[keep], accuracy[keep], alt[keep])
+    return GnssStream(
+        t[keep],
+        (x + ex)[keep],
+        (y + ey)[keep],
+        speed[keep],
+        bearing[keep],
+        accuracy[keep],
+        alt[keep],
+    )
 
 
 @dataclass
@@ -164,7 +183,9 @@ class ObdStream:
     clock_offset_s: float
 
 
-def obd(kin: Kinematics, vehicle: VehicleModel, fleet: FleetConfig, rng: np.random.Generator) -> ObdStream:
+def obd(
+    kin: Kinematics, vehicle: VehicleModel, fleet: FleetConfig, rng: np.random.Generator
+) -> ObdStream:
     t_sim = kin.t_s
     period = 1.0 / fleet.obd_rate_hz
     n = int((t_sim[-1] - t_sim[0]) / period)

@@ -38,7 +38,9 @@ class Truth:
     roads: dict[str, RoadTruth]
     meta: dict[str, Any] = field(default_factory=dict)
 
-    def segment_grade(self, road_id: str, coords_lonlat: np.ndarray, distance_m: np.ndarray) -> np.ndarray:
+    def segment_grade(
+        self, road_id: str, coords_lonlat: np.ndarray, distance_m: np.ndarray
+    ) -> np.ndarray:
         """True grade (deg, in the segment's geometry direction) at distances along a segment.
 
         The segment is located on its road by its first and last vertex, so any splitting

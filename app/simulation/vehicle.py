@@ -59,8 +59,12 @@ def second_order(x: np.ndarray, freq_hz: float, damping: float, rate_hz: float) 
     return signal.lfilter(b, a, x)
 
 
-def _band_noise(rng: np.random.Generator, n: int, lo_hz: float, hi_hz: float, rms: float, rate_hz: float) -> np.ndarray:
-    sos = signal.butter(2, [lo_hz, min(hi_hz, 0.45 * rate_hz)], btype="band", fs=rate_hz, output="sos")
+def _band_noise(
+    rng: np.random.Generator, n: int, lo_hz: float, hi_hz: float, rms: float, rate_hz: float
+) -> np.ndarray:
+    sos = signal.butter(
+        2, [lo_hz, min(hi_hz, 0.45 * rate_hz)], btype="band", fs=rate_hz, output="sos"
+    )
     x = signal.sosfilt(sos, rng.standard_normal(n + 2000))[2000:]
     return x / max(float(x.std()), 1e-12) * rms
 
@@ -123,8 +127,12 @@ def simulate_kinematics(
 
     # suspension modes (dive/squat and body roll) and road roughness
     speed_scale = np.clip(v / 15.0, 0.0, 1.5)
-    pitch_susp = np.radians(vehicle.pitch_k_deg_per_mps2) * second_order(a, vehicle.pitch_freq_hz, vehicle.pitch_damping, rate_hz)
-    roll_susp = -np.radians(vehicle.roll_k_deg_per_mps2) * second_order(a_lat, vehicle.roll_freq_hz, vehicle.roll_damping, rate_hz)
+    pitch_susp = np.radians(vehicle.pitch_k_deg_per_mps2) * second_order(
+        a, vehicle.pitch_freq_hz, vehicle.pitch_damping, rate_hz
+    )
+    roll_susp = -np.radians(vehicle.roll_k_deg_per_mps2) * second_order(
+        a_lat, vehicle.roll_freq_hz, vehicle.roll_damping, rate_hz
+    )
     pitch_rough = np.radians(_band_noise(rng, n, 0.8, 4.0, 0.04, rate_hz)) * speed_scale
     roll_rough = np.radians(_band_noise(rng, n, 0.8, 5.0, 0.05, rate_hz)) * speed_scale
     pitch = road_pitch + pitch_susp + pitch_rough
@@ -145,8 +153,14 @@ def simulate_kinematics(
 
     # the phone in its holder: static rotation, compliance, slips
     r_bp0 = mount.rotation.as_matrix()
-    holder = np.radians(mount.compliance_deg_per_mps2) * second_order(a, mount.freq_hz, mount.damping, rate_hz)
-    holder = holder + np.radians(_band_noise(rng, n, 3.0, 15.0, 0.02 * mount.vibration_gain, rate_hz)) * speed_scale
+    holder = np.radians(mount.compliance_deg_per_mps2) * second_order(
+        a, mount.freq_hz, mount.damping, rate_hz
+    )
+    holder = (
+        holder
+        + np.radians(_band_noise(rng, n, 3.0, 15.0, 0.02 * mount.vibration_gain, rate_hz))
+        * speed_scale
+    )
     rv = np.zeros((n, 3))
     rv[:, 0] = holder
     r_dyn = Rotation.from_rotvec(rv)
@@ -165,7 +179,9 @@ def simulate_kinematics(
     vib = vehicle.vibration_mps2 * mount.vibration_gain
     for k in range(3):
         f_p[:, k] += _band_noise(rng, n, 8.0, 40.0, vib, rate_hz) * (0.3 + speed_scale)
-        w_p[:, k] += np.radians(_band_noise(rng, n, 6.0, 35.0, 0.25 * mount.vibration_gain, rate_hz)) * (0.3 + speed_scale)
+        w_p[:, k] += np.radians(
+            _band_noise(rng, n, 6.0, 35.0, 0.25 * mount.vibration_gain, rate_hz)
+        ) * (0.3 + speed_scale)
     return Kinematics(
         t_s=t,
         s_m=s,

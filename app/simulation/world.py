@@ -9,6 +9,7 @@ junction vertex, so that segment geometry and truth agree to millimetres.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -128,7 +129,9 @@ class World:
 class Terrain:
     """Smooth random hills plus the bridge's valley: T(x, y) in metres."""
 
-    def __init__(self, rng: np.random.Generator, bbox: tuple[float, float, float, float], relief_m: float) -> None:
+    def __init__(
+        self, rng: np.random.Generator, bbox: tuple[float, float, float, float], relief_m: float
+    ) -> None:
         x0, y0, x1, y1 = bbox
         n = 14
         self.cx = rng.uniform(x0 - 500, x1 + 500, n)
@@ -140,9 +143,13 @@ class Terrain:
         tilt = rng.uniform(0.002, 0.008)
         self.tx, self.ty = tilt * np.cos(ang), tilt * np.sin(ang)
         self.base_m = 180.0 + rng.uniform(0, 60)
-        self.valley: tuple[float, float, float, float, float] | None = None  # x, y, nx, ny, depth, width
+        self.valley: tuple[float, float, float, float, float] | None = (
+            None  # x, y, nx, ny, depth, width
+        )
 
-    def set_valley(self, x: float, y: float, axis_dx: float, axis_dy: float, depth_m: float, width_m: float) -> None:
+    def set_valley(
+        self, x: float, y: float, axis_dx: float, axis_dy: float, depth_m: float, width_m: float
+    ) -> None:
         self.valley = (x, y, axis_dx, axis_dy, depth_m, width_m)  # type: ignore[assignment]
 
     def height(self, x: np.ndarray, y: np.ndarray, with_valley: bool = True) -> np.ndarray:
@@ -163,7 +170,9 @@ class Terrain:
 # Geometry helpers
 
 
-def _fillet_path(pts: np.ndarray, radii: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
+def _fillet_path(
+    pts: np.ndarray, radii: np.ndarray, step_m: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed polyline through control points with circular fillets of the given radii.
 
     Returns the finely sampled path (n, 2) and, for every control point, the index of the
@@ -371,10 +380,14 @@ def build_world(cfg: WorldConfig, rng: np.random.Generator) -> World:
     # speed limits and superelevation
     limit = np.array([_LOOP_CLASSES[k][1] for k in range(4)])[road_index]
     radius = 1.0 / np.maximum(np.abs(curv), 1e-6)
-    superelev = np.where(radius < 1200.0, np.sign(curv) * np.minimum(0.06, limit**2 / (9.81 * radius) * 0.5), 0.0)
+    superelev = np.where(
+        radius < 1200.0, np.sign(curv) * np.minimum(0.06, limit**2 / (9.81 * radius) * 0.5), 0.0
+    )
 
     # --- junctions: the corners plus T-junctions along the non-expressway sides
-    junctions: list[Junction] = [Junction(cs, str(rng.choice(["light", "stop", "light"])), True) for cs in corner_s]
+    junctions: list[Junction] = [
+        Junction(cs, str(rng.choice(["light", "stop", "light"])), True) for cs in corner_s
+    ]
     lo_sp, hi_sp = cfg.junction_spacing_m
     keep_out: list[tuple[float, float]] = []
     if bridge is not None:
@@ -450,7 +463,7 @@ def _simplify_keep(xy: np.ndarray, keep: np.ndarray, tol_m: float) -> np.ndarray
     """Vertex indices of a simplified polyline that always keeps the `keep` indices."""
     keep = np.unique(np.concatenate(([0, len(xy) - 1], keep)))
     out: list[int] = []
-    for a, b in zip(keep[:-1], keep[1:], strict=True):
+    for a, b in itertools.pairwise(keep):
         piece = xy[a : b + 1]
         simp = shapely.simplify(shapely.LineString(piece), tol_m, preserve_topology=False)
         coords = np.asarray(simp.coords)
@@ -469,10 +482,10 @@ def _simplify_keep(xy: np.ndarray, keep: np.ndarray, tol_m: float) -> np.ndarray
 def _loop_roads(loop: Loop, corner_s: np.ndarray) -> list[Road]:
     roads: list[Road] = []
     n = loop.s_m.size
-    junction_idx = np.array([int(round(j.s_m / LOOP_STEP_M)) % n for j in loop.junctions])
+    junction_idx = np.array([round(j.s_m / LOOP_STEP_M) % n for j in loop.junctions])
     for k in range(4):
-        i0 = int(round(corner_s[k] / LOOP_STEP_M))
-        i1 = int(round(corner_s[k + 1] / LOOP_STEP_M)) if k < 3 else n  # wraps to index 0
+        i0 = round(corner_s[k] / LOOP_STEP_M)
+        i1 = round(corner_s[k + 1] / LOOP_STEP_M) if k < 3 else n  # wraps to index 0
         idx = np.arange(i0, i1 + 1)
         idx_mod = idx % n
         xy = loop.xy_m[idx_mod]
@@ -480,9 +493,7 @@ def _loop_roads(loop: Loop, corner_s: np.ndarray) -> list[Road]:
         s = (idx - i0) * LOOP_STEP_M
         inner = [int(j - i0) for j in junction_idx if i0 < j < i1]
         vidx = _simplify_keep(xy, np.array(inner, dtype=np.int64), 0.02)
-        roads.append(
-            Road(f"r{k + 1}", _LOOP_NAMES[k], _LOOP_CLASSES[k][0], xy, s, z, vidx)
-        )
+        roads.append(Road(f"r{k + 1}", _LOOP_NAMES[k], _LOOP_CLASSES[k][0], xy, s, z, vidx))
     return roads
 
 
@@ -490,7 +501,7 @@ def _side_roads(loop: Loop, terrain: Terrain, rng: np.random.Generator) -> list[
     roads: list[Road] = []
     centre = loop.xy_m.mean(axis=0)
     for k, j in enumerate(loop.junctions):
-        i = int(round(j.s_m / LOOP_STEP_M)) % loop.s_m.size
+        i = round(j.s_m / LOOP_STEP_M) % loop.s_m.size
         p = loop.xy_m[i]
         hd = loop.heading_rad[i]
         if j.corner:
@@ -520,7 +531,7 @@ def _side_roads(loop: Loop, terrain: Terrain, rng: np.random.Generator) -> list[
 
 def _overpass(loop: Loop, terrain: Terrain, rng: np.random.Generator) -> Road | None:
     assert loop.underpass_m is not None
-    i = int(round(loop.underpass_m / LOOP_STEP_M))
+    i = round(loop.underpass_m / LOOP_STEP_M)
     p = loop.xy_m[i]
     hd = loop.heading_rad[i] + np.pi / 2 + rng.uniform(-0.25, 0.25)
     d = np.array([np.sin(hd), np.cos(hd)])
@@ -544,13 +555,17 @@ def _overpass(loop: Loop, terrain: Terrain, rng: np.random.Generator) -> Road | 
 # DEM
 
 
-def _gaussian_field(rng: np.random.Generator, shape: tuple[int, int], corr_cells: float, sigma: float) -> np.ndarray:
+def _gaussian_field(
+    rng: np.random.Generator, shape: tuple[int, int], corr_cells: float, sigma: float
+) -> np.ndarray:
     noise = rng.standard_normal(shape)
     f = ndimage.gaussian_filter(noise, corr_cells, mode="wrap")
     return f / max(float(f.std()), 1e-12) * sigma
 
 
-def _build_dem(world: World, terrain: Terrain, overpass: Road | None, rng: np.random.Generator) -> None:
+def _build_dem(
+    world: World, terrain: Terrain, overpass: Road | None, rng: np.random.Generator
+) -> None:
     """Rasterise terrain + structures + canopy + errors into a 30 m DEM (SRTM-like)."""
     from affine import Affine
 

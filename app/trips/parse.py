@@ -104,7 +104,9 @@ def parse_trip_bytes(data: bytes, limits: TripLimits = DEFAULT_LIMITS) -> Trip:
     return parse_trip(doc, limits)
 
 
-def _require_str(doc: Mapping[str, Any], key: str, limits: TripLimits, optional: bool) -> str | None:
+def _require_str(
+    doc: Mapping[str, Any], key: str, limits: TripLimits, optional: bool
+) -> str | None:
     value = doc.get(key)
     if value is None:
         if optional:
@@ -132,7 +134,9 @@ def _array(obj: Mapping[str, Any], key: str, path: str, limits: TripLimits) -> n
     raw = obj[key]
     if isinstance(raw, np.ndarray):  # in-memory documents (simulator, importers)
         if raw.ndim != 1 or raw.size > limits.max_samples_per_stream:
-            raise TripError(f"{path}.{key}", "must be a flat array of numbers within the size limit")
+            raise TripError(
+                f"{path}.{key}", "must be a flat array of numbers within the size limit"
+            )
         try:
             return raw.astype(np.float64)
         except (TypeError, ValueError) as exc:
@@ -141,7 +145,8 @@ def _array(obj: Mapping[str, Any], key: str, path: str, limits: TripLimits) -> n
         raise TripError(f"{path}.{key}", f"must be an array of numbers, got {type(raw).__name__}")
     if len(raw) > limits.max_samples_per_stream:
         raise TripError(
-            f"{path}.{key}", f"{len(raw)} samples exceed the limit of {limits.max_samples_per_stream}"
+            f"{path}.{key}",
+            f"{len(raw)} samples exceed the limit of {limits.max_samples_per_stream}",
         )
     try:
         arr = np.asarray(raw, dtype=np.float64)
@@ -152,7 +157,9 @@ def _array(obj: Mapping[str, Any], key: str, path: str, limits: TripLimits) -> n
     return arr
 
 
-def _optional_array(obj: Mapping[str, Any], key: str, path: str, n: int, limits: TripLimits) -> np.ndarray:
+def _optional_array(
+    obj: Mapping[str, Any], key: str, path: str, n: int, limits: TripLimits
+) -> np.ndarray:
     if obj.get(key) is None:
         return np.full(n, np.nan)
     arr = _array(obj, key, path, limits)
@@ -166,7 +173,11 @@ def _optional_array(obj: Mapping[str, Any], key: str, path: str, n: int, limits:
 def _time_unit_fix(t: np.ndarray, path: str, notes: list[str]) -> np.ndarray:
     """Convert ms/us/ns epoch stamps to seconds (unambiguous by magnitude)."""
     med = float(np.nanmedian(np.abs(t))) if t.size else 0.0
-    for threshold, factor, unit in ((1e17, 1e-9, "nanoseconds"), (1e14, 1e-6, "microseconds"), (1e11, 1e-3, "milliseconds")):
+    for threshold, factor, unit in (
+        (1e17, 1e-9, "nanoseconds"),
+        (1e14, 1e-6, "microseconds"),
+        (1e11, 1e-3, "milliseconds"),
+    ):
         if med > threshold:
             notes.append(f"{path}.t: converted from {unit} to seconds")
             return t * factor
@@ -174,7 +185,12 @@ def _time_unit_fix(t: np.ndarray, path: str, notes: list[str]) -> np.ndarray:
 
 
 def _clean_series(
-    t: np.ndarray, cols: list[np.ndarray], required: int, path: str, notes: list[str], limits: TripLimits
+    t: np.ndarray,
+    cols: list[np.ndarray],
+    required: int,
+    path: str,
+    notes: list[str],
+    limits: TripLimits,
 ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Drop non-finite rows, sort out-of-order rows, drop duplicated time stamps.
 
@@ -197,7 +213,9 @@ def _clean_series(
     n_back = int((dt < 0).sum())
     if n_back:
         if n_back > limits.max_bad_fraction * t.size:
-            raise TripError(f"{path}.t", f"time goes backwards at {n_back} places: not a time series")
+            raise TripError(
+                f"{path}.t", f"time goes backwards at {n_back} places: not a time series"
+            )
         order = np.argsort(t, kind="stable")
         t = t[order]
         cols = [c[order] for c in cols]
@@ -236,10 +254,14 @@ def _vector_stream(
 
 def _check_imu_stream(s: Vector3Series, path: str, limits: TripLimits) -> None:
     if len(s) < limits.min_imu_samples:
-        raise TripError(path, f"only {len(s)} samples; at least {limits.min_imu_samples} are needed")
+        raise TripError(
+            path, f"only {len(s)} samples; at least {limits.min_imu_samples} are needed"
+        )
     dur = float(s.t_s[-1] - s.t_s[0])
     if dur < limits.min_imu_duration_s:
-        raise TripError(path, f"covers {dur:.1f} s; at least {limits.min_imu_duration_s:.0f} s are needed")
+        raise TripError(
+            path, f"covers {dur:.1f} s; at least {limits.min_imu_duration_s:.0f} s are needed"
+        )
 
 
 def _gps_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits) -> GpsSeries:
@@ -248,7 +270,9 @@ def _gps_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits
     if obj is None:
         raise TripError(path, "required stream is missing")
     if not isinstance(obj, Mapping):
-        raise TripError(path, f"must be an object with t, lat, lon arrays, got {type(obj).__name__}")
+        raise TripError(
+            path, f"must be an object with t, lat, lon arrays, got {type(obj).__name__}"
+        )
     t = _array(obj, "t", path, limits)
     lat = _array(obj, "lat", path, limits)
     lon = _array(obj, "lon", path, limits)
@@ -261,7 +285,9 @@ def _gps_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits
     bad = fin & ((np.abs(lat) > 90) | (np.abs(lon) > 180))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise TripError(f"{path}.lat", f"coordinate out of range at index {i}: lat={lat[i]}, lon={lon[i]}")
+        raise TripError(
+            f"{path}.lat", f"coordinate out of range at index {i}: lat={lat[i]}, lon={lon[i]}"
+        )
     # (0, 0) is what some loggers write before the first fix.
     zero = fin & (lat == 0) & (lon == 0)
     if zero.any():
@@ -277,13 +303,17 @@ def _gps_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits
     return GpsSeries(t, lat, lon, speed, bearing, acc, alt)
 
 
-def _obd_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits) -> SpeedSeries | None:
+def _obd_stream(
+    streams: Mapping[str, Any], notes: list[str], limits: TripLimits
+) -> SpeedSeries | None:
     path = "streams.obd_speed"
     obj = streams.get("obd_speed")
     if obj is None:
         return None
     if not isinstance(obj, Mapping):
-        raise TripError(path, f"must be an object with t and speed arrays, got {type(obj).__name__}")
+        raise TripError(
+            path, f"must be an object with t and speed arrays, got {type(obj).__name__}"
+        )
     t = _array(obj, "t", path, limits)
     v = _array(obj, "speed", path, limits)
     if v.size != t.size:
@@ -293,7 +323,10 @@ def _obd_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits
     if (v < -0.5).any():
         raise TripError(f"{path}.speed", "negative vehicle speed")
     if float(np.max(v, initial=0.0)) > 90.0:
-        raise TripError(f"{path}.speed", f"speed {float(v.max()):.0f} m/s is not a road vehicle's (units must be m/s)")
+        raise TripError(
+            f"{path}.speed",
+            f"speed {float(v.max()):.0f} m/s is not a road vehicle's (units must be m/s)",
+        )
     if t.size < 10:
         return None
     return SpeedSeries(t, np.clip(v, 0.0, None))
@@ -303,7 +336,7 @@ def _still_magnitude(acc: Vector3Series) -> float:
     """Median magnitude over the steadiest tenth of ~1 s windows (the phone at rest or
     cruising), where only gravity remains if it is included."""
     mag = np.linalg.norm(acc.xyz, axis=1)
-    win = max(int(round(acc.rate_hz)), 5)
+    win = max(round(acc.rate_hz), 5)
     n_win = mag.size // win
     if n_win < 3:
         return float(np.median(mag))
