@@ -98,13 +98,11 @@ class AggregationParams:
     """Sec. 4.3: truth discovery over anchors (2 m bins) and profiles (20 cm bins)."""
 
     method: AggregationMethod = "crh"
-    anchor_bin_m: float = 2.0  # bin_acc
     profile_bin_m: float = 0.2  # bin_corr-gyr
     output_step_m: float = 1.0  # step of the published profile
     max_iterations: int = 20
     min_sources_for_weights: int = 3  # weights are estimated on bins with 3+ sources
     spread_floor_deg: float = 0.05  # per-bin spread floor (physical noise level)
-    min_trips: int = 1
 
 
 @dataclass(frozen=True)
