@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.aggregation.grid import profile_points
 from app.aggregation.truth_discovery import TruthResult, discover_truth
 from app.estimation.drift import correct_profile
+from app.estimation.grid import coarse_mean, profile_points
 from app.estimation.params import EstimationParams
 from app.estimation.products import PassProduct, SegmentEstimate
 
@@ -127,13 +127,7 @@ def aggregate_segment_with_stages(
         anc = agg_anchor[lo:hi]
         xa = xa_all[lo:hi]
         fine = p.gyro_deg.astype(float)
-        fi = p.profile_i0 + np.arange(fine.size)
-        ci = fi // factor - lo
-        ok = (ci >= 0) & (ci < hi - lo) & np.isfinite(fine)
-        cnt = np.bincount(ci[ok], minlength=hi - lo)
-        tot = np.bincount(ci[ok], weights=fine[ok], minlength=hi - lo)
-        g2 = np.full(hi - lo, np.nan)
-        g2[cnt > 0] = tot[cnt > 0] / cnt[cnt > 0]
+        g2 = coarse_mean(fine, p.profile_i0, factor, lo, hi - lo)
         corr = correct_profile(fine, x, anc, xa, g2, length_m, params.drift)
         if corr is None:
             corr = np.full(fine.size, np.nan)

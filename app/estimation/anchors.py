@@ -29,16 +29,3 @@ def stable_mask(
     ok &= speed_mps >= params.min_speed_mps
     ok &= np.abs(yaw_rate_rps) < params.max_yaw_rate_rps
     return ok
-
-
-def bin_mean(
-    index: np.ndarray, values: np.ndarray, n_bins: int, min_count: int = 1
-) -> tuple[np.ndarray, np.ndarray]:
-    """Mean of `values` per integer bin `index` in [0, n_bins). Returns (mean with NaN, count)."""
-    ok = (index >= 0) & (index < n_bins) & np.isfinite(values)
-    cnt = np.bincount(index[ok], minlength=n_bins).astype(float)
-    tot = np.bincount(index[ok], weights=values[ok], minlength=n_bins)
-    mean = np.full(n_bins, np.nan)
-    has = cnt >= max(min_count, 1)
-    mean[has] = tot[has] / cnt[has]
-    return mean, cnt

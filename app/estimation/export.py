@@ -66,7 +66,7 @@ def pass_feature(
 
 def individual_features(result: TripResult, network: Any, step_m: float) -> list[dict[str, Any]]:
     """Every pass of a trip as a segment Feature of its Indiv-Prof, at the output step."""
-    from app.aggregation.grid import profile_points
+    from app.estimation.grid import profile_points
 
     feats = []
     for p in result.passes:

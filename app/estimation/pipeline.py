@@ -20,8 +20,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from app.estimation.alignment import AlignmentError, align, find_stationary
-from app.estimation.anchors import bin_mean, jerk, stable_mask
+from app.estimation.anchors import jerk, stable_mask
 from app.estimation.drift import correct_profile
+from app.estimation.grid import bin_mean, coarse_mean
 from app.estimation.offset import (
     elevation_offset,
     high_similarity_regions,
@@ -418,26 +419,11 @@ def _indiv(p: PassProduct, params: EstimationParams, length_m: float | None = No
     factor = round(p.anchor_step_m / p.profile_step_m)
     x = (p.profile_i0 + np.arange(p.gyro_deg.size) + 0.5) * p.profile_step_m
     xa = (p.anchor_i0 + np.arange(p.anchor_deg.size) + 0.5) * p.anchor_step_m
-    g2 = _coarse_at(p.gyro_deg, p.profile_i0, factor, p.anchor_i0, p.anchor_deg.size)
+    g2 = coarse_mean(p.gyro_deg, p.profile_i0, factor, p.anchor_i0, p.anchor_deg.size)
     seg_len = length_m if length_m is not None else float(x[-1] - x[0] + p.profile_step_m)
     anchors = p.anchor_deg.astype(float) - p.direction * p.offset_deg  # offset in travel direction
     out = correct_profile(p.gyro_deg.astype(float), x, anchors, xa, g2, seg_len, params.drift)
     p.indiv_deg = (np.full(p.gyro_deg.size, np.nan) if out is None else out).astype(np.float32)
-
-
-def _coarse_at(
-    fine: np.ndarray, fine_i0: int, factor: int, coarse_i0: int, n_coarse: int
-) -> np.ndarray:
-    """Average a fine grid (starting at bin fine_i0) over the bins of a coarse grid."""
-    out = np.full(n_coarse, np.nan)
-    fi = fine_i0 + np.arange(fine.size)
-    ci = fi // factor - coarse_i0
-    ok = (ci >= 0) & (ci < n_coarse) & np.isfinite(fine)
-    cnt = np.bincount(ci[ok], minlength=n_coarse)
-    tot = np.bincount(ci[ok], weights=fine[ok], minlength=n_coarse)
-    has = cnt > 0
-    out[has] = tot[has] / cnt[has]
-    return out
 
 
 def _passes(
@@ -488,7 +474,7 @@ def _passes(
             dem_grade[: hi - j0] = dem_grade_full[j0:hi]
         else:
             dem_grade = np.full(m, np.nan)
-        g2 = _coarse_at(gyro, i0, factor, j0, m)
+        g2 = coarse_mean(gyro, i0, factor, j0, m)
         pp = PassProduct(
             trip_id=trip.trip_id,
             source_id=trip.source_id,
@@ -520,7 +506,7 @@ def _passes(
             params.drift,
         )
         if base is not None and cache is not None:
-            q = _coarse_at(base, i0, factor, j0, m)
+            q = coarse_mean(base, i0, factor, j0, m)
             pp.similarity = similarity(dem_grade, q, asz, params.offset.d_sim_m).astype(np.float32)
         _indiv(pp, params, seg.length_m)
         out.append(pp)

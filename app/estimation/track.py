@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.estimation.anchors import bin_mean
 from app.estimation.drift import correct_profile
+from app.estimation.grid import bin_mean, coarse_mean
 from app.estimation.params import DriftParams
 
 
@@ -48,18 +48,6 @@ class TrackBins:
         return self.grade_deg - offset_deg
 
 
-def _to_coarse(fine: np.ndarray, factor: int, n_coarse: int) -> np.ndarray:
-    pad = np.full(n_coarse * factor, np.nan)
-    m = min(fine.size, pad.size)
-    pad[:m] = fine[:m]
-    blocks = pad.reshape(n_coarse, factor)
-    cnt = np.isfinite(blocks).sum(axis=1)
-    out = np.full(n_coarse, np.nan)
-    has = cnt > 0
-    out[has] = np.nansum(blocks[has], axis=1) / cnt[has]
-    return out
-
-
 def track_bins(
     t_s: np.ndarray,
     odometer_m: np.ndarray,
@@ -85,8 +73,8 @@ def track_bins(
     aidx = np.floor(odometer_m / anchor_step_m).astype(np.int64)
     aidx[~(use & stable)] = -1
     a_bins, _ = bin_mean(aidx, acc_deg, m, min_samples_per_bin)
-    g2 = _to_coarse(g_bins, factor, m)
-    t2 = _to_coarse(t_bins, factor, m)
+    g2 = coarse_mean(g_bins, 0, factor, 0, m)
+    t2 = coarse_mean(t_bins, 0, factor, 0, m)
     # pieces between stops (a stop is a point of zero progress on the odometer)
     cuts = np.unique(np.concatenate(([0.0], stop_odometer_m, [total])))
     cuts = cuts[(cuts >= 0) & (cuts <= total)]
@@ -106,5 +94,5 @@ def track_bins(
         out = correct_profile(g_bins[sel], x[sel], a_bins[sela], xa[sela], g2[sela], hi - lo, drift)
         if out is not None:
             grade[sel] = out
-    grade2 = _to_coarse(grade, factor, m)
+    grade2 = coarse_mean(grade, 0, factor, 0, m)
     return TrackBins(step_m, anchor_step_m, g_bins, t_bins, grade, a_bins, g2, grade2, t2, pieces)

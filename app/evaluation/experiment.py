@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from app.aggregation.grid import profile_points
 from app.aggregation.segment import aggregate_segment_with_stages
 from app.elevation import Dem, grade_from_elevation, open_dem
+from app.estimation.grid import profile_points
 from app.estimation.offset import high_similarity_regions, paper_offset
 from app.estimation.params import AggregationMethod, EstimationParams
 from app.estimation.pipeline import DemSegmentCache, _indiv, process_trip

@@ -1,8 +1,37 @@
-"""Grid conversions for published profiles."""
+"""The fixed grids of the products (see `app.estimation.products`): binning samples, averaging
+a fine grid over a coarse one, and the contract's profile points."""
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def bin_mean(
+    index: np.ndarray, values: np.ndarray, n_bins: int, min_count: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of `values` per integer bin `index` in [0, n_bins). Returns (mean with NaN, count)."""
+    ok = (index >= 0) & (index < n_bins) & np.isfinite(values)
+    cnt = np.bincount(index[ok], minlength=n_bins).astype(float)
+    tot = np.bincount(index[ok], weights=values[ok], minlength=n_bins)
+    mean = np.full(n_bins, np.nan)
+    has = cnt >= max(min_count, 1)
+    mean[has] = tot[has] / cnt[has]
+    return mean, cnt
+
+
+def coarse_mean(
+    fine: np.ndarray, fine_i0: int, factor: int, coarse_i0: int, n_coarse: int
+) -> np.ndarray:
+    """Average a fine grid (starting at bin fine_i0) over the bins of a coarse grid."""
+    out = np.full(n_coarse, np.nan)
+    fi = fine_i0 + np.arange(fine.size)
+    ci = fi // factor - coarse_i0
+    ok = (ci >= 0) & (ci < n_coarse) & np.isfinite(fine)
+    cnt = np.bincount(ci[ok], minlength=n_coarse)
+    tot = np.bincount(ci[ok], weights=fine[ok], minlength=n_coarse)
+    has = cnt > 0
+    out[has] = tot[has] / cnt[has]
+    return out
 
 
 def profile_points(
