@@ -15,11 +15,11 @@ from app.roads import RoadNetwork
 
 
 def shared_data_dir() -> Path:
-    """The read-only real-data folder (``ROADGRADE_SHARED_DATA`` overrides the default)."""
-    env = os.environ.get("ROADGRADE_SHARED_DATA")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[2] / "shared" / "data"
+    """The read-only real-data folder (see tests/shared_data.py for where it is looked up)."""
+    from shared_data import shared_data_dir as find
+
+    found = find()
+    return found if found is not None else Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def shared_file(relative: str) -> Path:

@@ -39,11 +39,15 @@ from app.trips.model import GRAVITY_MPS2, Trip
 
 
 def _shared_data() -> Path:
-    env = os.environ.get("ROADGRADE_SHARED_DATA")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+    from shared_data import shared_data_dir
+
+    found = shared_data_dir()
+    return found if found is not None else Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 DATA = _shared_data()
+if not DATA.is_dir() and os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+    raise RuntimeError(f"real logger exports not found at {DATA} (CI must have ../shared/data)")
 pytestmark = pytest.mark.skipif(
     not DATA.is_dir(),
     reason=f"real logger exports not found at {DATA} (set ROADGRADE_SHARED_DATA to their folder)",
