@@ -143,11 +143,12 @@ def test_elevation_offset_recovers_a_known_offset_despite_a_bridge() -> None:
     assert est.offset_deg == pytest.approx(offset, abs=0.05)
 
 
-def test_suspension_gradient_is_estimated() -> None:
+def test_dive_and_squat_gradients_are_estimated() -> None:
     doc, _ = synthetic_doc(straight_path(0.5, stops_m=(300.0, 600.0, 900.0, 1200.0)), seed=4)
     res = process_trip(parse_trip(doc))
-    # VEHICLES[0] has 0.42 deg per m/s^2 (and the synthetic holder adds nothing)
-    assert res.suspension_k_deg_per_mps2 == pytest.approx(0.42, abs=0.1)
+    # VEHICLES[0]: 0.42 deg per m/s^2 braking, squat 70 % of that (the holder adds nothing)
+    assert res.suspension_k_deg_per_mps2 == pytest.approx(0.42, abs=0.08)
+    assert res.suspension_k_squat_deg_per_mps2 == pytest.approx(0.42 * 0.70, abs=0.08)
 
 
 def test_noisy_phone_still_close_on_constant_grade() -> None:

@@ -221,7 +221,7 @@ def _process(
     theta_acc = accel_pitch(sig)
     lap("pitch")
     susp = estimate_suspension(theta_gyro, a, stationary, rate, params.suspension, al.stops, v)
-    if susp.k_deg_per_mps2 > 0:
+    if susp.k_deg_per_mps2 > 0 or susp.k_squat > 0:
         body = susp.pitch_deg(a, rate)
         theta_gyro = theta_gyro - body
         theta_acc = theta_acc - body
@@ -315,6 +315,7 @@ def _process(
         offset_deg=offset_deg,
         offset_method=offset_method,
         suspension_k_deg_per_mps2=susp.k_deg_per_mps2,
+        suspension_k_squat_deg_per_mps2=susp.k_squat,
         obd_clock_offset_s=obd_offset,
         calibration=al.report,
         passes=passes,

@@ -158,7 +158,8 @@ class TripResult:
     speed_source: str = ""
     offset_deg: float = 0.0
     offset_method: str = "none"
-    suspension_k_deg_per_mps2: float = 0.0
+    suspension_k_deg_per_mps2: float = 0.0  # dive (braking)
+    suspension_k_squat_deg_per_mps2: float = 0.0  # squat (pulling away)
     obd_clock_offset_s: float = 0.0
     calibration: CalibrationReport | None = None
     passes: list[PassProduct] = field(default_factory=list)
@@ -190,6 +191,7 @@ class TripResult:
             "offset_deg": round(self.offset_deg, 4),
             "offset_method": self.offset_method,
             "suspension_k_deg_per_mps2": round(self.suspension_k_deg_per_mps2, 4),
+            "suspension_k_squat_deg_per_mps2": round(self.suspension_k_squat_deg_per_mps2, 4),
             "obd_clock_offset_s": round(self.obd_clock_offset_s, 3),
             "notes": list(self.notes),
         }

@@ -1,11 +1,13 @@
-"""Dive and squat: body pitch = road grade + k * F(a), F the suspension's pitch mode.
+"""Dive and squat: body pitch = road grade + F(k_dive a- + k_squat a+), F the suspension's
+pitch mode, a- and a+ the braking and the accelerating parts of the longitudinal acceleration.
 
 Braking pitches the nose down and pulling away pitches it up, by a few tenths of a degree per
 m/s^2 through a ~1-1.5 Hz damped mode (Sec. 4.1.1 names the effect; Sec. 4.2 blames it for
-y_u errors). Every trip brakes at the same stops, so an estimator that ignores it is biased the
-same way in every trip near intersections and aggregation cannot remove it. k, the mode's
-frequency and damping are estimated per trip by regressing the gyroscope pitch rate on the rate
-of change of the modelled response, over a small grid of modes.
+y_u errors); suspension geometry (anti-dive, anti-squat) makes squat smaller than dive. Every
+trip brakes at the same stops, so an estimator that ignores this is biased the same way in every
+trip near intersections and aggregation cannot remove it. The two gradients and the mode are
+fitted per trip on the moments it arrives at and leaves its stops, where the car moves a metre
+or two and the road's grade under it does not change.
 """
 
 from __future__ import annotations
@@ -21,14 +23,24 @@ from app.estimation.preprocess import lowpass
 
 @dataclass
 class SuspensionFit:
+    """Dive (braking) and squat (accelerating) gradients in deg per m/s^2, and the mode."""
+
     k_deg_per_mps2: float
     freq_hz: float
     damping: float
     correlation: float
+    k_squat_deg_per_mps2: float | None = None  # None: the same as dive
+
+    @property
+    def k_squat(self) -> float:
+        return (
+            self.k_deg_per_mps2 if self.k_squat_deg_per_mps2 is None else self.k_squat_deg_per_mps2
+        )
 
     def pitch_deg(self, accel_mps2: np.ndarray, rate_hz: float) -> np.ndarray:
         """Modelled suspension pitch (deg) on the timeline."""
-        return self.k_deg_per_mps2 * mode_response(accel_mps2, self.freq_hz, self.damping, rate_hz)
+        drive = np.where(accel_mps2 < 0.0, self.k_deg_per_mps2, self.k_squat) * accel_mps2
+        return mode_response(drive, self.freq_hz, self.damping, rate_hz)
 
 
 def _mode_filter(
@@ -103,20 +115,30 @@ def _event_fit(
             xs, ys = [], []
             coeffs = _mode_filter(f, z, rate_hz)
             for w, c in zip(wins, ctx, strict=True):
-                x = mode_response(accel_mps2[c], f, z, rate_hz, coeffs)[w.start - c.start :]
+                a_c = accel_mps2[c]
+                # a linear mode: the braking and accelerating parts respond separately
+                neg = mode_response(np.minimum(a_c, 0.0), f, z, rate_hz, coeffs)[
+                    w.start - c.start :
+                ]
+                pos = mode_response(np.maximum(a_c, 0.0), f, z, rate_hz, coeffs)[
+                    w.start - c.start :
+                ]
                 y = pitch_deg[w]
-                xs.append(x - x.mean())
+                xs.append(np.column_stack([neg - neg.mean(), pos - pos.mean()]))
                 ys.append(y - y.mean())
-            x = np.concatenate(xs)
+            x = np.vstack(xs)
             y = np.concatenate(ys)
-            xx = float((x * x).sum())
-            if xx <= 0:
+            if not np.isfinite(x).all() or (x * x).sum(axis=0).min() <= 0:
                 continue
-            k = float((x * y).sum() / xx)
-            score = 1.0 - float(((y - k * x) ** 2).sum()) / max(float((y * y).sum()), 1e-12)
+            (k_dive, k_squat), *_ = np.linalg.lstsq(x, y, rcond=None)
+            score = 1.0 - float(((y - x @ np.array([k_dive, k_squat])) ** 2).sum()) / max(
+                float((y * y).sum()), 1e-12
+            )
             if score > best_score:
                 best_score = score
-                best = SuspensionFit(k, f, z, float(np.sqrt(max(score, 0.0))))
+                best = SuspensionFit(
+                    float(k_dive), f, z, float(np.sqrt(max(score, 0.0))), float(k_squat)
+                )
     return best
 
 
@@ -143,6 +165,7 @@ def estimate_suspension(
         fit = _event_fit(pitch_gyro_deg, accel_mps2, speed_mps, stops, rate_hz)
         if fit is not None:
             fit.k_deg_per_mps2 = float(np.clip(fit.k_deg_per_mps2, 0.0, params.max_k_deg_per_mps2))
+            fit.k_squat_deg_per_mps2 = float(np.clip(fit.k_squat, 0.0, params.max_k_deg_per_mps2))
             return fit
     dec = max(round(rate_hz / 20.0), 1)
     r = rate_hz / dec

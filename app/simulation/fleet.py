@@ -246,6 +246,8 @@ def generate(
             "lot_cross_deg": path.lot_cross_deg,
             "stationary_s": stationary,
             "pitch_k_deg_per_mps2": vehicle.pitch_k_deg_per_mps2 + mount.compliance_deg_per_mps2,
+            "squat_k_deg_per_mps2": vehicle.pitch_k_deg_per_mps2 * vehicle.squat_ratio
+            + mount.compliance_deg_per_mps2,
             "mount_rotvec": mount.rotation.as_rotvec().tolist(),
             "duration_s": float(motion.t_s[-1]),
             "distance_m": float(motion.s_m[-1]),

@@ -62,17 +62,20 @@ class VehicleModel:
     roll_damping: float
     vibration_mps2: float  # rms body vibration (engine + road), 8-40 Hz band
     tyre_scale_error: float  # OBD speed scale error (tyre wear and pressure)
+    # squat per m/s^2 as a fraction of dive: suspension geometry (anti-dive, anti-squat) and the
+    # driven axle make a car pitch less pulling away than braking
+    squat_ratio: float = 1.0
 
 
 # Sedans and a compact SUV; pitch gradients of 0.25-0.6 deg/(m/s^2) and 1.0-1.5 Hz pitch
 # modes are typical of passenger cars (Gillespie, Fundamentals of Vehicle Dynamics, ch. 5-6;
-# Sahlholm & Johansson 2010 cite the effect on grade estimation).
+# Sahlholm & Johansson 2010 cite the effect on grade estimation); squat 60-85 % of dive.
 VEHICLES: tuple[VehicleModel, ...] = (
-    VehicleModel("sedan-hybrid", 2.80, 0.42, 1.20, 0.45, 0.85, 1.5, 0.40, 0.18, 0.012),
-    VehicleModel("suv-compact", 2.64, 0.55, 1.05, 0.38, 1.10, 1.3, 0.35, 0.22, -0.008),
-    VehicleModel("sedan-midsize", 2.78, 0.38, 1.30, 0.50, 0.80, 1.6, 0.45, 0.15, 0.015),
-    VehicleModel("sedan-compact", 2.70, 0.33, 1.40, 0.48, 0.75, 1.7, 0.45, 0.20, -0.014),
-    VehicleModel("sedan-large", 2.77, 0.48, 1.10, 0.40, 0.95, 1.4, 0.38, 0.16, 0.005),
+    VehicleModel("sedan-hybrid", 2.80, 0.42, 1.20, 0.45, 0.85, 1.5, 0.40, 0.18, 0.012, 0.70),
+    VehicleModel("suv-compact", 2.64, 0.55, 1.05, 0.38, 1.10, 1.3, 0.35, 0.22, -0.008, 0.85),
+    VehicleModel("sedan-midsize", 2.78, 0.38, 1.30, 0.50, 0.80, 1.6, 0.45, 0.15, 0.015, 0.60),
+    VehicleModel("sedan-compact", 2.70, 0.33, 1.40, 0.48, 0.75, 1.7, 0.45, 0.20, -0.014, 0.65),
+    VehicleModel("sedan-large", 2.77, 0.48, 1.10, 0.40, 0.95, 1.4, 0.38, 0.16, 0.005, 0.80),
 )
 
 

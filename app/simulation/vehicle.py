@@ -127,8 +127,10 @@ def simulate_kinematics(
 
     # suspension modes (dive/squat and body roll) and road roughness
     speed_scale = np.clip(v / 15.0, 0.0, 1.5)
+    # dive when braking, a smaller squat when pulling away
+    a_pitch = np.where(a < 0.0, a, vehicle.squat_ratio * a)
     pitch_susp = np.radians(vehicle.pitch_k_deg_per_mps2) * second_order(
-        a, vehicle.pitch_freq_hz, vehicle.pitch_damping, rate_hz
+        a_pitch, vehicle.pitch_freq_hz, vehicle.pitch_damping, rate_hz
     )
     roll_susp = -np.radians(vehicle.roll_k_deg_per_mps2) * second_order(
         a_lat, vehicle.roll_freq_hz, vehicle.roll_damping, rate_hz
