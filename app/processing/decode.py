@@ -2,7 +2,10 @@
 
 Shared by the upload endpoint (to answer 400/413/415/422 before the 202) and the workers (which
 decode the stored raw body again). New upload formats register a decoder for their media type
-(`register_trip_decoder`); e.g. Sensor Logger's zip export as ``application/zip``.
+(`register_trip_decoder`), or a converter (`register_upload_converter`) that turns the upload
+into the contract's JSON before it is stored, e.g. Sensor Logger's zip export as
+``application/zip``: the stored trip is then plain ``application/json`` and follows the JSON
+path from there on.
 """
 
 from __future__ import annotations
@@ -18,6 +21,11 @@ from app.trips import Trip, TripError
 from app.trips.parse import TripLimits, parse_trip
 
 JSON_MEDIA_TYPE = "application/json"
+ZIP_MEDIA_TYPE = "application/zip"
+# The batches of one Sensor Logger HTTP Push session as stored by the ingest endpoint:
+# {"schema": PUSH_SCHEMA, "trip_id", "device_id", "messages": [<push bodies>]}.
+PUSH_MEDIA_TYPE = "application/vnd.roadgrade.sensorlogger-push+json"
+PUSH_SCHEMA = "roadgrade.sensorlogger-push/v1"
 CONTENT_ENCODINGS = frozenset({"identity", "gzip", "x-gzip"})
 _ACCEPTED_CHARSETS = frozenset({"utf-8", "utf8"})
 
@@ -39,13 +47,30 @@ class MalformedBodyError(Exception):
 
 
 TripDecoder = Callable[[bytes, TripLimits], Trip]
+# (body, limits, device_id of the uploading token or None) -> roadgrade.trip/v1 JSON bytes
+UploadConverter = Callable[[bytes, TripLimits, str | None], bytes]
 _DECODERS: dict[str, TripDecoder] = {}
+_CONVERTERS: dict[str, UploadConverter] = {}
 
 
 def register_trip_decoder(media_type: str, decoder: TripDecoder) -> None:
     """Accept uploads of `media_type`; `decoder(body, limits)` returns a Trip or raises
     TripError (422) or MalformedBodyError (400)."""
     _DECODERS[media_type.lower()] = decoder
+
+
+def register_upload_converter(media_type: str, converter: UploadConverter) -> None:
+    """Accept uploads of `media_type` by converting them to ``roadgrade.trip/v1`` JSON before
+    they are stored. `converter(body, limits, device_id)` returns the JSON bytes or raises
+    TripError (422) or MalformedBodyError (400); the stored trip is the JSON, so reprocessing
+    needs no converter."""
+    key = media_type.lower()
+    _CONVERTERS[key] = converter
+
+    def decode_converted(body: bytes, limits: TripLimits) -> Trip:
+        return _decode_json(converter(body, limits, None), limits)
+
+    _DECODERS[key] = decode_converted
 
 
 def accepted_media_types() -> list[str]:
@@ -134,15 +159,35 @@ def decode_trip(body: bytes, media_type: str, limits: TripLimits) -> Trip:
 
 
 def decode_upload(
-    payload: bytes, media_type: str, encoding: str, limits: TripLimits
+    payload: bytes,
+    media_type: str,
+    encoding: str,
+    limits: TripLimits,
+    *,
+    device_id: str | None = None,
 ) -> DecodedUpload:
-    """Decompress (capped), decode and validate an upload. CPU-bound: call off the event loop."""
+    """Decompress (capped), decode and validate an upload. CPU-bound: call off the event loop.
+
+    A media type with a converter (e.g. ``application/zip``) is converted first: the returned
+    `DecodedUpload` then holds the converted JSON as body and ``application/json`` as media
+    type, which is what gets stored. `device_id` (the uploading token's device) becomes the
+    converted trip's device_id.
+    """
+    converter = _CONVERTERS.get(media_type)
+    if converter is not None and encoding == "gzip":
+        # The stored raw body is the gzip as sent; a converted upload stores its JSON instead.
+        raise UnsupportedBodyError(
+            f"{media_type} is compressed already: send it without Content-Encoding"
+        )
     if encoding == "gzip":
         body = gunzip_capped(payload, limits.max_decompressed_bytes)
     else:
         if len(payload) > limits.max_decompressed_bytes:
             raise BodyTooLargeError(limits.max_decompressed_bytes, "body")
         body = payload
+    if converter is not None:
+        body = converter(body, limits, device_id)
+        media_type = JSON_MEDIA_TYPE
     trip = decode_trip(body, media_type, limits)
     return DecodedUpload(trip, body, hashlib.sha256(body).hexdigest(), media_type)
 
@@ -155,7 +200,54 @@ def _decode_json(body: bytes, limits: TripLimits) -> Trip:
     return parse_trip(doc, limits)
 
 
+def _convert_sensorlogger_zip(body: bytes, limits: TripLimits, device_id: str | None) -> bytes:
+    """Sensor Logger's zip export -> trip JSON, read in memory within the decompression cap
+    (zip bombs and climbing member names are refused by `app.importers.archive`)."""
+    from app.importers import ArchiveLimits, LoggerFormatError, import_sensorlogger
+    from app.trips import trip_to_bytes
+
+    if body[:4] != b"PK\x03\x04" and body[:4] != b"PK\x05\x06":
+        raise MalformedBodyError("body is not a zip archive (a Sensor Logger zip export)")
+    archive_limits = ArchiveLimits(max_total_bytes=limits.max_decompressed_bytes)
+    try:
+        result = import_sensorlogger(body, device_id=device_id, limits=archive_limits)
+    except LoggerFormatError as exc:
+        raise TripError("body", str(exc)) from None
+    doc = dict(result.trip)
+    # Kept with the stored trip for operators: what the conversion dropped or changed.
+    doc["import"] = {"source_format": result.source_format, "notes": result.notes}
+    return trip_to_bytes(doc)
+
+
+def _decode_sensorlogger_push(body: bytes, limits: TripLimits) -> Trip:
+    """One Sensor Logger HTTP Push session (`PUSH_SCHEMA`) -> Trip, assembled in any order."""
+    from app.importers import LoggerFormatError, assemble_sensorlogger_push
+
+    try:
+        doc = orjson.loads(body)
+    except orjson.JSONDecodeError as exc:
+        raise MalformedBodyError(f"body is not valid JSON: {exc}") from None
+    if not isinstance(doc, dict) or doc.get("schema") != PUSH_SCHEMA:
+        raise TripError("schema", f"must be {PUSH_SCHEMA!r}")
+    messages = doc.get("messages")
+    if not isinstance(messages, list):
+        raise TripError("messages", "must be an array of Sensor Logger push bodies")
+    ids = {k: doc.get(k) for k in ("trip_id", "device_id")}
+    for key, value in ids.items():
+        if not isinstance(value, str) or not value:
+            raise TripError(key, "must be a non-empty string")
+    try:
+        result = assemble_sensorlogger_push(
+            messages, trip_id=ids["trip_id"], device_id=ids["device_id"]
+        )
+    except LoggerFormatError as exc:
+        raise TripError("messages", str(exc)) from None
+    return parse_trip(result.trip, limits)
+
+
 register_trip_decoder(JSON_MEDIA_TYPE, _decode_json)
+register_upload_converter(ZIP_MEDIA_TYPE, _convert_sensorlogger_zip)
+register_trip_decoder(PUSH_MEDIA_TYPE, _decode_sensorlogger_push)
 
 __all__ = [
     "BodyTooLargeError",
@@ -168,4 +260,5 @@ __all__ = [
     "gunzip_capped",
     "gzip_bytes",
     "register_trip_decoder",
+    "register_upload_converter",
 ]

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response, status
+from datetime import datetime
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel, ConfigDict
+from sqlalchemy import select
 
 from app.api.body import read_body_capped
 from app.api.deps import DatabaseDep, OperatorDep, QueueDep, SessionDep, SettingsDep
@@ -28,6 +33,7 @@ from app.store import devices as store_devices
 from app.store import jobs as store_jobs
 from app.store import segments as store_segments
 from app.store import trips as store_trips
+from app.store.models import AggregationJobRow, TripRow
 from app.version import ALGORITHM_VERSION
 
 router = APIRouter(prefix="/v1/admin", tags=["admin"])
@@ -177,3 +183,55 @@ def stats(_: OperatorDep, session: SessionDep, settings: SettingsDep) -> StatsPu
         min_devices=settings.min_devices,
         algorithm_version=ALGORITHM_VERSION,
     )
+
+
+class TripListItem(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    trip_id: str
+    device_id: str
+    status: str
+    reason: str | None
+    attempts: int
+    content_type: str
+    raw_size_bytes: int
+    created_at: datetime
+    updated_at: datetime
+    processed_at: datetime | None
+
+
+TripStatusName = Literal["queued", "processing", "processed", "rejected"]
+JobStatusName = Literal["queued", "running", "succeeded", "failed"]
+
+
+@router.get("/trips", response_model=list[TripListItem])
+def list_trips(
+    _: OperatorDep,
+    session: SessionDep,
+    status: Annotated[TripStatusName | None, Query(description="Only this status")] = None,
+    device_id: Annotated[str | None, Query(max_length=64)] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> list[TripListItem]:
+    """Trips, most recently changed first (for the operator view of the map page)."""
+    stmt = select(TripRow)
+    if status is not None:
+        stmt = stmt.where(TripRow.status == status)
+    if device_id is not None:
+        stmt = stmt.where(TripRow.device_id == device_id)
+    stmt = stmt.order_by(TripRow.updated_at.desc(), TripRow.trip_id).limit(limit)
+    return [TripListItem.model_validate(r) for r in session.scalars(stmt)]
+
+
+@router.get("/aggregations", response_model=list[AggregationJobPublic])
+def list_aggregations(
+    _: OperatorDep,
+    session: SessionDep,
+    status: Annotated[JobStatusName | None, Query(description="Only this status")] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+) -> list[AggregationJobPublic]:
+    """Aggregation jobs, newest first."""
+    stmt = select(AggregationJobRow)
+    if status is not None:
+        stmt = stmt.where(AggregationJobRow.status == status)
+    stmt = stmt.order_by(AggregationJobRow.created_at.desc(), AggregationJobRow.job_id)
+    return [AggregationJobPublic.model_validate(j) for j in session.scalars(stmt.limit(limit))]
