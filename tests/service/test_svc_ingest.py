@@ -29,6 +29,7 @@ from app.processing.push import push_trip_id
 from app.trips.parse import TripLimits
 
 from .conftest import LiveServer, World
+from .test_svc_celery import Worker, start_worker, worker_env  # noqa: F401  (fixtures)
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -368,3 +369,30 @@ def test_a_drive_pushed_live_is_processed_into_passes(
         trip = wait_trip(c, push_trip_id(device_id, "drive-1", 0), ("processed", "rejected"), 120)
     assert trip["status"] == "processed", trip["reason"]
     assert trip["summary"]["passes"] > 0 and trip["summary"]["segments_covered"] > 0
+
+
+@pytest.mark.redis
+@pytest.mark.celery
+@pytest.mark.postgis
+@pytest.mark.slow
+def test_celery_beat_finalises_an_idle_session(
+    server_factory: Callable[..., LiveServer],
+    worker_env: dict[str, str],  # noqa: F811
+    start_worker: Callable[..., Worker],  # noqa: F811
+    ios_messages: list[dict[str, Any]],
+) -> None:
+    # The API only stores the batches; the finaliser runs on beat's schedule in the worker.
+    srv = server_factory(
+        worker_env["ROADGRADE_DATABASE_URL"],
+        worker="celery",
+        redis_url=worker_env["ROADGRADE_REDIS_URL"],
+        push_idle_s=1.0,
+    )
+    worker = start_worker("push", beat=True)
+    device_id, token = srv.new_device()
+    with srv.client(token) as c:
+        for msg in ios_messages:
+            assert push(c, msg).status_code == 200
+        trip = wait_trip(c, push_trip_id(device_id, "s-1", 0), ("processed", "rejected"), 90)
+    assert trip["status"] == "rejected" and "forward axis" in trip["reason"]
+    assert "roadgrade.finalise_push_sessions" in worker.log()
