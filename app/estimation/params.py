@@ -19,7 +19,8 @@ class PreprocessParams:
 
     rate_hz: float = 200.0  # uniform timeline (the paper's sampling rate)
     lowpass_cutoff_hz: float = 4.0  # 2nd-order zero-phase Butterworth on accelerometer and gyro
-    speed_lowpass_cutoff_hz: float = 0.7  # speed before differentiation (OBD 10 Hz, GPS 1 Hz)
+    speed_lowpass_cutoff_hz: float = 0.5  # OBD-II speed (10 Hz) before differentiation
+    gps_speed_lowpass_cutoff_hz: float = 0.2  # GNSS Doppler speed (1 Hz), after outlier removal
     max_obd_clock_offset_s: float = 5.0  # search range for the OBD-to-phone clock offset
     max_gap_s: float = 1.0  # IMU gaps longer than this are not interpolated across
 

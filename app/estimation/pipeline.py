@@ -47,7 +47,6 @@ if TYPE_CHECKING:
     from app.elevation import Dem
     from app.roads import RoadNetwork
 
-GPS_SPEED_CUTOFF_HZ = 0.3
 
 
 class TripDataError(ValueError):
@@ -155,7 +154,7 @@ def _speed(
         return v, "obd", off
     if np.isfinite(trip.gps.speed_mps).mean() < 0.5:
         notes.append("GNSS speed missing: speed derived from positions")
-    v = speed_on_timeline(g_t, g_v, t, GPS_SPEED_CUTOFF_HZ, pp.rate_hz)
+    v = speed_on_timeline(g_t, g_v, t, pp.gps_speed_lowpass_cutoff_hz, pp.rate_hz)
     return v, "gps", 0.0
 
 

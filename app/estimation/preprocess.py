@@ -119,7 +119,22 @@ def gps_speed(gps: GpsSeries) -> tuple[np.ndarray, np.ndarray]:
         v_pos = np.concatenate(([0.0], step / dt))
         v_pos = np.convolve(v_pos, np.ones(3) / 3, mode="same")
         v[missing] = v_pos[missing]
-    return gps.t_s, np.clip(v, 0.0, 90.0)
+    return gps.t_s, np.clip(hampel(v), 0.0, 90.0)
+
+
+def hampel(x: np.ndarray, half_window: int = 3, n_sigma: float = 3.0) -> np.ndarray:
+    """Replace samples further than n_sigma robust deviations from their running median
+    (a multipath speed outlier) by that median."""
+    if x.size < 2 * half_window + 1:
+        return x
+    pad = np.pad(x, half_window, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(pad, 2 * half_window + 1)
+    med = np.median(windows, axis=1)
+    mad = 1.4826 * np.median(np.abs(windows - med[:, None]), axis=1)
+    bad = np.abs(x - med) > n_sigma * np.maximum(mad, 0.05)
+    out = x.copy()
+    out[bad] = med[bad]
+    return out
 
 
 def speed_on_timeline(

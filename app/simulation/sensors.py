@@ -157,7 +157,13 @@ def gnss(
         ey[near] += rng.normal(0.0, 4.0, near.sum())
     v = np.interp(t_true, t_sim, kin.v_mps)
     hd = np.degrees(np.interp(t_true, t_sim, np.unwrap(kin.heading_rad))) % 360.0
-    speed = np.abs(v + rng.normal(0.0, 0.08, t.size))
+    # Doppler speed: phones in cars report 0.1-0.3 m/s of noise (the antenna sits behind metal
+    # and glass), with the odd multipath outlier
+    speed_sigma = rng.uniform(0.12, 0.3)
+    speed = v + rng.normal(0.0, speed_sigma, t.size)
+    outlier = rng.uniform(size=t.size) < 0.01
+    speed[outlier] += rng.normal(0.0, 1.5, int(outlier.sum()))
+    speed = np.abs(speed)
     slow = v < 0.3
     speed[slow] = np.abs(rng.normal(0.0, 0.12, slow.sum()))
     bearing = (hd + rng.normal(0.0, 1.5, t.size) / np.maximum(v, 0.5) * 5.0) % 360.0
