@@ -187,3 +187,18 @@ def test_size_caps_apply_to_the_zip_and_to_what_it_holds(
 def test_bad_zip_uploads(device: httpx.Client, body: bytes, headers: dict, status: int) -> None:
     r = device.post("/v1/trips", content=body, headers=headers)
     assert r.status_code == status, r.text
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="app/api/routers/trips.py does not yet pass the token's device to decode_upload "
+    "(decode_upload(..., device_id=device.device_id)); until then the export names the device",
+)
+def test_the_converted_trip_is_the_uploading_devices(server: LiveServer, ios_zip: bytes) -> None:
+    # Two iPhones both called "iPhone 13" must not become one source for the aggregation.
+    device_id, token = server.new_device()
+    with server.client(token) as c:
+        r = c.post("/v1/trips", content=ios_zip, headers=ZIP)
+        assert r.status_code == 202, r.text
+    _, doc, _ = stored(server.settings.resolved_database_url, r.json()["trip_id"])
+    assert doc["device_id"] == device_id
