@@ -9,6 +9,7 @@ request leaving the service. A screenshot is saved to test-artifacts/.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import time
 from collections.abc import Callable, Iterator
@@ -18,9 +19,11 @@ from typing import Any
 import httpx
 import pytest
 
+from app.api.routers.map import STATIC_DIR
+
 from .conftest import OPERATOR_TOKEN, LiveServer, World
 
-pytestmark = [pytest.mark.browser, pytest.mark.timeout(120)]
+pytestmark = pytest.mark.timeout(120)
 
 CHROMIUM = Path(os.environ.get("ROADGRADE_CHROMIUM", "/usr/bin/chromium"))
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
@@ -102,6 +105,7 @@ def published(
     yield srv, features
 
 
+@pytest.mark.browser
 def test_map_page_draws_the_segments_and_shows_a_profile_on_click(
     published: tuple[LiveServer, list[dict[str, Any]]],
 ) -> None:
@@ -183,3 +187,21 @@ def test_map_page_draws_the_segments_and_shows_a_profile_on_click(
     outside = [u for u in requests if not u.startswith(srv.url)]
     assert not outside, outside  # nothing but the service itself: no CDN, no tiles
     assert any(u.endswith("/static/map.js") for u in requests)
+
+
+def test_the_page_and_its_files_are_served_and_refer_to_nothing_outside(server: LiveServer) -> None:
+    with server.client() as c:
+        page = c.get("/")
+        assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+        assert "default-src 'self'" in page.headers["content-security-policy"]
+        for name, media in (("map.js", "text/javascript"), ("map.css", "text/css")):
+            r = c.get(f"/static/{name}")
+            assert r.status_code == 200 and r.headers["content-type"].startswith(media)
+        for bad in ("nope.js", "..%2Fapp%2Fsettings.py", ".hidden.js", "index.html%00.js"):
+            assert c.get(f"/static/{bad}").status_code == 404, bad
+        assert c.get("/docs").status_code == 200  # the API documentation stays where it was
+    # no URL of another host in any file of the page (the SVG namespace is a name, not a fetch)
+    for path in STATIC_DIR.iterdir():
+        text = path.read_text()
+        urls = set(re.findall(r"(?:https?:)?//[a-z0-9.-]+\.[a-z]{2,}", text, flags=re.I))
+        assert urls <= {"http://www.w3.org"}, (path.name, urls)
