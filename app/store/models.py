@@ -97,8 +97,14 @@ class TripRow(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime())
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
     processed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    # set when the retention job emptied raw_gzip; the row, its hash and its derived passes
+    # stay (docs/service.md, "Privacy")
+    raw_deleted_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
-    __table_args__ = (Index("ix_trips_status_updated_at", "status", "updated_at"),)
+    __table_args__ = (
+        Index("ix_trips_status_updated_at", "status", "updated_at"),
+        Index("ix_trips_raw_deleted_at_created_at", "raw_deleted_at", "created_at"),
+    )
 
 
 class TripResultRow(Base):
@@ -321,3 +327,17 @@ class PushMessageRow(Base):
         UniqueConstraint("device_id", "session_id", "message_id"),
         Index("ix_push_messages_device_id_session_id_part", "device_id", "session_id", "part"),
     )
+
+
+class TripFingerprintRow(Base):
+    """The vibration fingerprint of a processed trip (app.estimation.plausibility), kept to
+    recognise a later upload that replays it; int8 bins at `rate_hz`, no position, no clock."""
+
+    __tablename__ = "trip_fingerprints"
+
+    trip_id: Mapped[str] = mapped_column(
+        ForeignKey("trips.trip_id", ondelete="CASCADE"), primary_key=True
+    )
+    rate_hz: Mapped[float] = mapped_column(Float())
+    fingerprint: Mapped[bytes] = mapped_column(LargeBinary())
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
