@@ -16,6 +16,7 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from app.estimation.params import EstimationParams
+from app.estimation.plausibility import PlausibilityParams
 
 MIN_OPERATOR_TOKEN_CHARS = 16
 _PLACEHOLDER_TOKENS = {"changeme", "change-me", "secret", "operator", "token", "test", "admin"}
@@ -109,6 +110,72 @@ class Settings(BaseSettings):
     )
     log_level: str = Field(default="INFO", description="Python logging level.")
 
+    # --- hardening: rate limits, retention, plausibility ----------------------------------
+    rate_limit_uploads_per_min: float = Field(
+        default=60.0, ge=0, description="Sustained trip uploads per device token (0: no limit)."
+    )
+    rate_limit_upload_burst: int = Field(
+        default=60, ge=1, description="Uploads a device may send at once before being limited."
+    )
+    rate_limit_requests_per_min: float = Field(
+        default=600.0,
+        ge=0,
+        description="Sustained requests of any kind per device token (0: no limit).",
+    )
+    rate_limit_request_burst: int = Field(
+        default=300, ge=1, description="Device requests allowed at once."
+    )
+    rate_limit_public_per_min: float = Field(
+        default=0.0,
+        ge=0,
+        description="Sustained public reads per client address (0, the default: no limit).",
+    )
+    rate_limit_public_burst: int = Field(
+        default=600, ge=1, description="Public reads per client address allowed at once."
+    )
+    retention_days: float = Field(
+        default=30.0, gt=0, description="Raw trip bodies older than this are deleted."
+    )
+    retention_interval_s: float = Field(
+        default=3600.0, gt=0, description="Period of the job that deletes expired raw trips."
+    )
+    plausibility_max_speed_mps: float = Field(
+        default=70.0, gt=0, description="Fastest plausible vehicle speed (m/s)."
+    )
+    plausibility_max_accel_mps2: float = Field(
+        default=15.0, gt=0, description="Largest plausible longitudinal acceleration (m/s^2)."
+    )
+    plausibility_max_jerk_mps3: float = Field(
+        default=40.0, gt=0, description="Largest plausible jerk on a 1 s grid (m/s^3)."
+    )
+    plausibility_max_flat_fraction: float = Field(
+        default=0.5,
+        gt=0,
+        le=1,
+        description="Largest share of 5 s windows in which an IMU stream may be exactly constant.",
+    )
+    plausibility_replay_similarity: float = Field(
+        default=0.6,
+        gt=0,
+        le=1,
+        description="Fingerprint correlation above which a trip replays a stored one.",
+    )
+
+    push_idle_s: float = Field(
+        default=120.0,
+        gt=0,
+        description="Sensor Logger HTTP Push: a session silent this long becomes a trip.",
+    )
+    push_max_batch_bytes: int = Field(
+        default=16 << 20, gt=0, description="Sensor Logger HTTP Push: cap on one batch (bytes)."
+    )
+    push_max_session_bytes: int = Field(
+        default=256 << 20,
+        gt=0,
+        description="Sensor Logger HTTP Push: a session part holding this much (uncompressed) "
+        "is closed and the recording goes on in the next part (a trip of its own).",
+    )
+
     @field_validator("database_url", "redis_url", "dem", "params_file", mode="before")
     @classmethod
     def _empty_is_unset(cls, value: Any) -> Any:
@@ -172,3 +239,13 @@ class Settings(BaseSettings):
             data = json.loads(self.params_file.read_text())
             params = EstimationParams.from_dict(data)
         return replace(params, trim_m=self.trim_m)
+
+    def plausibility_params(self) -> PlausibilityParams:
+        """The core's detectors' thresholds (app.estimation.plausibility)."""
+        return PlausibilityParams(
+            max_speed_mps=self.plausibility_max_speed_mps,
+            max_accel_mps2=self.plausibility_max_accel_mps2,
+            max_jerk_mps3=self.plausibility_max_jerk_mps3,
+            max_flat_fraction=self.plausibility_max_flat_fraction,
+            replay_min_similarity=self.plausibility_replay_similarity,
+        )

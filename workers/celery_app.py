@@ -12,6 +12,7 @@ from __future__ import annotations
 from celery import Celery
 
 from app.processing.names import AGGREGATE_DIRTY, SWEEP
+from app.processing.retention import PURGE_RAW_TRIPS
 from app.settings import Settings
 
 
@@ -54,6 +55,11 @@ def create_celery_app(settings: Settings) -> Celery:
                 "task": SWEEP,
                 "schedule": settings.sweep_interval_s,
                 "options": {"expires": settings.sweep_interval_s},
+            },
+            "purge-expired-raw-trips": {
+                "task": PURGE_RAW_TRIPS,
+                "schedule": settings.retention_interval_s,
+                "options": {"expires": settings.retention_interval_s},
             },
         },
     )

@@ -14,10 +14,11 @@ from typing import Any
 from celery import Task, signals
 from sqlalchemy.exc import OperationalError
 
-from app.processing import aggregation, sweep, trips
+from app.processing import aggregation, retention, sweep, trips
 from app.processing.context import ProcessingContext
 from app.processing.names import AGGREGATE_DIRTY, AGGREGATE_SEGMENTS, PROCESS_TRIP, SWEEP
 from app.processing.queue import CeleryTaskQueue
+from app.processing.retention import PURGE_RAW_TRIPS
 from workers.celery_app import app
 
 log = logging.getLogger(__name__)
@@ -76,4 +77,15 @@ def sweep_stale(self: Task) -> dict[str, int]:
     return sweep.sweep(context(), CeleryTaskQueue.from_app(app)).__dict__
 
 
-__all__ = ["aggregate_dirty", "aggregate_segments", "process_trip", "sweep_stale"]
+@app.task(name=PURGE_RAW_TRIPS, bind=True, **_RETRY)
+def purge_raw_trips(self: Task) -> dict[str, int]:
+    return retention.purge_raw_trips(context()).__dict__
+
+
+__all__ = [
+    "aggregate_dirty",
+    "aggregate_segments",
+    "process_trip",
+    "purge_raw_trips",
+    "sweep_stale",
+]

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import hmac
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import Depends, Request
+from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session
 
 from app.api.errors import ForbiddenError, UnauthorizedError
+from app.api.ratelimit import RateLimiter
 from app.processing.context import ProcessingContext
 from app.processing.queue import TaskQueue
 from app.settings import Settings
@@ -31,6 +33,11 @@ def get_database(request: Request) -> Database:
 def get_queue(request: Request) -> TaskQueue:
     queue: TaskQueue = request.app.state.queue
     return queue
+
+
+def get_ratelimiter(request: Request) -> RateLimiter:
+    limiter: RateLimiter = request.app.state.ratelimiter
+    return limiter
 
 
 def get_context(request: Request) -> ProcessingContext:
@@ -96,10 +103,46 @@ def get_principal(request: Request) -> Principal:
     return Principal("device", device_id)
 
 
-def require_device(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
+def _limit_device(request: Request, principal: Principal) -> None:
+    if principal.kind == "device":
+        assert principal.device_id is not None
+        limiter = get_ratelimiter(request)
+        limiter.check(limiter.requests, principal.device_id)
+
+
+def require_device(
+    request: Request, principal: Annotated[Principal, Depends(get_principal)]
+) -> Principal:
     if principal.kind != "device":
         raise ForbiddenError("this endpoint needs a device token")
+    _limit_device(request, principal)
     return principal
+
+
+def require_device_or_operator(
+    request: Request, principal: Annotated[Principal, Depends(get_principal)]
+) -> Principal:
+    """Anyone authenticated; devices are rate-limited (operators never are)."""
+    _limit_device(request, principal)
+    return principal
+
+
+def require_uploading_device(
+    request: Request, principal: Annotated[Principal, Depends(require_device)]
+) -> Principal:
+    """A device within its request limit and its (lower) upload limit."""
+    assert principal.device_id is not None
+    limiter = get_ratelimiter(request)
+    limiter.check(limiter.uploads, principal.device_id)
+    return principal
+
+
+def limit_public(request: Request) -> None:
+    """The per-address limit of public reads (off unless ROADGRADE_RATE_LIMIT_PUBLIC_PER_MIN is
+    set; behind a proxy, run uvicorn with --proxy-headers so that the address is the client's)."""
+    limiter = get_ratelimiter(request)
+    if limiter.public.enabled:
+        limiter.check(limiter.public, request.client.host if request.client else "unknown")
 
 
 def require_operator(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
@@ -108,6 +151,42 @@ def require_operator(principal: Annotated[Principal, Depends(get_principal)]) ->
     return principal
 
 
+def _dependency_calls(dependant: Any) -> Iterator[Any]:
+    for dep in dependant.dependencies:
+        yield dep.call
+        yield from _dependency_calls(dep)
+
+
+def document_dependency_responses(routes: Iterable[Any]) -> None:
+    """Add to each route's OpenAPI responses the statuses its auth and rate-limit dependencies
+    can answer with (401, 403, 429), and the 400 of a JSON body that does not parse, so that
+    the schema lists every status a client can get."""
+    auth = {401: {"description": "Missing, unknown or revoked bearer token"}}
+    kind = {403: {"description": "A token of the wrong kind for this endpoint"}}
+    limited = {429: {"description": "Rate limit exceeded; retry after Retry-After seconds"}}
+    causes: dict[Any, dict[int, dict[str, str]]] = {
+        get_principal: auth,
+        require_device: {**kind, **limited},
+        require_operator: kind,
+        require_device_or_operator: limited,
+        limit_public: limited,
+    }
+    for route in routes:
+        inner = getattr(route, "original_router", None)
+        if inner is not None:  # an included router (FastAPI keeps them as branches)
+            document_dependency_responses(inner.routes)
+            continue
+        if not isinstance(route, APIRoute):
+            continue
+        if route.body_field is not None:
+            route.responses.setdefault(400, {"description": "The body is not valid JSON"})
+        for call in set(_dependency_calls(route.dependant)):
+            for status, doc in causes.get(call, {}).items():
+                route.responses.setdefault(status, doc)
+
+
 PrincipalDep = Annotated[Principal, Depends(get_principal)]
 DeviceDep = Annotated[Principal, Depends(require_device)]
+DeviceOrOperatorDep = Annotated[Principal, Depends(require_device_or_operator)]
+UploadDeviceDep = Annotated[Principal, Depends(require_uploading_device)]
 OperatorDep = Annotated[Principal, Depends(require_operator)]

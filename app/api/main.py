@@ -4,12 +4,19 @@ settings from the environment; `roadgrade serve` passes its own."""
 from __future__ import annotations
 
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager
+from typing import Any
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI, Request
+from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeoutError
+from starlette.routing import Match
 
 from app.api import errors
+from app.api.deps import document_dependency_responses, limit_public
+from app.api.ratelimit import RateLimiter
 from app.api.routers import admin, health, segments, trips
 from app.processing.context import ProcessingConfig, ProcessingContext
 from app.processing.queue import CeleryTaskQueue, InProcessWorker, NullQueue, TaskQueue
@@ -42,8 +49,51 @@ def build_queue(settings: Settings, ctx: ProcessingContext) -> TaskQueue:
             threads=settings.inprocess_threads,
             aggregation_interval_s=settings.aggregation_interval_s,
             sweep_interval_s=settings.sweep_interval_s,
+            retention_interval_s=settings.retention_interval_s,
         )
     return NullQueue()
+
+
+# Documented on the public router, whose per-address limit is an include-level dependency
+# (the route-level ones are documented by document_dependency_responses).
+RATE_LIMITED: dict[int | str, dict[str, object]] = {
+    429: {"description": "Rate limit exceeded; retry after the Retry-After header's seconds"}
+}
+DATABASE_UNAVAILABLE: dict[int | str, dict[str, object]] = {
+    503: {"description": "The database is unreachable or the transaction was interrupted; retry"}
+}
+
+
+def _all_routes(routes: list[Any]) -> Iterator[Any]:
+    for route in routes:
+        inner = getattr(route, "original_router", None)
+        yield from _all_routes(inner.routes) if inner is not None else (route,)
+
+
+async def _method_not_allowed(request: Request, exc: Exception) -> JSONResponse:
+    # Starlette's 405 lists the methods of the first route matching the path only; a path
+    # served by several routes (GET and DELETE /v1/trips/{id}) must list them all.
+    allowed: set[str] = set()
+    for route in _all_routes(request.app.routes):
+        match, _ = route.matches(request.scope)
+        if match != Match.NONE:
+            allowed |= set(getattr(route, "methods", None) or ())
+    return JSONResponse(
+        status_code=405,
+        content={"detail": "Method Not Allowed"},
+        headers={"Allow": ", ".join(sorted(allowed))},
+    )
+
+
+async def _database_unavailable(_: Request, exc: Exception) -> JSONResponse:
+    # A lost connection, a killed backend, a deadlock victim or an exhausted pool: the unit of
+    # work was rolled back, nothing partial is stored, and the same request can be retried.
+    log.warning("database unavailable: %s", exc)
+    return JSONResponse(
+        status_code=503,
+        content={"detail": "database unavailable; retry the request"},
+        headers={"Retry-After": "1"},
+    )
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -58,12 +108,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.db = db
         app.state.ctx = ctx
         app.state.queue = queue
+        app.state.ratelimiter = RateLimiter.from_settings(settings)
         queue.start()
         log.info("roadgrade API up: database %s, worker %s", db.dialect, settings.resolved_worker)
         try:
             yield
         finally:
             queue.stop()
+            app.state.ratelimiter.close()
             db.dispose()
 
     app = FastAPI(
@@ -71,10 +123,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         description=DESCRIPTION,
         lifespan=lifespan,
+        responses=DATABASE_UNAVAILABLE,
     )
     errors.install(app)
+    app.add_exception_handler(OperationalError, _database_unavailable)
+    app.add_exception_handler(PoolTimeoutError, _database_unavailable)
+    app.add_exception_handler(405, _method_not_allowed)
     app.include_router(trips.router)
-    app.include_router(segments.router)
+    app.include_router(
+        segments.router, dependencies=[Depends(limit_public)], responses=RATE_LIMITED
+    )
     app.include_router(admin.router)
     app.include_router(health.router)
+    document_dependency_responses(app.routes)
     return app

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.estimation.params import EstimationParams
+from app.estimation.plausibility import PlausibilityParams
 from app.settings import Settings
 from app.store import Database
 from app.store import segments as store_segments
@@ -39,6 +40,8 @@ class ProcessingConfig:
     max_attempts: int = 5
     sweep_age_s: float = 300.0
     params_fingerprint: str = field(default="", compare=False)
+    plausibility: PlausibilityParams = field(default_factory=PlausibilityParams)
+    retention_days: float = 30.0
 
     @classmethod
     def from_settings(cls, settings: Settings) -> ProcessingConfig:
@@ -53,6 +56,8 @@ class ProcessingConfig:
             max_attempts=settings.max_attempts,
             sweep_age_s=settings.sweep_age_s,
             params_fingerprint=fingerprint(params),
+            plausibility=settings.plausibility_params(),
+            retention_days=settings.retention_days,
         )
 
 

@@ -14,7 +14,7 @@ import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from app.processing import aggregation, sweep, trips
+from app.processing import aggregation, retention, sweep, trips
 from app.processing.context import ProcessingContext
 from app.processing.names import AGGREGATE_DIRTY, AGGREGATE_SEGMENTS, PROCESS_TRIP, SWEEP
 
@@ -88,6 +88,7 @@ class InProcessWorker:
         threads: int = 1,
         aggregation_interval_s: float = 60.0,
         sweep_interval_s: float = 60.0,
+        retention_interval_s: float = 3600.0,
     ) -> None:
         self.ctx = ctx
         self._queue: queue_mod.Queue[Any] = queue_mod.Queue()
@@ -96,6 +97,7 @@ class InProcessWorker:
         self._stop = threading.Event()
         self._aggregation_interval_s = aggregation_interval_s
         self._sweep_interval_s = sweep_interval_s
+        self._retention_interval_s = retention_interval_s
         self._busy = 0
         self._busy_lock = threading.Lock()
         self._handlers: dict[str, Callable[..., Any]] = {
@@ -103,6 +105,7 @@ class InProcessWorker:
             AGGREGATE_SEGMENTS: lambda job_id, **kw: aggregation.run_job(ctx, job_id),
             AGGREGATE_DIRTY: lambda **kw: aggregation.aggregate_dirty(ctx),
             SWEEP: lambda **kw: sweep.sweep(ctx, self, **kw),
+            retention.PURGE_RAW_TRIPS: lambda **kw: retention.purge_raw_trips(ctx),
         }
 
     def send(self, name: str, **kwargs: Any) -> None:
@@ -153,8 +156,11 @@ class InProcessWorker:
     def _periodic(self) -> None:
         next_agg = self._aggregation_interval_s
         next_sweep = self._sweep_interval_s
+        next_retention = self._retention_interval_s
         elapsed = 0.0
-        tick = min(1.0, self._aggregation_interval_s, self._sweep_interval_s)
+        tick = min(
+            1.0, self._aggregation_interval_s, self._sweep_interval_s, self._retention_interval_s
+        )
         while not self._stop.wait(tick):
             elapsed += tick
             try:
@@ -164,5 +170,8 @@ class InProcessWorker:
                 if elapsed >= next_sweep:
                     next_sweep = elapsed + self._sweep_interval_s
                     sweep.sweep(self.ctx, self)
+                if elapsed >= next_retention:
+                    next_retention = elapsed + self._retention_interval_s
+                    retention.purge_raw_trips(self.ctx)
             except Exception:
                 log.exception("periodic aggregation/sweep failed")

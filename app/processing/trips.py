@@ -13,6 +13,9 @@ import uuid
 from datetime import timedelta
 from typing import Literal
 
+from sqlalchemy.exc import SQLAlchemyError
+
+from app.processing import plausibility
 from app.processing.context import ProcessingContext
 from app.processing.decode import (
     MalformedBodyError,
@@ -21,6 +24,7 @@ from app.processing.decode import (
     gunzip_capped,
 )
 from app.store import TripStatus, utcnow
+from app.store import retention as store_retention
 from app.store import segments as store_segments
 from app.store import trips as store_trips
 from app.trips import TripError
@@ -37,6 +41,7 @@ TripOutcome = Literal[
     "superseded",
     "failed",
     "gave_up",
+    "raw_deleted",
 ]
 
 
@@ -45,6 +50,25 @@ def _reject_reason_after(attempts: int) -> str:
         f"processing failed {attempts} times (an internal error or an interrupted worker); "
         "an operator can reprocess the trip"
     )
+
+
+def _rejected_fields(reason: str | None) -> store_trips.ResultFields:
+    return store_trips.ResultFields(
+        status=TripStatus.REJECTED,
+        reason=reason,
+        source_id="",
+        offset_deg=0.0,
+        offset_method="none",
+        summary={"status": TripStatus.REJECTED, "reason": reason},
+    )
+
+
+def _release_quietly(ctx: ProcessingContext, trip_id: str, token: str) -> None:
+    try:
+        with ctx.db.unit_of_work() as session:
+            store_trips.release(session, trip_id, token, utcnow(), reject_reason=None)
+    except SQLAlchemyError:
+        log.warning("could not release the lease of trip %s; it expires on its own", trip_id)
 
 
 def process_trip(ctx: ProcessingContext, trip_id: str, *, force: bool = False) -> TripOutcome:
@@ -57,6 +81,10 @@ def process_trip(ctx: ProcessingContext, trip_id: str, *, force: bool = False) -
         row = store_trips.get(session, trip_id)
         if row is None:
             return "missing"
+        if row.raw_deleted_at is not None:
+            # past the retention period there is nothing left to process: keep the results
+            store_retention.settle_raw_deleted(session, [trip_id], ALGORITHM_VERSION, now)
+            return "raw_deleted"
         if (
             not force
             and row.status in TripStatus.FINAL
@@ -93,7 +121,11 @@ def process_trip(ctx: ProcessingContext, trip_id: str, *, force: bool = False) -
         except (MalformedBodyError, UnsupportedBodyError) as exc:
             trip, reason = None, str(exc)
         result = None
+        fp = None
         if trip is not None:
+            reason = plausibility.implausible_reason(trip, ctx.config.plausibility)
+        if trip is not None and reason is None:
+            fp = plausibility.fingerprint_trip(trip, ctx.config.plausibility)
             result = core_process_trip(trip, ctx.network(), ctx.dem(), ctx.params)
     except Exception:
         log.exception("processing trip %s failed (attempt %d)", trip_id, attempts)
@@ -110,14 +142,7 @@ def process_trip(ctx: ProcessingContext, trip_id: str, *, force: bool = False) -
 
     done = utcnow()
     if result is None:
-        fields = store_trips.ResultFields(
-            status=TripStatus.REJECTED,
-            reason=reason,
-            source_id="",
-            offset_deg=0.0,
-            offset_method="none",
-            summary={"status": TripStatus.REJECTED, "reason": reason},
-        )
+        fields = _rejected_fields(reason)
         passes = []
     else:
         summary = result.summary()
@@ -130,24 +155,41 @@ def process_trip(ctx: ProcessingContext, trip_id: str, *, force: bool = False) -
             summary=summary,
         )
         passes = list(result.passes) if result.status == TripStatus.PROCESSED else []
-    with ctx.db.unit_of_work() as session:
-        owned = store_trips.finish(
-            session,
-            trip_id,
-            token,
-            status=fields.status,
-            reason=fields.reason,
-            summary=fields.summary,
-            algorithm_version=ALGORITHM_VERSION,
-            now=done,
-        )
-        if not owned:
-            # Our lease expired and another run took the trip over: its results win.
-            session.rollback()
-            return "superseded"
-        changed = store_trips.replace_results(
-            session, trip_id, ALGORITHM_VERSION, fields, passes, done
-        )
-        store_segments.mark_dirty(session, changed)
+    try:
+        with ctx.db.unit_of_work() as session:
+            if fp is not None and fields.status == TripStatus.PROCESSED:
+                replay = plausibility.replay_reason(
+                    session, trip_id, fp, {p.segment_id for p in passes}, ctx.config.plausibility
+                )
+                if replay is not None:
+                    fields, passes = _rejected_fields(replay), []
+            owned = store_trips.finish(
+                session,
+                trip_id,
+                token,
+                status=fields.status,
+                reason=fields.reason,
+                summary=fields.summary,
+                algorithm_version=ALGORITHM_VERSION,
+                now=done,
+            )
+            if not owned:
+                # Our lease expired and another run took the trip over: its results win.
+                session.rollback()
+                return "superseded"
+            changed = store_trips.replace_results(
+                session, trip_id, ALGORITHM_VERSION, fields, passes, done
+            )
+            store_segments.mark_dirty(session, changed)
+            if fp is not None and fields.status == TripStatus.PROCESSED:
+                store_retention.save_fingerprint(session, trip_id, fp.rate_hz, fp.stored, done)
+            else:
+                store_retention.delete_fingerprint(session, trip_id)
+    except SQLAlchemyError:
+        # Nothing of this transaction was committed (e.g. its connection was killed). Hand the
+        # lease back so that the retry (Celery retries database errors) can claim the trip at
+        # once rather than after the lease has run out; then let the error reach the caller.
+        _release_quietly(ctx, trip_id, token)
+        raise
     log.info("trip %s %s: %d passes", trip_id, fields.status, len(passes))
     return "processed" if fields.status == TripStatus.PROCESSED else "rejected"

@@ -4,11 +4,19 @@ from __future__ import annotations
 
 import logging
 
-from fastapi import APIRouter, Request, status
+from fastapi import APIRouter, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 
 from app.api.body import read_body_capped
-from app.api.deps import DatabaseDep, DeviceDep, PrincipalDep, QueueDep, SessionDep, SettingsDep
+from app.api.deps import (
+    DatabaseDep,
+    DeviceDep,
+    DeviceOrOperatorDep,
+    QueueDep,
+    SessionDep,
+    SettingsDep,
+    UploadDeviceDep,
+)
 from app.api.errors import NotFoundError
 from app.api.responses import FastJSONResponse
 from app.api.schemas import TripAccepted, TripPublic
@@ -21,6 +29,7 @@ from app.processing.decode import (
 )
 from app.processing.names import PROCESS_TRIP
 from app.processing.queue import TaskQueue
+from app.processing.retention import delete_device_trip
 from app.processing.uploads import accept_trip
 from app.store import trips as store_trips
 from app.trips.parse import TripLimits
@@ -81,7 +90,7 @@ def enqueue_quietly(queue: TaskQueue, name: str, **kwargs: object) -> None:
 )
 async def upload_trip(
     request: Request,
-    device: DeviceDep,
+    device: UploadDeviceDep,
     settings: SettingsDep,
     db: DatabaseDep,
     queue: QueueDep,
@@ -105,10 +114,28 @@ async def upload_trip(
 
 
 @router.get("/{trip_id}", response_model=TripPublic, responses={404: {"description": "Unknown"}})
-def get_trip(trip_id: str, principal: PrincipalDep, session: SessionDep) -> TripPublic:
+def get_trip(trip_id: str, principal: DeviceOrOperatorDep, session: SessionDep) -> TripPublic:
     """Status of a trip: queued | processing | processed | rejected (with the reason)."""
     row = store_trips.get(session, trip_id)
     # Another device's trip is indistinguishable from a missing one.
     if row is None or (principal.kind == "device" and row.device_id != principal.device_id):
         raise NotFoundError(f"no trip {trip_id!r}")
     return TripPublic.model_validate(row)
+
+
+@router.delete(
+    "/{trip_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    responses={
+        401: {"description": "No or invalid token"},
+        403: {"description": "Not a device token"},
+        404: {"description": "Unknown trip, or another device's"},
+    },
+)
+def delete_trip(trip_id: str, device: DeviceDep, db: DatabaseDep) -> Response:
+    """Delete one of this device's trips: its raw data, results and passes. The segments it
+    contributed to are re-aggregated without it at the next aggregation run."""
+    assert device.device_id is not None
+    if not delete_device_trip(db, device.device_id, trip_id):
+        raise NotFoundError(f"no trip {trip_id!r}")
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
