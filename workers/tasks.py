@@ -14,7 +14,7 @@ from typing import Any
 from celery import Task, signals
 from sqlalchemy.exc import OperationalError
 
-from app.processing import aggregation, retention, sweep, trips
+from app.processing import aggregation, push, retention, sweep, trips
 from app.processing.context import ProcessingContext
 from app.processing.names import AGGREGATE_DIRTY, AGGREGATE_SEGMENTS, PROCESS_TRIP, SWEEP
 from app.processing.queue import CeleryTaskQueue
@@ -77,6 +77,24 @@ def sweep_stale(self: Task) -> dict[str, int]:
     return sweep.sweep(context(), CeleryTaskQueue.from_app(app)).__dict__
 
 
+@app.task(name=push.FINALISE_PUSH_SESSIONS, bind=True, **_RETRY)
+def finalise_push_sessions(self: Task) -> dict[str, int]:
+    stats = push.finalise_push_sessions(context(), CeleryTaskQueue.from_app(app))
+    return stats.__dict__
+
+
+# Beat runs the push finaliser next to the sweeper (beat imports this module with the app's
+# `include`, before it reads the schedule).
+app.conf.beat_schedule.setdefault(
+    "finalise-push-sessions",
+    {
+        "task": push.FINALISE_PUSH_SESSIONS,
+        "schedule": app.conf.roadgrade_settings.sweep_interval_s,
+        "options": {"expires": app.conf.roadgrade_settings.sweep_interval_s},
+    },
+)
+
+
 @app.task(name=PURGE_RAW_TRIPS, bind=True, **_RETRY)
 def purge_raw_trips(self: Task) -> dict[str, int]:
     return retention.purge_raw_trips(context()).__dict__
@@ -85,6 +103,7 @@ def purge_raw_trips(self: Task) -> dict[str, int]:
 __all__ = [
     "aggregate_dirty",
     "aggregate_segments",
+    "finalise_push_sessions",
     "process_trip",
     "purge_raw_trips",
     "sweep_stale",

@@ -17,7 +17,7 @@ from starlette.routing import Match
 from app.api import errors
 from app.api.deps import document_dependency_responses, limit_public
 from app.api.ratelimit import RateLimiter
-from app.api.routers import admin, health, segments, trips
+from app.api.routers import admin, exports, health, ingest, map, segments, trips
 from app.processing.context import ProcessingConfig, ProcessingContext
 from app.processing.queue import CeleryTaskQueue, InProcessWorker, NullQueue, TaskQueue
 from app.settings import Settings
@@ -135,5 +135,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.include_router(admin.router)
     app.include_router(health.router)
+    app.include_router(ingest.router)
+    app.include_router(ingest.admin_router)
+    app.include_router(exports.router, dependencies=[Depends(limit_public)], responses=RATE_LIMITED)
+    app.include_router(map.router, dependencies=[Depends(limit_public)])
     document_dependency_responses(app.routes)
     return app

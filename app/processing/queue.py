@@ -3,7 +3,7 @@
 The API holds a `TaskQueue` and never imports the Celery worker module. `InProcessWorker` is the
 embedded default's worker: background threads running the same app.processing functions as the
 Celery tasks, with their own sessions, plus a periodic loop for the aggregation of dirty
-segments and the sweeper.
+segments, the sweeper and the finaliser of Sensor Logger push sessions.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from app.processing import aggregation, retention, sweep, trips
+from app.processing import aggregation, push, retention, sweep, trips
 from app.processing.context import ProcessingContext
 from app.processing.names import AGGREGATE_DIRTY, AGGREGATE_SEGMENTS, PROCESS_TRIP, SWEEP
 
@@ -105,6 +105,7 @@ class InProcessWorker:
             AGGREGATE_SEGMENTS: lambda job_id, **kw: aggregation.run_job(ctx, job_id),
             AGGREGATE_DIRTY: lambda **kw: aggregation.aggregate_dirty(ctx),
             SWEEP: lambda **kw: sweep.sweep(ctx, self, **kw),
+            push.FINALISE_PUSH_SESSIONS: lambda **kw: push.finalise_push_sessions(ctx, self),
             retention.PURGE_RAW_TRIPS: lambda **kw: retention.purge_raw_trips(ctx),
         }
 
@@ -169,9 +170,18 @@ class InProcessWorker:
                     aggregation.aggregate_dirty(self.ctx)
                 if elapsed >= next_sweep:
                     next_sweep = elapsed + self._sweep_interval_s
+                    self._finalise_push_sessions()
                     sweep.sweep(self.ctx, self)
                 if elapsed >= next_retention:
                     next_retention = elapsed + self._retention_interval_s
                     retention.purge_raw_trips(self.ctx)
             except Exception:
                 log.exception("periodic aggregation/sweep failed")
+
+    def _finalise_push_sessions(self) -> None:
+        # Sensor Logger push sessions that fell silent become trips; a failure here must not
+        # stop the sweep.
+        try:
+            push.finalise_push_sessions(self.ctx, self)
+        except Exception:
+            log.exception("periodic push-session finaliser failed")

@@ -271,6 +271,18 @@ def test_tokens_in_the_header_or_the_url_and_the_notices_for_bad_ones(
         assert r.status_code == 499 and "unknown or revoked" in r.text
 
 
+def test_batches_beyond_the_device_request_limit_are_told_to_slow_down(
+    server_factory: Callable[..., LiveServer], sqlite_url: str, ios_messages: list[dict[str, Any]]
+) -> None:
+    srv = server_factory(sqlite_url, rate_limit_requests_per_min=6, rate_limit_request_burst=3)
+    _, token = srv.new_device()
+    with srv.client(token) as c:
+        answers = [push(c, m) for m in ios_messages[:4]]
+    assert [r.status_code for r in answers] == [200, 200, 200, 499]
+    assert answers[3].text == "roadgrade: too many batches per minute; set a longer push interval"
+    assert [p["n_messages"] for p in push_sessions(srv)] == [3]
+
+
 @pytest.mark.parametrize(
     ("body", "status", "text"),
     [

@@ -17,7 +17,16 @@ from fastapi.responses import PlainTextResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.body import read_body_capped
-from app.api.deps import DatabaseDep, OperatorDep, QueueDep, SessionDep, SettingsDep, _is_operator
+from app.api.deps import (
+    DatabaseDep,
+    OperatorDep,
+    QueueDep,
+    SessionDep,
+    SettingsDep,
+    _is_operator,
+    get_ratelimiter,
+)
+from app.api.ratelimit import TooManyRequestsError
 from app.api.responses import FastJSONResponse
 from app.api.routers.trips import enqueue_quietly
 from app.processing import push
@@ -36,6 +45,7 @@ NO_TOKEN = (
 )
 BAD_TOKEN = "roadgrade: this device token is unknown or revoked; ask the operator for a new one"
 OPERATOR_TOKEN = "roadgrade: this is an operator token; push with a device token"
+TOO_FAST = "roadgrade: too many batches per minute; set a longer push interval"
 
 
 class PushStored(BaseModel):
@@ -80,7 +90,8 @@ def _device_of(db: Database, token: str) -> str | None:
         415: {"description": "A Content-Encoding other than gzip/identity"},
         USER_NOTICE: {
             "description": "Something the user must fix, as one line of text that Sensor "
-            "Logger shows: no/unknown/revoked token, a required sensor is off, batch too large",
+            "Logger shows: no/unknown/revoked token, a required sensor is off, batch too "
+            "large, batches too frequent",
             "content": {"text/plain": {"schema": {"type": "string"}}},
         },
     },
@@ -105,6 +116,12 @@ async def ingest_sensorlogger(
     device_id = await run_in_threadpool(_device_of, db, secret)
     if device_id is None:
         return _notice(BAD_TOKEN)
+    limiter = get_ratelimiter(request)
+    try:
+        # the device's request limit (ROADGRADE_RATE_LIMIT_REQUESTS_PER_MIN), told as a 499
+        limiter.check(limiter.requests, device_id)
+    except TooManyRequestsError:
+        return _notice(TOO_FAST)
     limits = push.PushLimits.from_settings(settings)
     encoding = content_encoding_of(request.headers.get("content-encoding"))
     too_large = (
