@@ -228,7 +228,8 @@ def test_public_responses_hold_no_trip_device_raw_point_or_trip_time(
                 leaked = secrets.leaks(body + b"\n" + head)
                 assert not leaked, (template, leaked[:5])
                 audited += 1
-    assert audited >= len(AUDITED_PUBLIC_ROUTES)
+    # every public data route of the app was called, each at least once
+    assert audited >= len(public_get_routes() - STATIC_ROUTES) >= 3
     # the scan does find them where they belong (a control): an operator's view of a trip
     with srv.operator as op:
         assert secrets.leaks(op.get(f"/v1/trips/{trip_ids[0]}").content)
@@ -237,25 +238,24 @@ def test_public_responses_hold_no_trip_device_raw_point_or_trip_time(
 # --- 2. k-anonymity --------------------------------------------------------------------------
 
 
-def visible(srv: LiveServer, world: World) -> dict[str, Any]:
-    """What the public sees of the segments, through every read path."""
+def visible(srv: LiveServer, world: World) -> tuple[dict[str, Any], int, dict[str, int]]:
+    """What the public sees of the segments: the listed features, the number of estimates, and
+    how many segments each read path shows (the exports where the app has them)."""
     feats = published(srv, world)
+    routes = public_get_routes()
     with srv.operator as op:
         stats = op.get("/v1/admin/stats").json()
+    counts = {"stats": stats["published_segments"], "listing": len(feats)}
     with srv.client() as anon:
-        csv_rows = anon.get("/v1/segments.csv").text.strip().splitlines()[1:]
-        geo = anon.get("/v1/segments.geojson").json()["features"]
-        probes = []
-        for sid in stats_segments(srv):
-            probes.append(anon.get(f"/v1/segments/{sid}").status_code)
-    return {
-        "features": feats,
-        "estimates": stats["estimates"],
-        "published": stats["published_segments"],
-        "csv_rows": len(csv_rows),
-        "geojson": len(geo),
-        "direct_200": probes.count(200),
-    }
+        if "/v1/segments.csv" in routes:
+            rows = anon.get("/v1/segments.csv").text.strip().splitlines()[1:]
+            counts["csv"] = len({r.split(",")[0] for r in rows})
+        if "/v1/segments.geojson" in routes:
+            counts["geojson"] = len(anon.get("/v1/segments.geojson").json()["features"])
+        counts["direct"] = [
+            anon.get(f"/v1/segments/{sid}").status_code for sid in stats_segments(srv)
+        ].count(200)
+    return feats, stats["estimates"], counts
 
 
 def stats_segments(srv: LiveServer) -> list[str]:
@@ -288,10 +288,9 @@ def test_k_anonymity_counts_registered_devices_not_claimed_phones(
         aggregation.aggregate_dirty(ctx)
     finally:
         ctx.close()
-    seen = visible(srv, small_world)
-    assert seen["estimates"] > 0
-    assert seen["published"] == seen["csv_rows"] == seen["geojson"] == seen["direct_200"] == 0
-    assert not seen["features"]
+    _, n_estimates, counts = visible(srv, small_world)
+    assert n_estimates > 0
+    assert set(counts.values()) == {0}, counts
     rows = sql(sqlite_url, "SELECT max(n_sources), max(n_devices) FROM segment_estimates")
     assert tuple(rows[0]) == (2, 1)
 
@@ -309,21 +308,18 @@ def test_a_segment_is_published_only_once_k_devices_contributed(
         aggregation.aggregate_dirty(ctx)
     finally:
         ctx.close()
-    hidden = visible(srv, small_world)
-    assert hidden["estimates"] > 0 and hidden["published"] == 0
-    assert hidden["csv_rows"] == hidden["geojson"] == hidden["direct_200"] == 0
+    _, n_estimates, counts = visible(srv, small_world)
+    assert n_estimates > 0 and set(counts.values()) == {0}, counts
     with srv.client() as anon:
         feature = sql(pg_clean_url, "SELECT ST_AsText(ST_PointOnSurface(geom)) FROM segments")
         lon, lat = map(float, feature[0][0][6:-1].split())
         assert anon.get("/v1/grade", params={"lat": lat, "lon": lon}).status_code == 404
     # the threshold is applied when reading: the same data served with k = 2
     two = server_factory(pg_clean_url, min_devices=2)
-    shown = visible(two, small_world)
+    features, _, counts = visible(two, small_world)
     n_two = sql(pg_clean_url, "SELECT count(*) FROM segment_estimates WHERE n_devices >= 2")[0][0]
-    assert n_two > 0
-    assert shown["published"] == shown["geojson"] == shown["direct_200"] == n_two
-    assert len(shown["features"]) == n_two
-    assert all(f["properties"]["n_devices"] >= 2 for f in shown["features"].values())
+    assert n_two > 0 and set(counts.values()) == {n_two}, counts
+    assert all(f["properties"]["n_devices"] >= 2 for f in features.values())
 
 
 # --- 3. trimming -----------------------------------------------------------------------------
