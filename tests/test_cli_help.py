@@ -16,14 +16,7 @@ ROOT = typer.main.get_command(cli_app)
 
 # Commands whose modules are not yet updated with an example (owned elsewhere): each is
 # expected to fail until its "Example:" line is added, and then this list must shrink.
-MISSING_EXAMPLE = {
-    "serve",
-    "demo",
-    "admin",
-    "admin migrate",
-    "admin create-device",
-    "admin reprocess",
-}
+MISSING_EXAMPLE: set[str] = set()
 
 
 def command_paths(group: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:

@@ -38,6 +38,21 @@ def _register() -> None:
     from app.cli import commands  # noqa: F401
 
 
+def _click_exceptions() -> tuple[type[Exception], ...]:
+    """Usage errors come from typer's own copy of click (typer >= 0.29) or from click."""
+    kinds: list[type[Exception]] = []
+    try:
+        from typer._click.exceptions import ClickException as TyperClickException
+
+        kinds.append(TyperClickException)
+    except ImportError:
+        pass
+    import click
+
+    kinds.append(click.exceptions.ClickException)
+    return tuple(kinds)
+
+
 def main() -> None:
     """Console-script entry point: errors are one clear line unless --debug is given."""
     _register()
@@ -53,11 +68,9 @@ def main() -> None:
     except KeyboardInterrupt:
         sys.exit(130)
     except Exception as exc:  # the CLI's single place that turns errors into messages
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
+        if isinstance(exc, _click_exceptions()):
+            exc.show()  # type: ignore[attr-defined]
+            sys.exit(exc.exit_code)  # type: ignore[attr-defined]
         if _DEBUG or "--debug" in sys.argv or os.environ.get("ROADGRADE_DEBUG"):
             raise
         typer.echo(f"error: {exc}", err=True)

@@ -9,7 +9,11 @@ import typer
 from app.cli import app
 
 admin = typer.Typer(
-    help="Operator commands (database migrations, devices, reprocessing).", no_args_is_help=True
+    help=(
+        "Operator commands (database migrations, devices, reprocessing).\n\n"
+        'Example: roadgrade admin create-device "Ana\'s phone"'
+    ),
+    no_args_is_help=True,
 )
 app.add_typer(admin, name="admin")
 
@@ -18,7 +22,10 @@ app.add_typer(admin, name="admin")
 def migrate_cmd(
     revision: Annotated[str, typer.Argument(help="Alembic revision.")] = "head",
 ) -> None:
-    """Apply the database migrations (run this before starting the API in production)."""
+    """Apply the database migrations (run this before starting the API in production).
+
+    Example: ROADGRADE_DATABASE_URL=postgresql+psycopg://db/roadgrade roadgrade admin migrate
+    """
     from app.settings import Settings
     from app.store import migrate
 
@@ -29,7 +36,10 @@ def migrate_cmd(
 
 @admin.command("create-device")
 def create_device_cmd(label: Annotated[str, typer.Argument(help="A name for the device.")]) -> None:
-    """Register a device and print its token (shown only once)."""
+    """Register a device and print its token (shown only once).
+
+    Example: roadgrade admin create-device "Ana's phone"
+    """
     from app.settings import Settings
     from app.store import Database, utcnow
     from app.store import devices as store_devices
@@ -52,7 +62,10 @@ def reprocess_cmd(
         bool, typer.Option("--all", help="Every trip (after an upgrade).")
     ] = False,
 ) -> None:
-    """Queue trips for processing again (needs the Celery broker, ROADGRADE_REDIS_URL)."""
+    """Queue trips for processing again (needs the Celery broker, ROADGRADE_REDIS_URL).
+
+    Example: ROADGRADE_REDIS_URL=redis://localhost:6379/0 roadgrade admin reprocess --all
+    """
     from app.processing.names import PROCESS_TRIP
     from app.processing.queue import CeleryTaskQueue
     from app.settings import Settings

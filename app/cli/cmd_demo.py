@@ -85,7 +85,10 @@ def demo(
     ] = False,
 ) -> None:
     """Simulate a world, serve it (SQLite + in-process worker), upload its fleet over HTTP,
-    wait for processing and aggregation, print the accuracy against the truth, keep serving."""
+    wait for processing and aggregation, print the accuracy against the truth, keep serving.
+
+    Example: roadgrade demo --port 8000   (or --exit to stop after the accuracy table)
+    """
     import gzip
 
     import httpx

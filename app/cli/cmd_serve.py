@@ -33,7 +33,10 @@ def serve(
     ] = True,
 ) -> None:
     """Run the API. Without ROADGRADE_DATABASE_URL / ROADGRADE_REDIS_URL it uses SQLite under
-    the data dir and processes uploads on an in-process worker. Settings: docs/service.md."""
+    the data dir and processes uploads on an in-process worker. Settings: docs/service.md.
+
+    Example: ROADGRADE_OPERATOR_TOKENS=my-operator-token-0123 roadgrade serve --port 8000
+    """
     import uvicorn
 
     from app.api.main import create_app

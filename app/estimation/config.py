@@ -45,9 +45,11 @@ def load_params(
         dotted: dict[str, Any] = {}
         for item in overrides:
             key, sep, value = item.partition("=")
-            if not sep or "." not in key:
+            top_level = {"speed_source", "trim_m"}
+            if not sep or ("." not in key and key.strip() not in top_level):
                 raise ValueError(
-                    f"--param {item!r}: expected group.name=value, e.g. anchors.acc_thresh_mps2=0.9"
+                    f"--param {item!r}: expected group.name=value "
+                    "(e.g. anchors.acc_thresh_mps2=0.9) or trim_m= / speed_source="
                 )
             dotted[key.strip()] = _parse_value(value)
         params = params.with_overrides(dotted)

@@ -127,7 +127,8 @@ def elevation_offset(
     s = distance_m[use]
     y = h[use] - dem_elevation_m[use]
     ch = chain[use]
-    chains, ch_idx = np.unique(ch, return_inverse=True)
+    chains = np.unique(chain[~chain_break])
+    ch_idx = np.searchsorted(chains, ch)
     w0 = np.clip(weight[use], 0.0, 1.0)
     # design: one intercept per chain and the common slope (per km, for conditioning)
     X = np.zeros((s.size, chains.size + 1))
@@ -150,7 +151,9 @@ def elevation_offset(
         return None
     slope = beta[-1] / 1000.0  # m per m
     if xy_m is not None:
-        gls = _gls_slope(X[inlier], y[inlier], xy_m[use][inlier], w0[inlier], params)
+        grid = ~chain_break & ((np.arange(g.size) % thin) == 0)
+        Xc, yc, sc = _revisit_rows(distance_m, h, chain, chains, xy_m, grid, s.mean(), params)
+        gls = _gls_slope(X[inlier], y[inlier], xy_m[use][inlier], w0[inlier], params, Xc, yc, sc)
         if gls is not None:
             slope = gls
     used = s[inlier]
@@ -163,20 +166,78 @@ def elevation_offset(
     return ElevationFit(off, float(inlier.sum() * step_m * thin), span, scale)
 
 
+def _revisit_rows(
+    distance_m: np.ndarray,
+    h: np.ndarray,
+    chain: np.ndarray,
+    chains: np.ndarray,
+    xy_m: np.ndarray,
+    grid: np.ndarray,
+    s_mean: float,
+    params: OffsetParams,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Loop closures: where the trip passes a place again, its elevation is the same, so
+    h(s1) - h(s2) = b (s1 - s2) without any DEM. One pair per `revisit_step_m` of road, places
+    within `revisit_radius_m`, at least `revisit_min_separation_m` of driving apart.
+
+    Returns rows of the design (chain intercept differences, slope per km), observations and
+    their standard deviations (the integrated grade's error grows like sqrt(distance)).
+    """
+    from scipy.spatial import cKDTree
+
+    idx = np.flatnonzero(grid & np.isfinite(xy_m).all(axis=1))
+    n_cols = chains.size + 1
+    empty = (np.zeros((0, n_cols)), np.zeros(0), np.zeros(0))
+    if idx.size < 10:
+        return empty
+    tree = cKDTree(xy_m[idx])
+    pairs = tree.query_pairs(params.revisit_radius_m, output_type="ndarray")
+    if pairs.size == 0:
+        return empty
+    i, j = idx[pairs[:, 0]], idx[pairs[:, 1]]
+    sep = np.abs(distance_m[i] - distance_m[j])
+    far = sep >= params.revisit_min_separation_m
+    i, j = i[far], j[far]
+    if i.size == 0:
+        return empty
+    first = np.minimum(i, j)
+    second = np.maximum(i, j)
+    # one pair per stretch of road: the closest match in each revisit_step_m of the first pass
+    key = np.floor(distance_m[first] / params.revisit_step_m).astype(np.int64)
+    d = np.hypot(*(xy_m[first] - xy_m[second]).T)
+    order = np.lexsort((d, key))
+    keep = order[np.concatenate(([True], np.diff(key[order]) != 0))]
+    first, second = first[keep], second[keep]
+    X = np.zeros((first.size, n_cols))
+    rows = np.arange(first.size)
+    X[rows, np.searchsorted(chains, chain[second])] += 1.0
+    X[rows, np.searchsorted(chains, chain[first])] -= 1.0
+    X[:, -1] = ((distance_m[second] - s_mean) - (distance_m[first] - s_mean)) / 1000.0
+    y = h[second] - h[first]
+    sigma = np.maximum(
+        params.closure_sigma_m_per_sqrt_m * np.sqrt(distance_m[second] - distance_m[first]), 0.5
+    )
+    return X, y, sigma
+
+
 def _gls_slope(
-    X: np.ndarray, y: np.ndarray, xy: np.ndarray, w: np.ndarray, params: OffsetParams
+    X: np.ndarray,
+    y: np.ndarray,
+    xy: np.ndarray,
+    w: np.ndarray,
+    params: OffsetParams,
+    Xc: np.ndarray | None = None,
+    yc: np.ndarray | None = None,
+    sc: np.ndarray | None = None,
 ) -> float | None:
     """Slope of the elevation fit by generalised least squares under a spatially correlated
     DEM error: Cov = sigma^2 exp(-d^2 / 2 L^2) + white / weight. Points are thinned to about
-    one per L / 5 along the trip to keep the system small."""
+    one per L / 5 along the trip to keep the system small. Loop-closure rows (Xc, yc, sc),
+    independent of the DEM, are stacked under the whitened DEM rows."""
     spacing = np.hypot(*np.diff(xy, axis=0).T) if xy.shape[0] > 1 else np.ones(1)
     step = max(round(params.dem_error_length_m / 5.0 / max(float(np.median(spacing)), 1e-3)), 1)
     sel = np.arange(0, y.size, step)
     Xs, ys, ps, ws = X[sel], y[sel], xy[sel], np.maximum(w[sel], 0.05)
-    keep = np.abs(Xs).sum(axis=0) > 0
-    Xs = Xs[:, keep]
-    if ys.size < Xs.shape[1] + 5:
-        return None
     d2 = ((ps[:, None, :] - ps[None, :, :]) ** 2).sum(axis=-1)
     L = params.dem_error_length_m
     K = params.dem_error_sigma_m**2 * np.exp(-0.5 * d2 / (L * L))
@@ -187,5 +248,11 @@ def _gls_slope(
         return None
     Xw = np.linalg.solve(c, Xs)
     yw = np.linalg.solve(c, ys)
-    beta, *_ = np.linalg.lstsq(Xw, yw, rcond=None)
+    if Xc is not None and yc is not None and sc is not None and yc.size:
+        Xw = np.vstack([Xw, Xc / sc[:, None]])
+        yw = np.concatenate([yw, yc / sc])
+    keep = np.abs(Xw).sum(axis=0) > 0
+    if not keep[-1] or yw.size < int(keep.sum()) + 5:
+        return None
+    beta, *_ = np.linalg.lstsq(Xw[:, keep], yw, rcond=None)
     return float(beta[-1] / 1000.0)

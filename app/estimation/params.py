@@ -40,6 +40,15 @@ class AlignmentParams:
 
 
 @dataclass(frozen=True)
+class PitchParams:
+    """Sec. 3.2: pitch from the gyroscope (with roll coupling) and the accelerometer."""
+
+    # complementary filter for the body roll that couples yaw into pitch: accelerometer roll
+    # below 1 / (2 pi tau), integrated gyro roll rate above
+    roll_time_constant_s: float = 2.0
+
+
+@dataclass(frozen=True)
 class AnchorParams:
     """Sec. 4.1.1: anchor snapshots."""
 
@@ -92,6 +101,12 @@ class OffsetParams:
     dem_error_length_m: float = 250.0
     dem_white_sigma_m: float = 1.0
     min_weight: float = 0.4  # weight of the DEM where its shape disagrees with the gyro's
+    # loop closures (not in the paper): where a trip passes a place again its elevation is
+    # the same, whatever the DEM says
+    revisit_radius_m: float = 8.0
+    revisit_min_separation_m: float = 300.0
+    revisit_step_m: float = 50.0
+    closure_sigma_m_per_sqrt_m: float = 0.03  # error of the integrated grade over a distance
 
 
 @dataclass(frozen=True)
@@ -125,6 +140,7 @@ class MatchParams:
     odometer_slope_change_per_m: float = 2000.0
     gnss_tau_s: float = 45.0  # correlation time of the slowly varying GNSS error
     gnss_white_sigma_m: float = 1.5  # white part of the GNSS error (the rest is correlated)
+    max_end_overshoot_m: float = 12.0  # a fix this far beyond a segment's end is not on it
     lane_offset_sigma_m: float = 3.0  # prior sd of driving beside the road centreline
 
 
@@ -134,6 +150,7 @@ class EstimationParams:
 
     preprocess: PreprocessParams = field(default_factory=PreprocessParams)
     alignment: AlignmentParams = field(default_factory=AlignmentParams)
+    pitch: PitchParams = field(default_factory=PitchParams)
     anchors: AnchorParams = field(default_factory=AnchorParams)
     drift: DriftParams = field(default_factory=DriftParams)
     suspension: SuspensionParams = field(default_factory=SuspensionParams)
@@ -141,7 +158,9 @@ class EstimationParams:
     aggregation: AggregationParams = field(default_factory=AggregationParams)
     matching: MatchParams = field(default_factory=MatchParams)
     speed_source: Literal["auto", "obd", "gps"] = "auto"
-    trim_m: float = 0.0  # the first and last trim_m of a trip never contribute (privacy)
+    # the first and last trim_m of a trip never contribute: leaving and entering car parks
+    # (walking-pace turns over kerbs) and privacy; the service uses ROADGRADE_TRIM_M (200 m)
+    trim_m: float = 100.0
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}

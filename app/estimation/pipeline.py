@@ -215,7 +215,7 @@ def _process(
         lap("obd_offset")
     stationary = al.stationary_mask(t.size)
     sig = to_vehicle_frame(t, rate, tl.acc, tl.gyro, al.gyro_bias(t), al.rotation, v, a, stationary)
-    roll = roll_estimate(sig)
+    roll = roll_estimate(sig, params.pitch.roll_time_constant_s)
     theta_gyro = gyro_pitch(sig, roll)
     theta_acc = accel_pitch(sig)
     lap("pitch")

@@ -46,7 +46,11 @@ class CandidateStates:
 
 
 def project_on_segments(
-    network: RoadNetwork, point_xy: np.ndarray, seg_index: np.ndarray, max_offset_m: float
+    network: RoadNetwork,
+    point_xy: np.ndarray,
+    seg_index: np.ndarray,
+    max_offset_m: float,
+    max_overshoot_m: float = np.inf,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest points of segments to points: every local minimum of the distance along each
     segment within ``max_offset_m``, so that a road passing a fix twice (a hairpin, a loop)
@@ -58,6 +62,9 @@ def project_on_segments(
     point_xy : (P, 2) float64, metres in the network's projection.
     seg_index : (P,) int, one segment per point.
     max_offset_m : float
+    max_overshoot_m : float, a point further than this beyond either end of a segment (along
+        its end direction) is not on it: a car leaving a car park opposite a side street is
+        not on the side street, however near its end node.
 
     Returns
     -------
@@ -78,7 +85,8 @@ def project_on_segments(
     apx = point_xy[pair, 0] - ax
     apy = point_xy[pair, 1] - ay
     ab2 = abx * abx + aby * aby
-    t = np.clip((apx * abx + apy * aby) / ab2, 0.0, 1.0)
+    t_raw = (apx * abx + apy * aby) / ab2
+    t = np.clip(t_raw, 0.0, 1.0)
     dx = apx - t * abx
     dy = apy - t * aby
     d2 = dx * dx + dy * dy
@@ -90,7 +98,11 @@ def project_on_segments(
     last[-1] = True
     prev_ok = first | (d2 <= np.roll(d2, 1))
     next_ok = last | (d2 < np.roll(d2, -1))
-    keep = np.flatnonzero(prev_ok & next_ok & (d2 <= max_offset_m * max_offset_m))
+    ab = np.sqrt(ab2)
+    overshoot = np.where(first, np.maximum(-t_raw, 0.0) * ab, 0.0)
+    overshoot = np.maximum(overshoot, np.where(last, np.maximum(t_raw - 1.0, 0.0) * ab, 0.0))
+    inside = overshoot <= max_overshoot_m
+    keep = np.flatnonzero(prev_ok & next_ok & inside & (d2 <= max_offset_m * max_offset_m))
     along = network.vertex_cum_m[piece[keep]] + t[keep] * np.sqrt(ab2[keep])
     return pair[keep], along, np.sqrt(d2[keep])
 
@@ -102,6 +114,7 @@ def find_candidates(
     sigma_m: np.ndarray,
     search_radius_m: float,
     max_candidates: int,
+    max_overshoot_m: float = np.inf,
 ) -> CandidateStates:
     """States of every fix: up to ``max_candidates`` nearest segments within the radius, each
     in the directions its oneway flag allows.
@@ -129,7 +142,9 @@ def find_candidates(
     seg = hits[1].astype(np.int64)
     point_xy = np.column_stack([x_m[fix], y_m[fix]])
     if fix.size:
-        pair, along, offset = project_on_segments(network, point_xy, seg, search_radius_m)
+        pair, along, offset = project_on_segments(
+            network, point_xy, seg, search_radius_m, max_overshoot_m
+        )
         fix, seg = fix[pair], seg[pair]
     else:
         along = offset = np.zeros(0)

@@ -171,7 +171,15 @@ def match_trip(
         return result
     t_fix, sigma = t_fix[present], sigma[present]
     x, y = network.projection.to_xy(lon[present], lat[present])
-    states = find_candidates(network, x, y, sigma, params.search_radius_m, params.max_candidates)
+    states = find_candidates(
+        network,
+        x,
+        y,
+        sigma,
+        params.search_radius_m,
+        params.max_candidates,
+        params.max_end_overshoot_m,
+    )
     odo_fix = np.interp(t_fix, t_smp, odo)
     model = TransitionModel(
         beta_m=params.transition_beta_m,

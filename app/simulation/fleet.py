@@ -274,6 +274,7 @@ def generate(
             "accel_mps2": kin.a_long_mps2,
             "road_grade_deg": np.interp(kin.s_m, path.s_m, grade_path),
             "body_pitch_deg": kin.body_pitch_deg,
+            "body_roll_deg": kin.body_roll_deg,
             "loop_s_m": np.interp(kin.s_m, path.s_m, path.loop_s_m),
         }
         sim.trips.append(SimulatedTrip(doc, meta, series))
