@@ -39,7 +39,7 @@ serve: $(STAMP)
 	$(BIN)/roadgrade serve
 
 evaluate: $(STAMP)  ## the paper's evaluation on held-out seeds, report in out/eval-paper/
-	$(BIN)/roadgrade evaluate --scenario paper --seeds 11,12,13 --out out/eval-paper
+	$(BIN)/roadgrade evaluate --scenario paper --seeds 21,22,23 --out out/eval-paper
 
 bench: $(STAMP)  ## benchmarks under bench/
 	$(BIN)/python bench/run_all.py

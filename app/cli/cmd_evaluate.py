@@ -23,7 +23,7 @@ def evaluate_cmd(
     ] = "paper",
     seeds: Annotated[
         str, typer.Option(help="Comma-separated seeds (report on seeds not used for tuning).")
-    ] = "11,12,13",
+    ] = "21,22,23",
     data: Annotated[
         Path | None,
         typer.Option(
@@ -40,7 +40,7 @@ def evaluate_cmd(
 ) -> None:
     """Reproduce the paper's evaluation (Fig. 11-17, Table 1) with its baselines, and more.
 
-    Example: roadgrade evaluate --scenario paper --seeds 11,12,13 --out report/
+    Example: roadgrade evaluate --scenario paper --seeds 21,22,23 --out report/
     """
     from app.estimation.config import load_params
     from app.evaluation.experiment import (
