@@ -189,11 +189,6 @@ def test_bad_zip_uploads(device: httpx.Client, body: bytes, headers: dict, statu
     assert r.status_code == status, r.text
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="app/api/routers/trips.py does not yet pass the token's device to decode_upload "
-    "(decode_upload(..., device_id=device.device_id)); until then the export names the device",
-)
 def test_the_converted_trip_is_the_uploading_devices(server: LiveServer, ios_zip: bytes) -> None:
     # Two iPhones both called "iPhone 13" must not become one source for the aggregation.
     device_id, token = server.new_device()

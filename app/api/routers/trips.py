@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from functools import partial
 
 from fastapi import APIRouter, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
@@ -100,10 +101,13 @@ async def upload_trip(
     encoding = content_encoding_of(request.headers.get("content-encoding"))
     payload = await read_body_capped(request, settings.max_upload_bytes)
     limits = TripLimits(max_decompressed_bytes=settings.max_decompressed_bytes)
-    upload = await run_in_threadpool(decode_upload, payload, media_type, encoding, limits)
+    assert device.device_id is not None
+    # a converted export (a Sensor Logger zip) becomes a trip of the uploading token's device
+    upload = await run_in_threadpool(
+        partial(decode_upload, device_id=device.device_id), payload, media_type, encoding, limits
+    )
     # A gzip upload is stored as sent (its decompressed bytes are what raw_sha256 hashes).
     raw_gzip = payload if encoding == "gzip" else await run_in_threadpool(gzip_bytes, upload.body)
-    assert device.device_id is not None
     accepted = await run_in_threadpool(accept_trip, db, device.device_id, upload, raw_gzip)
     if accepted.created:
         await run_in_threadpool(enqueue_quietly, queue, PROCESS_TRIP, trip_id=accepted.trip_id)
