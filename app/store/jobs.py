@@ -133,3 +133,14 @@ def lock_scope(session: Session, key: str) -> None:
             text("SELECT pg_advisory_xact_lock(hashtextextended(:key, 0))"),
             {"key": f"roadgrade.jobscope:{key}"},
         )
+
+
+def list_recent(
+    session: Session, *, status: str | None = None, limit: int = 50
+) -> list[AggregationJobRow]:
+    """Aggregation jobs, newest first."""
+    stmt = select(AggregationJobRow)
+    if status is not None:
+        stmt = stmt.where(AggregationJobRow.status == status)
+    stmt = stmt.order_by(AggregationJobRow.created_at.desc(), AggregationJobRow.job_id)
+    return list(session.scalars(stmt.limit(limit)))

@@ -274,3 +274,16 @@ def count_passes(session: Session, trip_id: str, version: str | None = None) -> 
     if version is not None:
         stmt = stmt.where(PassRow.algorithm_version == version)
     return int(session.scalar(stmt) or 0)
+
+
+def list_recent(
+    session: Session, *, status: str | None = None, device_id: str | None = None, limit: int = 100
+) -> list[TripRow]:
+    """Trips, most recently changed first (the operator view)."""
+    stmt = select(TripRow)
+    if status is not None:
+        stmt = stmt.where(TripRow.status == status)
+    if device_id is not None:
+        stmt = stmt.where(TripRow.device_id == device_id)
+    stmt = stmt.order_by(TripRow.updated_at.desc(), TripRow.trip_id).limit(limit)
+    return list(session.scalars(stmt))

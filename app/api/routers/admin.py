@@ -8,7 +8,6 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict
-from sqlalchemy import select
 
 from app.api.body import read_body_capped
 from app.api.deps import DatabaseDep, OperatorDep, QueueDep, SessionDep, SettingsDep
@@ -33,7 +32,6 @@ from app.store import devices as store_devices
 from app.store import jobs as store_jobs
 from app.store import segments as store_segments
 from app.store import trips as store_trips
-from app.store.models import AggregationJobRow, TripRow
 from app.version import ALGORITHM_VERSION
 
 router = APIRouter(prefix="/v1/admin", tags=["admin"])
@@ -213,13 +211,8 @@ def list_trips(
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> list[TripListItem]:
     """Trips, most recently changed first (for the operator view of the map page)."""
-    stmt = select(TripRow)
-    if status is not None:
-        stmt = stmt.where(TripRow.status == status)
-    if device_id is not None:
-        stmt = stmt.where(TripRow.device_id == device_id)
-    stmt = stmt.order_by(TripRow.updated_at.desc(), TripRow.trip_id).limit(limit)
-    return [TripListItem.model_validate(r) for r in session.scalars(stmt)]
+    rows = store_trips.list_recent(session, status=status, device_id=device_id, limit=limit)
+    return [TripListItem.model_validate(r) for r in rows]
 
 
 @router.get("/aggregations", response_model=list[AggregationJobPublic])
@@ -230,8 +223,5 @@ def list_aggregations(
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
 ) -> list[AggregationJobPublic]:
     """Aggregation jobs, newest first."""
-    stmt = select(AggregationJobRow)
-    if status is not None:
-        stmt = stmt.where(AggregationJobRow.status == status)
-    stmt = stmt.order_by(AggregationJobRow.created_at.desc(), AggregationJobRow.job_id)
-    return [AggregationJobPublic.model_validate(j) for j in session.scalars(stmt.limit(limit))]
+    rows = store_jobs.list_recent(session, status=status, limit=limit)
+    return [AggregationJobPublic.model_validate(j) for j in rows]

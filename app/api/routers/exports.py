@@ -19,7 +19,6 @@ import orjson
 import shapely
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import StreamingResponse
-from sqlalchemy import text
 from sqlalchemy.orm import Session
 
 from app.api.deps import DatabaseDep, SessionDep, SettingsDep
@@ -29,6 +28,7 @@ from app.api.routers.segments import feature, parse_bbox
 from app.store import Database
 from app.store import segments as store_segments
 from app.store.segments import BBox, PublishedSegment
+from app.store.tiles import postgis_tile
 
 router = APIRouter(prefix="/v1", tags=["exports"])
 
@@ -295,6 +295,24 @@ def _tile_props(item: PublishedSegment) -> dict[str, Any]:
     return props
 
 
+def encode_tile_postgis(
+    session: Session, items: list[PublishedSegment], z: int, x: int, y: int
+) -> bytes:
+    """The tile with PostGIS's ST_AsMVT / ST_AsMVTGeom (production). The published rows are
+    chosen by the store as everywhere else; PostGIS only projects, clips and encodes them."""
+    return postgis_tile(
+        session,
+        [_tile_props(i) for i in items],
+        [shapely.to_wkb(i.segment.geom) for i in items],
+        z,
+        x,
+        y,
+        extent=MVT_EXTENT,
+        buffer=MVT_BUFFER,
+        layer=MVT_LAYER,
+    )
+
+
 def encode_tile_python(items: list[PublishedSegment], z: int, x: int, y: int) -> bytes:
     """The tile with mapbox_vector_tile (the embedded default's encoder): lines projected to
     Web Mercator, scaled to tile units (y down), clipped to the tile plus its buffer."""
@@ -330,54 +348,7 @@ def encode_tile_python(items: list[PublishedSegment], z: int, x: int, y: int) ->
     )
 
 
-_POSTGIS_MVT = text(
-    """
-    WITH f AS (
-        SELECT * FROM unnest(
-            CAST(:ids AS text[]), CAST(:wkb AS bytea[]), CAST(:n_trips AS integer[]),
-            CAST(:n_devices AS integer[]), CAST(:length_m AS float8[]),
-            CAST(:grade_deg AS float8[]), CAST(:grade_pct AS float8[])
-        ) AS t(segment_id, wkb, n_trips, n_devices, length_m, grade_deg, grade_pct)
-    ), q AS (
-        SELECT segment_id, n_trips, n_devices, length_m, grade_deg, grade_pct,
-               ST_AsMVTGeom(
-                   ST_Transform(ST_SetSRID(ST_GeomFromWKB(wkb), 4326), 3857),
-                   ST_TileEnvelope(:z, :x, :y), :extent, :buffer, true
-               ) AS geom
-        FROM f
-    )
-    SELECT ST_AsMVT(q, :layer, :extent, 'geom') FROM q WHERE geom IS NOT NULL
-    """
-)
 
-
-def encode_tile_postgis(
-    session: Session, items: list[PublishedSegment], z: int, x: int, y: int
-) -> bytes:
-    """The tile with PostGIS's ST_AsMVT / ST_AsMVTGeom (production). The published rows are
-    chosen by the store as everywhere else; PostGIS only projects, clips and encodes them."""
-    if not items:
-        return b""
-    props = [_tile_props(i) for i in items]
-    result = session.execute(
-        _POSTGIS_MVT,
-        {
-            "ids": [p["segment_id"] for p in props],
-            "wkb": [shapely.to_wkb(i.segment.geom) for i in items],
-            "n_trips": [p["n_trips"] for p in props],
-            "n_devices": [p["n_devices"] for p in props],
-            "length_m": [p["length_m"] for p in props],
-            "grade_deg": [p.get("grade_deg") for p in props],
-            "grade_pct": [p.get("grade_pct") for p in props],
-            "z": z,
-            "x": x,
-            "y": y,
-            "extent": MVT_EXTENT,
-            "buffer": MVT_BUFFER,
-            "layer": MVT_LAYER,
-        },
-    ).scalar()
-    return bytes(result or b"")
 
 
 @router.get(

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
-from sqlalchemy import text
-from sqlalchemy.exc import SQLAlchemyError
 
 from app.api.deps import SessionDep
 from app.api.errors import ServiceUnavailableError
+from app.store.db import ping
 from app.version import ALGORITHM_VERSION
 
 router = APIRouter(tags=["health"])
@@ -16,8 +15,6 @@ router = APIRouter(tags=["health"])
 @router.get("/healthz")
 def healthz(session: SessionDep) -> dict[str, str]:
     """200 when the database answers (used by the compose healthcheck)."""
-    try:
-        session.execute(text("SELECT 1"))
-    except SQLAlchemyError:
-        raise ServiceUnavailableError("database unavailable") from None
+    if not ping(session):
+        raise ServiceUnavailableError("database unavailable")
     return {"status": "ok", "algorithm_version": ALGORITHM_VERSION}
