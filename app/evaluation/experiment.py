@@ -351,8 +351,48 @@ def with_pass_offsets(
 
 
 def summary(e: ErrorSample) -> dict[str, Any]:
+    """The 50/90 % figures, and the error quantiles (0, 1, ..., 100 %) so that seeds can be
+    pooled metre by metre afterwards."""
     s = e.summary()
-    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items()}
+    out: dict[str, Any] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in s.items()}
+    q = np.linspace(0.0, 1.0, 101)
+    for key, x in (("q_ae", e.ae_all), ("q_ge", e.ge_all)):
+        out[key] = np.round(np.quantile(x, q), 4).tolist() if x.size else []
+    return out
+
+
+def _weighted_quantile(values: np.ndarray, weights: np.ndarray, q: float) -> float:
+    order = np.argsort(values)
+    v, w = values[order], weights[order]
+    c = np.cumsum(w)
+    return float(np.interp(q * c[-1], c - 0.5 * w, v))
+
+
+def pool_summaries(vals: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Pool per-seed summaries over all their metres of road: the mixture of their error
+    distributions (each seed weighted by the metres it evaluated)."""
+    ev = np.array([float(v.get("evaluated_m") or 0.0) for v in vals])
+    out: dict[str, Any] = {"evaluated_m": round(float(ev.sum()), 1), "seeds": len(vals)}
+    for key, names in (("q_ae", ("ae50_deg", "ae90_deg")), ("q_ge", ("ge50_deg", "ge90_deg"))):
+        parts = [(np.asarray(v[key]), e) for v, e in zip(vals, ev, strict=True) if v.get(key)]
+        if not parts:
+            continue
+        x = np.concatenate([p for p, _ in parts])
+        w = np.concatenate([np.full(p.size, e / p.size) for p, e in parts])
+        out[names[0]] = round(_weighted_quantile(x, w, 0.5), 4)
+        out[names[1]] = round(_weighted_quantile(x, w, 0.9), 4)
+    means = [(v.get("ae_mean_deg"), e) for v, e in zip(vals, ev, strict=True)]
+    good = [(m, e) for m, e in means if m is not None and e > 0]
+    if good:
+        out["ae_mean_deg"] = round(
+            float(np.average([m for m, _ in good], weights=[e for _, e in good])), 4
+        )
+    travelled = sum(
+        float(v["evaluated_m"]) / float(v["coverage"]) for v in vals if v.get("coverage")
+    )
+    if travelled > 0:
+        out["coverage"] = round(float(ev.sum()) / travelled, 4)
+    return out
 
 
 def cdf(e: ErrorSample, which: str = "ae", n: int = 200) -> dict[str, list[float]]:
@@ -624,7 +664,7 @@ def _segment_profiles(
 
 
 def combine(per_world: list[dict[str, Any]]) -> dict[str, Any]:
-    """Pool the worlds' numbers: medians of the per-world percentiles (each world is a seed)."""
+    """Pool the worlds (seeds) over all their metres of road (see `pool_summaries`)."""
 
     def pool(path: Sequence[str]) -> dict[str, Any] | None:
         vals = []
@@ -636,14 +676,7 @@ def combine(per_world: list[dict[str, Any]]) -> dict[str, Any]:
                     break
             if isinstance(cur, dict):
                 vals.append(cur)
-        if not vals:
-            return None
-        keys = [k for k in vals[0] if isinstance(vals[0][k], int | float)]
-        return {
-            k: round(float(np.median([v[k] for v in vals if v.get(k) is not None])), 4)
-            for k in keys
-            if any(v.get(k) is not None for v in vals)
-        }
+        return pool_summaries(vals) if vals else None
 
     out: dict[str, Any] = {"methods": {}}
     for name in per_world[0]["methods"]:

@@ -157,7 +157,7 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     sections.append(
         "<h2>1. Accuracy against the baselines (Fig. 12)</h2>"
         "<p>Absolute error (AE) of the grade at every metre of road and the error of its change over 10 m (GE), "
-        "medians over the seeds of the per-seed 50th/90th percentiles, next to the paper's figures.</p>"
+        "50th/90th percentiles over every metre of every seed, next to the paper's figures.</p>"
         + _table(
             rows,
             [
@@ -417,6 +417,7 @@ th{{background:#f3f3f3}}td:first-child{{text-align:left}}img{{max-width:100%;dis
 <p class="note">{html.escape(head.get("description", ""))}<br>Command: <code>{html.escape(head.get("command", ""))}</code>
  &middot; algorithm {html.escape(str(head.get("algorithm_version", "")))} &middot; {html.escape(str(head.get("generated", "")))}</p>
 <h2>Per seed</h2>{per_seed}
+<p class="note">Tables pool every metre of every seed; Table 1 and Figures 11-17 show the first seed.</p>
 {"".join(sections)}
 <p class="note">All numbers are in results.json next to this page; figures are also PNG files here.</p>
 </body></html>"""
