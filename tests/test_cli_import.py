@@ -31,8 +31,8 @@ def roadgrade(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
     )
 
 
-def one_line_error(proc: subprocess.CompletedProcess[str]) -> str:
-    assert proc.returncode == 1, proc.stdout + proc.stderr
+def one_line_error(proc: subprocess.CompletedProcess[str], code: int = 1) -> str:
+    assert proc.returncode == code, proc.stdout + proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("error: ") and "Traceback" not in proc.stderr
@@ -143,4 +143,5 @@ def test_debug_shows_the_traceback(tmp_path: Path) -> None:
     ],
 )
 def test_usage_errors_are_one_line_too(tmp_path: Path, args: tuple[str, ...], message: str) -> None:
-    assert message in one_line_error(roadgrade(*args, cwd=tmp_path))
+    # usage errors keep click's exit code 2 (bad data is 1)
+    assert message in one_line_error(roadgrade(*args, cwd=tmp_path), code=2)

@@ -69,7 +69,8 @@ def main() -> None:
         sys.exit(130)
     except Exception as exc:  # the CLI's single place that turns errors into messages
         if isinstance(exc, _click_exceptions()):
-            exc.show()  # type: ignore[attr-defined]
+            # a usage error: one line too, with the exit code click gives it (2)
+            typer.echo(f"error: {exc.format_message()} (try --help)", err=True)  # type: ignore[attr-defined]
             sys.exit(exc.exit_code)  # type: ignore[attr-defined]
         if _DEBUG or "--debug" in sys.argv or os.environ.get("ROADGRADE_DEBUG"):
             raise

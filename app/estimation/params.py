@@ -158,8 +158,9 @@ class EstimationParams:
     aggregation: AggregationParams = field(default_factory=AggregationParams)
     matching: MatchParams = field(default_factory=MatchParams)
     speed_source: Literal["auto", "obd", "gps"] = "auto"
-    # the first and last trim_m of a trip never contribute: leaving and entering car parks
-    # (walking-pace turns over kerbs) and privacy; the service uses ROADGRADE_TRIM_M (200 m)
+    # the first and last trim_m of a trip never contribute to road segments: leaving and
+    # entering car parks (walking-pace turns over kerbs) and privacy; the service uses
+    # ROADGRADE_TRIM_M (200 m). The trip-only profile keeps them.
     trim_m: float = 100.0
 
     def to_dict(self) -> dict[str, Any]:

@@ -230,7 +230,9 @@ def _process(
     odometer = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / rate)))
     total_m = float(odometer[-1])
     use = tl.valid.copy()
-    if params.trim_m > 0:
+    # the trim keeps a trip's ends out of what it contributes to road segments; a trip-only
+    # profile (no map) is the user's own and keeps them
+    if params.trim_m > 0 and network is not None:
         use &= (odometer >= params.trim_m) & (odometer <= total_m - params.trim_m)
     stop_odo = (
         np.array([odometer[(s0 + s1) // 2] for s0, s1 in al.stops]) if al.stops else np.zeros(0)

@@ -110,30 +110,36 @@ def _event_fit(
     best_score = -np.inf
     lead = int(5.0 * rate_hz)  # the mode forgets its start within a few seconds
     ctx = [slice(max(w.start - lead, 0), w.stop) for w in wins]
+    # every window's context as one row of a padded 2-D array (padded at the end with its last
+    # value, which a causal filter never sees before the end): one filter call per mode
+    width = max(c.stop - c.start for c in ctx)
+    acc = np.empty((len(ctx), width))
+    for r, c in enumerate(ctx):
+        seg = accel_mps2[c]
+        acc[r, : seg.size] = seg
+        acc[r, seg.size :] = seg[-1]
+    parts = (np.minimum(acc, 0.0), np.maximum(acc, 0.0))  # braking and accelerating respond apart
+    offsets = [w.start - c.start for w, c in zip(wins, ctx, strict=True)]
+    lengths = [w.stop - w.start for w in wins]
+    ys = [pitch_deg[w] - pitch_deg[w].mean() for w in wins]
+    y = np.concatenate(ys)
+    yy = max(float((y * y).sum()), 1e-12)
     for f in (0.9, 1.1, 1.3, 1.5, 1.8):
         for z in (0.3, 0.45, 0.65):
-            xs, ys = [], []
-            coeffs = _mode_filter(f, z, rate_hz)
-            for w, c in zip(wins, ctx, strict=True):
-                a_c = accel_mps2[c]
-                # a linear mode: the braking and accelerating parts respond separately
-                neg = mode_response(np.minimum(a_c, 0.0), f, z, rate_hz, coeffs)[
-                    w.start - c.start :
+            b, a, zi = _mode_filter(f, z, rate_hz)
+            cols = []
+            for part in parts:
+                resp, _ = signal.lfilter(b, a, part, axis=1, zi=zi[None, :] * part[:, :1])
+                col = [
+                    resp[r, o : o + n]
+                    for r, (o, n) in enumerate(zip(offsets, lengths, strict=True))
                 ]
-                pos = mode_response(np.maximum(a_c, 0.0), f, z, rate_hz, coeffs)[
-                    w.start - c.start :
-                ]
-                y = pitch_deg[w]
-                xs.append(np.column_stack([neg - neg.mean(), pos - pos.mean()]))
-                ys.append(y - y.mean())
-            x = np.vstack(xs)
-            y = np.concatenate(ys)
+                cols.append(np.concatenate([c_ - c_.mean() for c_ in col]))
+            x = np.column_stack(cols)
             if not np.isfinite(x).all() or (x * x).sum(axis=0).min() <= 0:
                 continue
             (k_dive, k_squat), *_ = np.linalg.lstsq(x, y, rcond=None)
-            score = 1.0 - float(((y - x @ np.array([k_dive, k_squat])) ** 2).sum()) / max(
-                float((y * y).sum()), 1e-12
-            )
+            score = 1.0 - float(((y - x @ np.array([k_dive, k_squat])) ** 2).sum()) / yy
             if score > best_score:
                 best_score = score
                 best = SuspensionFit(
