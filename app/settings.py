@@ -62,7 +62,16 @@ class Settings(BaseSettings):
         default=64 << 20, gt=0, description="Cap on the request body (bytes)."
     )
     max_decompressed_bytes: int = Field(
-        default=512 << 20, gt=0, description="Cap on a trip after gzip decompression (bytes)."
+        default=256 << 20,
+        gt=0,
+        description="Cap on a trip after gzip decompression (bytes); ~4 h at 200 Hz. Parsing "
+        "holds about 16x this in memory, so it also bounds an upload's memory.",
+    )
+    max_concurrent_decodes: int = Field(
+        default=2,
+        ge=1,
+        description="Uploads decoded and validated at once per API process (memory bound); "
+        "the others wait their turn.",
     )
     max_roads_bytes: int = Field(
         default=256 << 20, gt=0, description="Cap on a road network upload."

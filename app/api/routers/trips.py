@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import logging
 from functools import partial
+from typing import Any
 
+import anyio
+import anyio.to_thread
 from fastapi import APIRouter, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 
@@ -71,6 +74,15 @@ def enqueue_quietly(queue: TaskQueue, name: str, **kwargs: object) -> None:
         log.exception("could not enqueue %s %s; the sweeper will requeue it", name, kwargs)
 
 
+def decode_limiter(app: Any, tokens: int) -> anyio.CapacityLimiter:
+    """The process's limiter of concurrent upload decodes (created on first use)."""
+    limiter = getattr(app.state, "decode_limiter", None)
+    if limiter is None:
+        limiter = anyio.CapacityLimiter(tokens)
+        app.state.decode_limiter = limiter
+    return limiter
+
+
 @router.post(
     "",
     status_code=status.HTTP_202_ACCEPTED,
@@ -102,9 +114,11 @@ async def upload_trip(
     payload = await read_body_capped(request, settings.max_upload_bytes)
     limits = TripLimits(max_decompressed_bytes=settings.max_decompressed_bytes)
     assert device.device_id is not None
-    # a converted export (a Sensor Logger zip) becomes a trip of the uploading token's device
-    upload = await run_in_threadpool(
-        partial(decode_upload, device_id=device.device_id), payload, media_type, encoding, limits
+    # a converted export (a Sensor Logger zip) becomes a trip of the uploading token's device;
+    # decoding holds many times the trip's size, so only a few run at once
+    upload = await anyio.to_thread.run_sync(
+        partial(decode_upload, payload, media_type, encoding, limits, device_id=device.device_id),
+        limiter=decode_limiter(request.app, settings.max_concurrent_decodes),
     )
     # A gzip upload is stored as sent (its decompressed bytes are what raw_sha256 hashes).
     raw_gzip = payload if encoding == "gzip" else await run_in_threadpool(gzip_bytes, upload.body)
