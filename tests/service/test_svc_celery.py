@@ -1,7 +1,7 @@
 """Real Celery worker processes on the real Redis and PostGIS, fed through the HTTP API.
 
-One test SIGKILLs the whole worker (main process and pool child) while it processes a trip and
-shows that a new worker still processes the trip, exactly once.
+The SIGKILL-mid-task test (a new worker still processes the trip exactly once, and the
+aggregates equal a run without the kill) is in test_svc_faults.py.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from typing import Any
 
 import httpx
 import pytest
-import sqlalchemy as sa
 
 from .conftest import LiveServer, World
 
@@ -216,51 +215,3 @@ def test_worker_processes_uploads_then_beat_aggregates(
         # nothing changed since the periodic run: no estimate was rewritten
         assert done["n_updated"] == 0
     assert "roadgrade.process_trip" in worker.log()
-
-
-def count(url: str, sql: str, **params: Any) -> int:
-    engine = sa.create_engine(url)
-    with engine.connect() as conn:
-        n = int(conn.execute(sa.text(sql), params).scalar_one())
-    engine.dispose()
-    return n
-
-
-def test_killed_worker_mid_task_still_processes_the_trip_once(
-    celery_api: LiveServer,
-    start_worker: Callable[..., Worker],
-    small_world: World,
-    worker_env: dict[str, str],
-) -> None:
-    url = worker_env["ROADGRADE_DATABASE_URL"]
-    first = start_worker("victim", beat=False)
-    trip_id = upload_world(celery_api, small_world, n=1)[0]
-    status_sql = "SELECT count(*) FROM trips WHERE trip_id = :t AND status = 'processing'"
-    engine = sa.create_engine(url)
-
-    def processing() -> bool:
-        with engine.connect() as conn:
-            return bool(conn.execute(sa.text(status_sql), {"t": trip_id}).scalar_one())
-
-    # poll tightly: the kill must land while the core is computing (about a second)
-    wait_for(processing, 60, "processing to start", first, poll_s=0.005)
-    engine.dispose()
-    first.kill()
-    assert count(url, status_sql, t=trip_id) == 1, "the trip finished before the kill"
-    assert count(url, "SELECT count(*) FROM passes WHERE trip_id = :t", t=trip_id) == 0
-    # A new worker (with beat: the sweeper) picks the trip up once the dead one's lease expires.
-    second = start_worker("rescuer", beat=True)
-    with celery_api.operator as op:
-        final = wait_for(
-            lambda: (s := trip_status(op, trip_id))["status"] == "processed" and s,
-            120,
-            "the trip to be processed after the kill",
-            second,
-        )
-    assert final["attempts"] >= 2
-    n_passes = count(url, "SELECT count(*) FROM passes WHERE trip_id = :t", t=trip_id)
-    assert n_passes == final["summary"]["passes"] > 0
-    assert count(url, "SELECT count(*) FROM trip_results WHERE trip_id = :t", t=trip_id) == 1
-    # later redeliveries (Redis visibility timeout, more sweeps) change nothing
-    time.sleep(3)
-    assert count(url, "SELECT count(*) FROM passes WHERE trip_id = :t", t=trip_id) == n_passes
