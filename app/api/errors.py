@@ -7,10 +7,14 @@ unexpected exception is logged and answered with a generic 500.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeoutError
+from starlette.routing import Match
 
 from app.processing.decode import BodyTooLargeError, MalformedBodyError, UnsupportedBodyError
 from app.processing.uploads import TripConflictError
@@ -75,6 +79,38 @@ def _json(status: int, detail: Any, headers: dict[str, str] | None = None) -> JS
     return JSONResponse(status_code=status, content={"detail": detail}, headers=headers)
 
 
+def _all_routes(routes: list[Any]) -> Iterator[Any]:
+    for route in routes:
+        inner = getattr(route, "original_router", None)
+        yield from _all_routes(inner.routes) if inner is not None else (route,)
+
+
+async def _method_not_allowed(request: Request, exc: Exception) -> JSONResponse:
+    # Starlette's 405 lists the methods of the first route matching the path only; a path
+    # served by several routes (GET and DELETE /v1/trips/{id}) must list them all.
+    allowed: set[str] = set()
+    for route in _all_routes(request.app.routes):
+        match, _ = route.matches(request.scope)
+        if match != Match.NONE:
+            allowed |= set(getattr(route, "methods", None) or ())
+    return JSONResponse(
+        status_code=405,
+        content={"detail": "Method Not Allowed"},
+        headers={"Allow": ", ".join(sorted(allowed))},
+    )
+
+
+async def _database_unavailable(_: Request, exc: Exception) -> JSONResponse:
+    # A lost connection, a killed backend, a deadlock victim or an exhausted pool: the unit of
+    # work was rolled back, nothing partial is stored, and the same request can be retried.
+    log.warning("database unavailable: %s", exc)
+    return JSONResponse(
+        status_code=503,
+        content={"detail": "database unavailable; retry the request"},
+        headers={"Retry-After": "1"},
+    )
+
+
 def install(app: FastAPI) -> None:
     from app.roads import RoadsError
 
@@ -110,3 +146,8 @@ def install(app: FastAPI) -> None:
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return _json(500, "internal server error")
+
+    # a lost connection, a killed backend, an exhausted pool: 503 and the client retries
+    app.add_exception_handler(OperationalError, _database_unavailable)
+    app.add_exception_handler(PoolTimeoutError, _database_unavailable)
+    app.add_exception_handler(405, _method_not_allowed)

@@ -4,15 +4,10 @@ settings from the environment; `roadgrade serve` passes its own."""
 from __future__ import annotations
 
 import logging
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
-from fastapi import Depends, FastAPI, Request
-from fastapi.responses import JSONResponse
-from sqlalchemy.exc import OperationalError
-from sqlalchemy.exc import TimeoutError as PoolTimeoutError
-from starlette.routing import Match
+from fastapi import Depends, FastAPI
 
 from app.api import errors
 from app.api.deps import document_dependency_responses, limit_public
@@ -64,38 +59,6 @@ DATABASE_UNAVAILABLE: dict[int | str, dict[str, object]] = {
 }
 
 
-def _all_routes(routes: list[Any]) -> Iterator[Any]:
-    for route in routes:
-        inner = getattr(route, "original_router", None)
-        yield from _all_routes(inner.routes) if inner is not None else (route,)
-
-
-async def _method_not_allowed(request: Request, exc: Exception) -> JSONResponse:
-    # Starlette's 405 lists the methods of the first route matching the path only; a path
-    # served by several routes (GET and DELETE /v1/trips/{id}) must list them all.
-    allowed: set[str] = set()
-    for route in _all_routes(request.app.routes):
-        match, _ = route.matches(request.scope)
-        if match != Match.NONE:
-            allowed |= set(getattr(route, "methods", None) or ())
-    return JSONResponse(
-        status_code=405,
-        content={"detail": "Method Not Allowed"},
-        headers={"Allow": ", ".join(sorted(allowed))},
-    )
-
-
-async def _database_unavailable(_: Request, exc: Exception) -> JSONResponse:
-    # A lost connection, a killed backend, a deadlock victim or an exhausted pool: the unit of
-    # work was rolled back, nothing partial is stored, and the same request can be retried.
-    log.warning("database unavailable: %s", exc)
-    return JSONResponse(
-        status_code=503,
-        content={"detail": "database unavailable; retry the request"},
-        headers={"Retry-After": "1"},
-    )
-
-
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings if settings is not None else Settings()
 
@@ -126,9 +89,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         responses=DATABASE_UNAVAILABLE,
     )
     errors.install(app)
-    app.add_exception_handler(OperationalError, _database_unavailable)
-    app.add_exception_handler(PoolTimeoutError, _database_unavailable)
-    app.add_exception_handler(405, _method_not_allowed)
     app.include_router(trips.router)
     app.include_router(
         segments.router, dependencies=[Depends(limit_public)], responses=RATE_LIMITED
