@@ -48,7 +48,6 @@ if TYPE_CHECKING:
     from app.roads import RoadNetwork
 
 
-
 class TripDataError(ValueError):
     """The trip's data cannot support an estimate (e.g. no motion, no matched road)."""
 

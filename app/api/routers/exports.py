@@ -348,9 +348,6 @@ def encode_tile_python(items: list[PublishedSegment], z: int, x: int, y: int) ->
     )
 
 
-
-
-
 @router.get(
     "/tiles/{z}/{x}/{y}.mvt",
     response_class=Response,
