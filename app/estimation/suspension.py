@@ -75,17 +75,19 @@ def _event_windows(
     out: list[slice] = []
     n = speed_mps.size
     settle = int(1.5 * rate_hz)
+    horizon = int(10 * rate_hz)
+    fast = np.flatnonzero(speed_mps >= v_max_mps)  # samples where the car is no longer slow
     for s0, s1 in stops:
         if s1 - s0 < 1.0 * rate_hz:
             continue
-        i = s0
-        while i > 0 and speed_mps[i] < v_max_mps and s0 - i < 10 * rate_hz:
-            i -= 1
+        # arrival: back from the stop to the last fast sample (at most `horizon` back)
+        k = np.searchsorted(fast, s0) - 1
+        i = max(int(fast[k]) if k >= 0 else 0, s0 - horizon, 0)
         if s0 - i > 0.8 * rate_hz:
             out.append(slice(i, min(s0 + settle, n)))
-        j = s1
-        while j < n - 1 and speed_mps[j] < v_max_mps and j - s1 < 10 * rate_hz:
-            j += 1
+        # departure: forward from the stop to the first fast sample
+        k = np.searchsorted(fast, s1)
+        j = min(int(fast[k]) if k < fast.size else n - 1, s1 + horizon, n - 1)
         if j - s1 > 0.8 * rate_hz:
             out.append(slice(max(s1 - int(1.0 * rate_hz), 0), j))
     return out
