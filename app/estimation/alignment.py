@@ -38,10 +38,18 @@ class Alignment:
     report: CalibrationReport
 
     def gyro_bias(self, t_s: np.ndarray) -> np.ndarray:
-        """(n, 3) gyroscope bias at times `t_s`, interpolated between stops."""
+        """(n, 3) gyroscope bias at times `t_s` (phone axes), interpolated between stops."""
         out = np.empty((t_s.size, 3))
         for k in range(3):
             out[:, k] = np.interp(t_s, self.bias_t_s, self.bias_rps[:, k])
+        return out
+
+    def vehicle_gyro_bias(self, t_s: np.ndarray) -> np.ndarray:
+        """(n, 3) the same bias in vehicle axes (rotating k stop values, not n samples)."""
+        rotated = self.bias_rps @ self.rotation.T
+        out = np.empty((t_s.size, 3))
+        for k in range(3):
+            out[:, k] = np.interp(t_s, self.bias_t_s, rotated[:, k])
         return out
 
     def stationary_mask(self, n: int) -> np.ndarray:
@@ -159,10 +167,8 @@ def align(
         notes.append(
             "no stationary period: z_u from the mean specific force, gyro bias from the mean rate"
         )
-    bias_at = np.empty((n, 3))
-    for k in range(3):
-        bias_at[:, k] = np.interp(t_s, bias_t, bias[:, k])
-    yaw_rate = (gyro - bias_at) @ z_u
+    # yaw rate about z_u: only the bias's component along z_u is needed
+    yaw_rate = gyro @ z_u - np.interp(t_s, bias_t, bias @ z_u)
     straight = (
         (np.abs(yaw_rate) < params.straight_yaw_rate_rps)
         & (np.abs(accel_mps2) > params.min_forward_acc_mps2)

@@ -213,7 +213,9 @@ def _process(
             a = np.gradient(v, 1.0 / rate)
         lap("obd_offset")
     stationary = al.stationary_mask(t.size)
-    sig = to_vehicle_frame(t, rate, tl.acc, tl.gyro, al.gyro_bias(t), al.rotation, v, a, stationary)
+    sig = to_vehicle_frame(
+        t, rate, tl.acc, tl.gyro, al.vehicle_gyro_bias(t), al.rotation, v, a, stationary
+    )
     roll = roll_estimate(sig, params.pitch.roll_time_constant_s)
     theta_gyro = gyro_pitch(sig, roll)
     theta_acc = accel_pitch(sig)
@@ -509,7 +511,10 @@ def _passes(
         if base is not None and cache is not None:
             q = coarse_mean(base, i0, factor, j0, m)
             pp.similarity = similarity(dem_grade, q, asz, params.offset.d_sim_m).astype(np.float32)
-        _indiv(pp, params, seg.length_m)
+        if base is not None:
+            # the drift fit is linear in the anchors and its robust weights see only residuals,
+            # so against offset-corrected anchors it is this profile shifted by the offset
+            pp.indiv_deg = (base - pp.direction * pp.offset_deg).astype(np.float32)
         out.append(pp)
     return out
 

@@ -50,14 +50,15 @@ def to_vehicle_frame(
     rate_hz: float,
     acc: np.ndarray,
     gyro: np.ndarray,
-    gyro_bias: np.ndarray,
+    vehicle_gyro_bias: np.ndarray,
     rotation: np.ndarray,
     speed_mps: np.ndarray,
     accel_mps2: np.ndarray,
     stationary: np.ndarray,
 ) -> VehicleSignals:
     f = _rotate(acc, rotation)
-    w = _rotate(gyro - gyro_bias, rotation)
+    w = _rotate(gyro, rotation)
+    w -= vehicle_gyro_bias
     # zero-rate update: a stationary vehicle does not rotate
     w[stationary] = 0.0
     yaw_rate = -w[:, 2]  # heading rate, clockwise positive

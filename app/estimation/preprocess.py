@@ -140,9 +140,19 @@ def hampel(x: np.ndarray, half_window: int = 3, n_sigma: float = 3.0) -> np.ndar
 def speed_on_timeline(
     t_src: np.ndarray, v_src: np.ndarray, t: np.ndarray, cutoff_hz: float, rate_hz: float
 ) -> np.ndarray:
-    """Interpolate a speed stream onto the timeline and smooth it (zero phase)."""
-    v = np.interp(t, t_src, v_src, left=v_src[0], right=v_src[-1])
-    return np.clip(lowpass_slow(v, cutoff_hz, rate_hz), 0.0, None)
+    """Interpolate a speed stream onto the timeline and smooth it (zero phase).
+
+    The smoothing runs on a grid of ~20x the cut-off (a speed sampled at 1-10 Hz holds nothing
+    faster), then the result is interpolated onto the timeline.
+    """
+    grid_hz = max(20.0 * cutoff_hz, 10.0)
+    if t.size < 64 or grid_hz >= rate_hz:
+        v = np.interp(t, t_src, v_src, left=v_src[0], right=v_src[-1])
+        return np.clip(lowpass(v, cutoff_hz, rate_hz), 0.0, None)
+    grid = np.arange(t[0], t[-1] + 0.5 / grid_hz, 1.0 / grid_hz)
+    v = np.interp(grid, t_src, v_src, left=v_src[0], right=v_src[-1])
+    smooth = lowpass(v, cutoff_hz, grid_hz)
+    return np.clip(np.interp(t, grid, smooth), 0.0, None)
 
 
 def _xcorr_lag(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[int, float]:

@@ -170,7 +170,15 @@ def estimate_suspension(
     if not params.enabled or pitch_gyro_deg.size < 10 * rate_hz:
         return default
     if stops and speed_mps is not None:
-        fit = _event_fit(pitch_gyro_deg, accel_mps2, speed_mps, stops, rate_hz)
+        # the mode is below 2 Hz and the pitch already low-passed at 4 Hz: fit at ~50 Hz
+        dec = max(round(rate_hz / 50.0), 1)
+        fit = _event_fit(
+            pitch_gyro_deg[::dec],
+            accel_mps2[::dec],
+            speed_mps[::dec],
+            [(s0 // dec, s1 // dec) for s0, s1 in stops],
+            rate_hz / dec,
+        )
         if fit is not None:
             fit.k_deg_per_mps2 = float(np.clip(fit.k_deg_per_mps2, 0.0, params.max_k_deg_per_mps2))
             fit.k_squat_deg_per_mps2 = float(np.clip(fit.k_squat, 0.0, params.max_k_deg_per_mps2))
