@@ -44,7 +44,7 @@ def main() -> int:
     from app.aggregation import discover_truth
     from app.elevation import open_dem
     from app.estimation.params import EstimationParams
-    from app.estimation.pipeline import DemSegmentCache, process_trip
+    from app.estimation.pipeline import DemSegmentCache, estimate_trip
     from app.roads import build_network, read_roads
     from app.simulation.fleet import generate, write_world
     from app.trips import load_trip
@@ -65,7 +65,7 @@ def main() -> int:
         f"{len(trip.gps)} GNSS fixes, {trip_path.stat().st_size / 1e6:.1f} MB gzip"
     )
     # warm-up (imports, caches)
-    process_trip(trip, network, dem, params)
+    estimate_trip(trip, network, dem, params)
     raw, full_load, proc = [], [], []
     stages: dict[str, list[float]] = {}
     for _ in range(args.repeat):
@@ -75,7 +75,7 @@ def main() -> int:
         tr = load_trip(trip_path)
         t2 = time.perf_counter()
         cache = DemSegmentCache(dem, params.offset.dem_grade_window_m, params.anchors.bin_m)
-        res = process_trip(tr, network, dem, params, dem_cache=cache)
+        res = estimate_trip(tr, network, dem, params, dem_cache=cache)
         t3 = time.perf_counter()
         assert res.status == "processed", res.reason
         raw.append(t1 - t0)
@@ -88,7 +88,7 @@ def main() -> int:
     print(f"\nmedians over {args.repeat} runs, one core, scaled to one hour of driving:")
     print(f"  load only (gunzip + JSON + numpy): {med(raw) * scale:.3f} s")
     print(f"  load + validate (load_trip):       {med(full_load) * scale:.3f} s")
-    print(f"  per-trip pipeline (process_trip):  {med(proc) * scale:.3f} s")
+    print(f"  per-trip pipeline (estimate_trip):  {med(proc) * scale:.3f} s")
     print(f"  load + pipeline / load only:       {(med(full_load) + med(proc)) / med(raw):.2f}x")
     print(f"  pipeline / load only:              {med(proc) / med(raw):.2f}x")
     print(

@@ -11,7 +11,7 @@ from app.estimation.alignment import AlignmentError, align, find_stationary
 from app.estimation.drift import correct_profile
 from app.estimation.offset import elevation_offset, similarity
 from app.estimation.params import AlignmentParams, DriftParams, EstimationParams, OffsetParams
-from app.estimation.pipeline import process_trip
+from app.estimation.pipeline import estimate_trip
 from app.estimation.preprocess import lowpass, speed_on_timeline
 from app.trips import parse_trip
 
@@ -47,7 +47,7 @@ def test_speed_on_timeline_interpolates_and_smooths() -> None:
 @pytest.mark.parametrize("grade_deg", [-4.0, 0.0, 3.0])
 def test_constant_grade_road_gives_that_grade(grade_deg: float) -> None:
     doc, truth = synthetic_doc(straight_path(grade_deg), seed=1)
-    res = process_trip(parse_trip(doc), keep_signals=True)
+    res = estimate_trip(parse_trip(doc), keep_signals=True)
     assert res.status == "processed", res.reason
     err = track_error(res, truth, 120.0, 1500.0)
     assert err.size > 1000
@@ -60,7 +60,7 @@ def test_known_mount_rotation_is_recovered() -> None:
     mount = Rotation.from_euler("zyx", [123.0, -35.0, 71.0], degrees=True)
     doc, _ = synthetic_doc(straight_path(1.0), mount=mount, seed=2)
     trip = parse_trip(doc)
-    res = process_trip(trip, keep_signals=True)
+    res = estimate_trip(trip, keep_signals=True)
     rot = np.asarray(res.calibration.rotation)  # rows: x_u, y_u, z_u in phone axes
     truth = mount.as_matrix()  # body_from_phone: rows are the body axes in phone axes
     angle = Rotation.from_matrix(rot @ truth.T).magnitude()
@@ -145,7 +145,7 @@ def test_elevation_offset_recovers_a_known_offset_despite_a_bridge() -> None:
 
 def test_dive_and_squat_gradients_are_estimated() -> None:
     doc, _ = synthetic_doc(straight_path(0.5, stops_m=(300.0, 600.0, 900.0, 1200.0)), seed=4)
-    res = process_trip(parse_trip(doc))
+    res = estimate_trip(parse_trip(doc))
     # VEHICLES[0]: 0.42 deg per m/s^2 braking, squat 70 % of that (the holder adds nothing)
     assert res.suspension_k_deg_per_mps2 == pytest.approx(0.42, abs=0.08)
     assert res.suspension_k_squat_deg_per_mps2 == pytest.approx(0.42 * 0.70, abs=0.08)
@@ -155,7 +155,7 @@ def test_noisy_phone_still_close_on_constant_grade() -> None:
     from app.simulation.scenarios import PHONES
 
     doc, truth = synthetic_doc(straight_path(2.0), seed=6, phone=PHONES["mpu6500-class"])
-    res = process_trip(parse_trip(doc), keep_signals=True)
+    res = estimate_trip(parse_trip(doc), keep_signals=True)
     err = track_error(res, truth, 120.0, 1500.0)
     # no DEM, so the calibration's accelerometer-bias offset stays: bound it loosely and the
     # shape (error about its median) tightly
@@ -169,7 +169,7 @@ def test_trip_that_never_moves_is_rejected() -> None:
         doc["streams"]["gyroscope"][k] = doc["streams"]["gyroscope"][k] * 0.0
     doc["streams"]["obd_speed"]["speed"] = doc["streams"]["obd_speed"]["speed"] * 0.0
     doc["streams"]["gps"]["speed"] = doc["streams"]["gps"]["speed"] * 0.0
-    res = process_trip(parse_trip(doc), params=EstimationParams())
+    res = estimate_trip(parse_trip(doc), params=EstimationParams())
     assert res.status == "rejected"
     assert "never moves" in (res.reason or "")
 

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 from synthetic import straight_path, synthetic_doc
 
-from app.estimation.pipeline import process_trip
+from app.estimation.pipeline import estimate_trip
 from app.trips import parse_trip
 
 _BASE = {}
@@ -20,7 +20,7 @@ def _base():
         path = straight_path(2.5, length_m=1200.0, stops_m=(450.0, 800.0))
         doc, truth = synthetic_doc(path, mount=Rotation.identity(), seed=11)
         _BASE["doc"], _BASE["truth"] = doc, truth
-        _BASE["ref"] = process_trip(parse_trip(doc))
+        _BASE["ref"] = estimate_trip(parse_trip(doc))
     return _BASE
 
 
@@ -42,7 +42,7 @@ def _rotated(doc: dict, rot: Rotation) -> dict:
 def test_profile_does_not_depend_on_mount_orientation(q: list[float]) -> None:
     base = _base()
     rot = Rotation.from_quat(np.asarray(q) / np.linalg.norm(q))
-    res = process_trip(parse_trip(_rotated(base["doc"], rot)))
+    res = estimate_trip(parse_trip(_rotated(base["doc"], rot)))
     ref = base["ref"]
     assert res.status == "processed"
     a, b = ref.track.grade_deg, res.track.grade_deg
@@ -56,8 +56,8 @@ def test_reversing_the_direction_flips_the_sign() -> None:
     rev_doc, _ = synthetic_doc(
         straight_path(3.0, length_m=1200.0, stops_m=(450.0, 800.0), reverse=True), seed=5
     )
-    f = process_trip(parse_trip(fwd_doc)).track
-    r = process_trip(parse_trip(rev_doc)).track
+    f = estimate_trip(parse_trip(fwd_doc)).track
+    r = estimate_trip(parse_trip(rev_doc)).track
     # the same road: forward distance x is reverse distance L - x
     length = 1200.0
     x = np.arange(150.0, 1050.0, 1.0)

@@ -12,7 +12,7 @@ import pyproj
 import pytest
 from shared_data import require_shared
 
-from app.estimation.pipeline import process_trip
+from app.estimation.pipeline import estimate_trip
 from app.trips import parse_trip
 
 
@@ -75,7 +75,7 @@ def test_trip_only_profile_on_the_comma2k19_drive() -> None:
     base = require_shared("comma2k19-example/40")
     doc, t_pose, grade_true = comma_trip(base)
     assert grade_true.min() < -2.0 and grade_true.max() > 3.0  # about -4.5 % .. +6 %
-    res = process_trip(parse_trip(doc), keep_signals=True)
+    res = estimate_trip(parse_trip(doc), keep_signals=True)
     assert res.status == "processed", res.reason
     assert res.calibration is not None and res.calibration.method == "fallback-mean"
     sig = res.signals

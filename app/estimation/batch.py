@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from app.aggregation.segment import aggregate_segment
 from app.estimation.params import EstimationParams
-from app.estimation.pipeline import DemSegmentCache, process_trip
+from app.estimation.pipeline import DemSegmentCache, estimate_trip
 from app.estimation.products import PassProduct, SegmentEstimate, TripResult
 from app.trips import TripError, load_trip
 
@@ -48,7 +48,7 @@ def run_batch(
             if on_trip:
                 on_trip(name, None, str(exc))
             continue
-        res = process_trip(trip, network, dem, params, dem_cache=cache)
+        res = estimate_trip(trip, network, dem, params, dem_cache=cache)
         out.trips.append(res)
         if on_trip:
             on_trip(name, res, res.reason)

@@ -6,7 +6,7 @@
     profiles and anchors on fixed segment grids -> offset from the DEM (4.2) -> Indiv-Prof
     (4.1.2 against the trip's own offset-corrected anchors).
 
-`process_trip` never raises for bad data: a trip that cannot be used comes back with
+`estimate_trip` never raises for bad data: a trip that cannot be used comes back with
 status "rejected" and a reason a person can act on.
 """
 
@@ -107,7 +107,7 @@ def _rejected(trip: Trip, reason: str, notes: list[str]) -> TripResult:
     )
 
 
-def process_trip(
+def estimate_trip(
     trip: Trip,
     network: RoadNetwork | None = None,
     dem: Dem | None = None,

@@ -1,6 +1,6 @@
 """Intermediate products of the per-trip pipeline, as stored between the two stages.
 
-The per-trip stage (`app.estimation.pipeline.process_trip`) turns one trip into `PassProduct`s,
+The per-trip stage (`app.estimation.pipeline.estimate_trip`) turns one trip into `PassProduct`s,
 one per traversal of a road segment; the cross-trip stage (`app.aggregation.segment`) reads the
 passes of one segment from any number of trips. All arrays of a pass are on fixed grids that
 start at the segment's first coordinate and run in the segment's geometry direction, so passes

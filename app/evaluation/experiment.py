@@ -16,7 +16,7 @@ from app.elevation import Dem, grade_from_elevation, open_dem
 from app.estimation.grid import profile_points
 from app.estimation.offset import high_similarity_regions, paper_offset
 from app.estimation.params import AggregationMethod, EstimationParams
-from app.estimation.pipeline import DemSegmentCache, _indiv, process_trip
+from app.estimation.pipeline import DemSegmentCache, _indiv, estimate_trip
 from app.estimation.products import PassProduct, TripResult
 from app.evaluation.baselines import DEM_BASELINE_WINDOW_M, DEM_SMOOTH_WINDOW_M, third_pitch_deg
 from app.evaluation.metrics import ErrorSample
@@ -120,7 +120,9 @@ def process_all(
     cache = DemSegmentCache(world.dem, params.offset.dem_grade_window_m, params.anchors.bin_m)
     results, signals = [], {}
     for trip in trips:
-        r = process_trip(trip, world.network, world.dem, params, dem_cache=cache, keep_signals=keep)
+        r = estimate_trip(
+            trip, world.network, world.dem, params, dem_cache=cache, keep_signals=keep
+        )
         if keep and r.signals is not None:
             signals[r.trip_id] = r.signals
             r.signals = None

@@ -73,7 +73,7 @@ def _release_quietly(ctx: ProcessingContext, trip_id: str, token: str) -> None:
 
 def process_trip(ctx: ProcessingContext, trip_id: str, *, force: bool = False) -> TripOutcome:
     """Process one stored trip. Returns what happened; never raises for bad trip data."""
-    from app.estimation.pipeline import process_trip as core_process_trip
+    from app.estimation.pipeline import estimate_trip
 
     now = utcnow()
     token = uuid.uuid4().hex
@@ -126,7 +126,7 @@ def process_trip(ctx: ProcessingContext, trip_id: str, *, force: bool = False) -
             reason = plausibility.implausible_reason(trip, ctx.config.plausibility)
         if trip is not None and reason is None:
             fp = plausibility.fingerprint_trip(trip, ctx.config.plausibility)
-            result = core_process_trip(trip, ctx.network(), ctx.dem(), ctx.params)
+            result = estimate_trip(trip, ctx.network(), ctx.dem(), ctx.params)
     except Exception:
         log.exception("processing trip %s failed (attempt %d)", trip_id, attempts)
         with ctx.db.unit_of_work() as session:

@@ -14,7 +14,7 @@ import sqlalchemy as sa
 from app.aggregation.segment import aggregate_segment
 from app.elevation import open_dem
 from app.estimation.params import EstimationParams
-from app.estimation.pipeline import process_trip as core_process_trip
+from app.estimation.pipeline import estimate_trip
 from app.processing import aggregation, sweep
 from app.processing import trips as processing_trips
 from app.processing.context import ProcessingConfig, ProcessingContext, fingerprint
@@ -147,7 +147,7 @@ def test_service_estimates_equal_the_offline_pipeline(db: Database, small_world:
     dem = open_dem(small_world.dem_path)
     passes = []
     for path in small_world.trip_paths:
-        passes += core_process_trip(load_trip(path), network, dem, PARAMS).passes
+        passes += estimate_trip(load_trip(path), network, dem, PARAMS).passes
     compared = 0
     with db.unit_of_work(write=False) as s:
         for seg in network.segments:
