@@ -35,10 +35,9 @@ import sqlalchemy as sa
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from app.estimation.params import EstimationParams  # noqa: E402
 from app.estimation.products import PassProduct, SegmentEstimate  # noqa: E402
 from app.processing import aggregation  # noqa: E402
-from app.processing.context import ProcessingConfig, ProcessingContext, fingerprint  # noqa: E402
+from app.processing.context import ProcessingContext  # noqa: E402
 from app.roads import build_network, roads_from_geojson  # noqa: E402
 from app.settings import Settings  # noqa: E402
 from app.store import Database, TripStatus, migrate, utcnow  # noqa: E402
@@ -46,7 +45,6 @@ from app.store import devices as store_devices  # noqa: E402
 from app.store import segments as store_segments  # noqa: E402
 from app.store import trips as store_trips  # noqa: E402
 from app.store.models import TripRow  # noqa: E402
-from app.trips.parse import TripLimits  # noqa: E402
 
 OPERATOR = "bench-operator-token-0123456789"
 PG_DEFAULT = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -101,7 +99,7 @@ def percentiles(samples: list[float]) -> dict[str, float]:
 
 
 def bench_uploads(db_url: str, data_dir: Path, trips: list[bytes], rounds: int) -> dict[str, Any]:
-    settings = Settings(
+    settings = Settings.build(
         data_dir=data_dir, database_url=db_url, worker="none", operator_tokens=[OPERATOR]
     )
     server, thread, base = start_api(settings)
@@ -190,7 +188,7 @@ def bench_reads(db_url: str, data_dir: Path, grid_n: int, n_requests: int) -> di
     db = Database(db_url)
     ids = seed_segments(db, grid_n)
     db.dispose()
-    settings = Settings(
+    settings = Settings.build(
         data_dir=data_dir,
         database_url=db_url,
         worker="none",
@@ -312,13 +310,7 @@ def bench_aggregation(db_url: str, n_segments: int, n_trips: int) -> dict[str, A
             )
             store_segments.mark_dirty(s, changed)
     write_s = time.perf_counter() - t_write
-    params = EstimationParams()
-    ctx = ProcessingContext(
-        db,
-        ProcessingConfig(
-            params=params, trip_limits=TripLimits(), params_fingerprint=fingerprint(params)
-        ),
-    )
+    ctx = ProcessingContext.from_settings(Settings.build(database_url=db.url), db)
     t0 = time.perf_counter()
     stats = aggregation.aggregate_dirty(ctx)
     agg_s = time.perf_counter() - t0

@@ -25,7 +25,7 @@ def _database_url() -> str:
         return str(url)
     from app.settings import Settings  # the entry point builds the settings, not the import
 
-    return Settings().resolved_database_url
+    return Settings().store.resolved_database_url
 
 
 def run_migrations_offline() -> None:

@@ -92,7 +92,7 @@ def _is_operator(token: str, operator_tokens: list[str]) -> bool:
 
 def get_principal(request: Request) -> Principal:
     token = _bearer_token(request)
-    if _is_operator(token, get_settings(request).operator_tokens):
+    if _is_operator(token, get_settings(request).api.operator_tokens):
         return Principal("operator")
     # A short session of its own: an upload must not hold a transaction while it streams.
     with get_database(request).unit_of_work(write=False) as session:

@@ -13,10 +13,9 @@ from app.api import errors
 from app.api.deps import document_dependency_responses, limit_public
 from app.api.ratelimit import RateLimiter
 from app.api.routers import admin, exports, health, ingest, map, segments, trips
-from app.processing.context import ProcessingConfig, ProcessingContext
+from app.processing.context import ProcessingContext
 from app.processing.queue import CeleryTaskQueue, InProcessWorker, NullQueue, TaskQueue
 from app.settings import Settings
-from app.store import Database
 
 log = logging.getLogger("app.api")
 
@@ -32,20 +31,11 @@ Authenticate with `Authorization: Bearer <token>`.
 
 
 def build_queue(settings: Settings, ctx: ProcessingContext) -> TaskQueue:
-    mode = settings.resolved_worker
+    mode = settings.worker.resolved_mode
     if mode == "celery":
-        assert settings.redis_url is not None
-        return CeleryTaskQueue(
-            settings.redis_url, visibility_timeout_s=settings.resolved_visibility_timeout_s
-        )
+        return CeleryTaskQueue.from_settings(settings.worker)
     if mode == "inprocess":
-        return InProcessWorker(
-            ctx,
-            threads=settings.inprocess_threads,
-            aggregation_interval_s=settings.aggregation_interval_s,
-            sweep_interval_s=settings.sweep_interval_s,
-            retention_interval_s=settings.retention_interval_s,
-        )
+        return InProcessWorker(ctx, settings.schedule, threads=settings.worker.inprocess_threads)
     return NullQueue()
 
 
@@ -64,8 +54,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        db = Database(settings.resolved_database_url)
-        ctx = ProcessingContext(db, ProcessingConfig.from_settings(settings))
+        ctx = ProcessingContext.from_settings(settings)
+        db = ctx.db
         queue = build_queue(settings, ctx)
         app.state.settings = settings
         app.state.db = db
@@ -73,7 +63,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.queue = queue
         app.state.ratelimiter = RateLimiter.from_settings(settings)
         queue.start()
-        log.info("roadgrade API up: database %s, worker %s", db.dialect, settings.resolved_worker)
+        log.info(
+            "roadgrade API up: database %s, worker %s", db.dialect, settings.worker.resolved_mode
+        )
         try:
             yield
         finally:

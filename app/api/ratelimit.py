@@ -161,20 +161,20 @@ class RateLimiter:
         return cls(
             uploads=Limit(
                 "uploads",
-                settings.rate_limit_uploads_per_min / 60.0,
-                settings.rate_limit_upload_burst,
+                settings.rate_limits.uploads_per_min / 60.0,
+                settings.rate_limits.upload_burst,
             ),
             requests=Limit(
                 "requests",
-                settings.rate_limit_requests_per_min / 60.0,
-                settings.rate_limit_request_burst,
+                settings.rate_limits.requests_per_min / 60.0,
+                settings.rate_limits.request_burst,
             ),
             public=Limit(
                 "public",
-                settings.rate_limit_public_per_min / 60.0,
-                settings.rate_limit_public_burst,
+                settings.rate_limits.public_per_min / 60.0,
+                settings.rate_limits.public_burst,
             ),
-            redis_url=settings.redis_url,
+            redis_url=settings.worker.redis_url,
         )
 
     @property

@@ -30,7 +30,7 @@ def migrate_cmd(
     from app.store import migrate
 
     settings = Settings()
-    migrate.upgrade(settings.resolved_database_url, revision)
+    migrate.upgrade(settings.store.resolved_database_url, revision)
     typer.echo(f"database at revision {revision}")
 
 
@@ -45,7 +45,7 @@ def create_device_cmd(label: Annotated[str, typer.Argument(help="A name for the 
     from app.store import devices as store_devices
 
     settings = Settings()
-    db = Database(settings.resolved_database_url)
+    db = Database(settings.store.resolved_database_url)
     try:
         with db.unit_of_work() as session:
             device, token = store_devices.create_device(session, label, utcnow())
@@ -66,19 +66,19 @@ def reprocess_cmd(
 
     Example: ROADGRADE_REDIS_URL=redis://localhost:6379/0 roadgrade admin reprocess --all
     """
-    from app.processing.names import PROCESS_TRIP
+    from app.processing.jobs import PROCESS_TRIP
     from app.processing.queue import CeleryTaskQueue
     from app.settings import Settings
     from app.store import Database, utcnow
     from app.store import trips as store_trips
 
     settings = Settings()
-    if not settings.redis_url:
+    if not settings.worker.redis_url:
         raise typer.BadParameter(
             "ROADGRADE_REDIS_URL is not set; on the embedded default use "
             "POST /v1/admin/trips/{id}/reprocess"
         )
-    db = Database(settings.resolved_database_url)
+    db = Database(settings.store.resolved_database_url)
     try:
         with db.unit_of_work() as session:
             ids = store_trips.trip_ids(session) if all_trips else list(trip_ids or [])
@@ -86,9 +86,7 @@ def reprocess_cmd(
             ids = [i for i in ids if store_trips.requeue(session, i, now, reset_attempts=True)]
     finally:
         db.dispose()
-    queue = CeleryTaskQueue(
-        settings.redis_url, visibility_timeout_s=settings.resolved_visibility_timeout_s
-    )
+    queue = CeleryTaskQueue.from_settings(settings.worker)
     for trip_id in ids:
         queue.send(PROCESS_TRIP, trip_id=trip_id, force=True)
     queue.stop()

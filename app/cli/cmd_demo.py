@@ -116,7 +116,7 @@ def demo(
 
     operator_token = secrets.token_urlsafe(24)
     n_phones = len(set(phones.values()))
-    settings = Settings(
+    settings = Settings.build(
         data_dir=data_dir,
         database_url=None,
         redis_url=None,
@@ -129,10 +129,10 @@ def demo(
         sweep_interval_s=10.0,
     )
     _fresh_database(data_dir)
-    migrate.upgrade(settings.resolved_database_url)
+    migrate.upgrade(settings.store.resolved_database_url)
     server, thread = _start_server(settings, host, port)
     base = f"http://{host}:{port}"
-    console.print(f"API on [bold]{base}[/bold] (SQLite at {settings.resolved_database_url})")
+    console.print(f"API on [bold]{base}[/bold] (SQLite at {settings.store.resolved_database_url})")
 
     op = httpx.Client(
         base_url=base, headers={"Authorization": f"Bearer {operator_token}"}, timeout=120

@@ -43,15 +43,14 @@ def serve(
     from app.settings import Settings
     from app.store import migrate as store_migrate
 
-    overrides = {} if data_dir is None else {"data_dir": data_dir}
-    settings = Settings(**overrides)  # type: ignore[arg-type]
-    configure_logging(settings.log_level)
-    if migrate or settings.is_embedded_database:
-        store_migrate.upgrade(settings.resolved_database_url)
+    settings = Settings.build() if data_dir is None else Settings.build(data_dir=data_dir)
+    configure_logging(settings.api.log_level)
+    if migrate or settings.store.is_embedded_database:
+        store_migrate.upgrade(settings.store.resolved_database_url)
     log = logging.getLogger("app.cli")
-    if settings.is_embedded_database:
-        log.info("embedded database: %s", settings.resolved_database_url)
-    if not settings.operator_tokens:
+    if settings.store.is_embedded_database:
+        log.info("embedded database: %s", settings.store.resolved_database_url)
+    if not settings.api.operator_tokens:
         log.warning("ROADGRADE_OPERATOR_TOKENS is empty: the admin endpoints refuse everyone")
     typer.echo(f"roadgrade API on http://{host}:{port}  (docs: http://{host}:{port}/docs)")
     uvicorn.run(create_app(settings), host=host, port=port, log_level="info", access_log=False)

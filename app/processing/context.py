@@ -10,7 +10,8 @@ import hashlib
 import json
 import logging
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,33 +33,37 @@ LEASE_MARGIN_S = 5.0
 
 @dataclass(frozen=True)
 class ProcessingConfig:
+    """Plain values the orchestration needs, taken from `Settings` by `from_settings` (the
+    defaults are the settings', written there only)."""
+
     params: EstimationParams
     trip_limits: TripLimits
-    dem_path: Path | None = None
-    min_devices: int = 3
-    lease_s: float = 900.0 + LEASE_MARGIN_S
-    max_attempts: int = 5
-    sweep_age_s: float = 300.0
-    params_fingerprint: str = field(default="", compare=False)
-    plausibility: PlausibilityParams = field(default_factory=PlausibilityParams)
-    retention_days: float = 30.0
+    plausibility: PlausibilityParams
+    dem_path: Path | None
+    min_devices: int
+    lease_s: float
+    max_attempts: int
+    sweep_age_s: float
+    retention_days: float
 
     @classmethod
     def from_settings(cls, settings: Settings) -> ProcessingConfig:
-        params = settings.estimation_params()
-        limits = TripLimits(max_decompressed_bytes=settings.max_decompressed_bytes)
         return cls(
-            params=params,
-            trip_limits=limits,
-            dem_path=settings.dem,
-            min_devices=settings.min_devices,
-            lease_s=settings.task_time_limit_s + LEASE_MARGIN_S,
-            max_attempts=settings.max_attempts,
-            sweep_age_s=settings.sweep_age_s,
-            params_fingerprint=fingerprint(params),
-            plausibility=settings.plausibility_params(),
-            retention_days=settings.retention_days,
+            params=settings.estimation_params(),
+            trip_limits=TripLimits(max_decompressed_bytes=settings.limits.max_decompressed_bytes),
+            plausibility=settings.plausibility.params(),
+            dem_path=settings.estimation.dem,
+            min_devices=settings.privacy.min_devices,
+            lease_s=settings.worker.task_time_limit_s + LEASE_MARGIN_S,
+            max_attempts=settings.worker.max_attempts,
+            sweep_age_s=settings.worker.sweep_age_s,
+            retention_days=settings.privacy.retention_days,
         )
+
+    @cached_property
+    def params_fingerprint(self) -> str:
+        """Changes with any estimation parameter (part of the aggregation's input digest)."""
+        return fingerprint(self.params)
 
 
 def fingerprint(params: EstimationParams) -> str:
@@ -81,7 +86,8 @@ class ProcessingContext:
     @classmethod
     def from_settings(cls, settings: Settings, db: Database | None = None) -> ProcessingContext:
         return cls(
-            db or Database(settings.resolved_database_url), ProcessingConfig.from_settings(settings)
+            db or Database(settings.store.resolved_database_url),
+            ProcessingConfig.from_settings(settings),
         )
 
     @property

@@ -3,17 +3,21 @@ thresholds, and the replay check against the fingerprints of earlier trips in th
 
 A fabricated trace is rejected with a reason instead of being aggregated: sensors that repeat
 one reading (`flat_fraction`), a track no road vehicle can drive (`kinematic_violations`), or a
-copy of a trip already counted (`replay_similarity` of the vibration fingerprints). The checks
-of the streams run before the core (they are cheap and the core's result would be worthless);
-the replay check runs in the transaction that stores the results, because its candidates are
-the trips that drove the same segments.
+copy of a trip already counted (`replay_similarity` of the vibration fingerprints). All of them
+run before the core (they are cheap and the core's result would be worthless). The replay
+check's candidates are the trips that drove the segments near the trip's GNSS track; it runs
+once more, on the fingerprints stored in the meantime only, in the transaction that stores the
+results under the segments' locks, so that of two copies processed at once one sees the other.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import datetime
+from typing import TYPE_CHECKING
 
 import numpy as np
+import shapely
 from sqlalchemy.orm import Session
 
 from app.estimation.plausibility import (
@@ -25,8 +29,11 @@ from app.estimation.plausibility import (
     kinematic_violations,
     phase_fingerprints,
 )
-from app.store import retention as store_retention
+from app.store import fingerprints as store_fingerprints
 from app.trips import Trip
+
+if TYPE_CHECKING:
+    from app.roads import RoadNetwork
 
 # Candidates compared per trip: the most recent trips on its segments. A replay is uploaded
 # after its original, usually soon; the bound keeps the check's cost flat as a road gets busy.
@@ -94,18 +101,28 @@ def fingerprint_trip(trip: Trip, params: PlausibilityParams) -> TripFingerprint:
     return TripFingerprint(rate, phase_fingerprints(acc.t_s, acc.xyz, rate_hz=rate))
 
 
+def segments_near_track(network: RoadNetwork | None, trip: Trip, radius_m: float) -> set[str]:
+    """Ids of the segments within `radius_m` of any GNSS fix: where a replay of this trip's
+    original would have passes (the matcher's search radius covers every segment it matches)."""
+    if network is None or not len(network):
+        return set()
+    x, y = network.projection.to_xy(trip.gps.lon_deg, trip.gps.lat_deg)
+    _, hits = network.tree.query(shapely.points(x, y), predicate="dwithin", distance=radius_m)
+    return {network.segments[int(i)].segment_id for i in np.unique(hits)}
+
+
 def replay_reason(
     session: Session,
     trip_id: str,
     fp: TripFingerprint,
     segment_ids: set[str],
     params: PlausibilityParams,
+    *,
+    stored_since: datetime | None = None,
 ) -> str | None:
-    """Why the trip is a copy of one already stored, or None. Call inside the transaction that
-    then stores the trip's results and fingerprint (it takes the segments' locks)."""
-    store_retention.lock_segments_for_fingerprints(session, sorted(segment_ids))
-    candidates = store_retention.candidate_fingerprints(
-        session, sorted(segment_ids), trip_id, MAX_REPLAY_CANDIDATES
+    """Why the trip is a copy of one stored (since `stored_since`, if given), or None."""
+    candidates = store_fingerprints.candidate_fingerprints(
+        session, sorted(segment_ids), trip_id, MAX_REPLAY_CANDIDATES, stored_since=stored_since
     )
     for _other, rate_hz, blob in candidates:
         if rate_hz != fp.rate_hz:

@@ -29,7 +29,6 @@ import logging
 from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any, Protocol
 
 import orjson
 
@@ -41,7 +40,7 @@ from app.processing.decode import (
     gunzip_capped,
     gzip_bytes,
 )
-from app.processing.names import PROCESS_TRIP
+from app.processing.jobs import PROCESS_TRIP, Sender
 from app.settings import Settings
 from app.store import Database, TripStatus, utcnow
 from app.store import push as store_push
@@ -50,7 +49,6 @@ from app.store.models import PushSessionRow, PushSessionStatus, TripRow
 
 log = logging.getLogger(__name__)
 
-FINALISE_PUSH_SESSIONS = "roadgrade.finalise_push_sessions"
 TRIP_ID_PREFIX = "slpush-"
 MAX_SESSION_ID_CHARS = 128
 MAX_REPORTED_ID_CHARS = 128
@@ -65,26 +63,23 @@ _ACCELERATION = ("totalacceleration", "accelerometeruncalibrated")
 _GYROSCOPE = ("gyroscope", "gyroscopeuncalibrated")
 
 
-class Sender(Protocol):
-    def send(self, name: str, **kwargs: Any) -> None: ...
-
-
 @dataclass(frozen=True)
 class PushLimits:
     """The settings the push path needs (plain values, built from `Settings` at the edge)."""
 
-    idle_s: float = 120.0
-    max_batch_bytes: int = 16 << 20
-    max_session_bytes: int = 256 << 20
+    idle_s: float
+    max_batch_bytes: int
+    max_session_bytes: int
 
     @classmethod
     def from_settings(cls, settings: Settings) -> PushLimits:
         # A part's raw trip (its batches plus a few bytes) must stay under the trip cap.
+        push = settings.push
         return cls(
-            idle_s=settings.push_idle_s,
-            max_batch_bytes=settings.push_max_batch_bytes,
+            idle_s=push.idle_s,
+            max_batch_bytes=push.max_batch_bytes,
             max_session_bytes=min(
-                settings.push_max_session_bytes, settings.max_decompressed_bytes * 9 // 10
+                push.max_session_bytes, settings.limits.max_decompressed_bytes * 9 // 10
             ),
         )
 

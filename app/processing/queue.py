@@ -1,9 +1,10 @@
 """How work is enqueued: by task name, to Celery (production) or to an in-process worker.
 
 The API holds a `TaskQueue` and never imports the Celery worker module. `InProcessWorker` is the
-embedded default's worker: background threads running the same app.processing functions as the
-Celery tasks, with their own sessions, plus a periodic loop for the aggregation of dirty
-segments, the sweeper and the finaliser of Sensor Logger push sessions.
+embedded default's worker: background threads running the job table's handlers
+(app.processing.jobs) with their own sessions, plus a periodic loop that runs the table's
+periodic jobs on their periods (the aggregation of dirty segments, the push finaliser, the
+sweeper, the retention job).
 """
 
 from __future__ import annotations
@@ -11,12 +12,11 @@ from __future__ import annotations
 import logging
 import queue as queue_mod
 import threading
-from collections.abc import Callable
 from typing import Any, Protocol
 
-from app.processing import aggregation, push, retention, sweep, trips
 from app.processing.context import ProcessingContext
-from app.processing.names import AGGREGATE_DIRTY, AGGREGATE_SEGMENTS, PROCESS_TRIP, SWEEP
+from app.processing.jobs import SWEEP, job_table, periodic_jobs
+from app.settings import ScheduleSettings, WorkerSettings
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +56,12 @@ class CeleryTaskQueue:
         )
 
     @classmethod
+    def from_settings(cls, worker: WorkerSettings) -> CeleryTaskQueue:
+        if not worker.redis_url:
+            raise ValueError("publishing to Celery needs ROADGRADE_REDIS_URL")
+        return cls(worker.redis_url, visibility_timeout_s=worker.resolved_visibility_timeout_s)
+
+    @classmethod
     def from_app(cls, app: Any) -> CeleryTaskQueue:
         q = cls.__new__(cls)
         q._app = app
@@ -75,42 +81,26 @@ _STOP = object()
 
 
 class InProcessWorker:
-    """Background threads consuming an in-memory queue, plus a periodic aggregation/sweep loop.
+    """Background threads consuming an in-memory queue, plus a loop for the periodic jobs.
 
     Nothing is lost when the process stops: every trip's state is in the database, and `start()`
-    requeues whatever a previous run left queued.
+    requeues whatever a previous run left queued. A failed run is logged and not retried here:
+    the sweeper requeues what it left behind.
     """
 
-    def __init__(
-        self,
-        ctx: ProcessingContext,
-        *,
-        threads: int = 1,
-        aggregation_interval_s: float = 60.0,
-        sweep_interval_s: float = 60.0,
-        retention_interval_s: float = 3600.0,
-    ) -> None:
+    def __init__(self, ctx: ProcessingContext, schedule: ScheduleSettings, *, threads: int) -> None:
         self.ctx = ctx
+        self._jobs = job_table()
+        self._periods = {job.name: job.period_s(schedule) or 0.0 for job in periodic_jobs()}
         self._queue: queue_mod.Queue[Any] = queue_mod.Queue()
         self._threads_n = threads
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
-        self._aggregation_interval_s = aggregation_interval_s
-        self._sweep_interval_s = sweep_interval_s
-        self._retention_interval_s = retention_interval_s
         self._busy = 0
         self._busy_lock = threading.Lock()
-        self._handlers: dict[str, Callable[..., Any]] = {
-            PROCESS_TRIP: lambda **kw: trips.process_trip(ctx, **kw),
-            AGGREGATE_SEGMENTS: lambda job_id, **kw: aggregation.run_job(ctx, job_id),
-            AGGREGATE_DIRTY: lambda **kw: aggregation.aggregate_dirty(ctx),
-            SWEEP: lambda **kw: sweep.sweep(ctx, self, **kw),
-            push.FINALISE_PUSH_SESSIONS: lambda **kw: push.finalise_push_sessions(ctx, self),
-            retention.PURGE_RAW_TRIPS: lambda **kw: retention.purge_raw_trips(ctx),
-        }
 
     def send(self, name: str, **kwargs: Any) -> None:
-        if name not in self._handlers:
+        if name not in self._jobs:
             raise ValueError(f"unknown task {name!r}")
         self._queue.put((name, kwargs))
 
@@ -121,7 +111,7 @@ class InProcessWorker:
 
     def start(self) -> None:
         for i in range(self._threads_n):
-            t = threading.Thread(target=self._run, name=f"roadgrade-worker-{i}", daemon=True)
+            t = threading.Thread(target=self._consume, name=f"roadgrade-worker-{i}", daemon=True)
             t.start()
             self._threads.append(t)
         t = threading.Thread(target=self._periodic, name="roadgrade-periodic", daemon=True)
@@ -138,50 +128,34 @@ class InProcessWorker:
             t.join(timeout_s)
         self._threads.clear()
 
-    def _run(self) -> None:
+    def _run(self, name: str, kwargs: dict[str, Any]) -> None:
+        try:
+            self._jobs[name].run(self.ctx, self, **kwargs)
+        except Exception:
+            log.exception("in-process task %s %s failed", name, kwargs)
+
+    def _consume(self) -> None:
         while True:
             item = self._queue.get()
             if item is _STOP:
                 return
-            name, kwargs = item
             with self._busy_lock:
                 self._busy += 1
             try:
-                self._handlers[name](**kwargs)
-            except Exception:
-                log.exception("in-process task %s %s failed", name, kwargs)
+                self._run(*item)
             finally:
                 with self._busy_lock:
                     self._busy -= 1
 
     def _periodic(self) -> None:
-        next_agg = self._aggregation_interval_s
-        next_sweep = self._sweep_interval_s
-        next_retention = self._retention_interval_s
+        # Each periodic job first runs one period after the start, then every period; the jobs
+        # due at the same tick run in the table's order, in this thread.
+        due = dict(self._periods)
+        tick = min(1.0, *self._periods.values())
         elapsed = 0.0
-        tick = min(
-            1.0, self._aggregation_interval_s, self._sweep_interval_s, self._retention_interval_s
-        )
         while not self._stop.wait(tick):
             elapsed += tick
-            try:
-                if elapsed >= next_agg:
-                    next_agg = elapsed + self._aggregation_interval_s
-                    aggregation.aggregate_dirty(self.ctx)
-                if elapsed >= next_sweep:
-                    next_sweep = elapsed + self._sweep_interval_s
-                    self._finalise_push_sessions()
-                    sweep.sweep(self.ctx, self)
-                if elapsed >= next_retention:
-                    next_retention = elapsed + self._retention_interval_s
-                    retention.purge_raw_trips(self.ctx)
-            except Exception:
-                log.exception("periodic aggregation/sweep failed")
-
-    def _finalise_push_sessions(self) -> None:
-        # Sensor Logger push sessions that fell silent become trips; a failure here must not
-        # stop the sweep.
-        try:
-            push.finalise_push_sessions(self.ctx, self)
-        except Exception:
-            log.exception("periodic push-session finaliser failed")
+            for name, period_s in self._periods.items():
+                if elapsed >= due[name]:
+                    due[name] = elapsed + period_s
+                    self._run(name, {})

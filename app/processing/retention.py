@@ -25,9 +25,6 @@ from app.version import ALGORITHM_VERSION
 
 log = logging.getLogger(__name__)
 
-# The task name of the retention job (beat schedule, in-process loop).
-PURGE_RAW_TRIPS = "roadgrade.purge_raw_trips"
-
 
 @dataclass
 class RetentionStats:

@@ -11,19 +11,14 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from datetime import timedelta
-from typing import Protocol
 
 from app.processing.context import ProcessingContext
-from app.processing.names import AGGREGATE_SEGMENTS, PROCESS_TRIP
+from app.processing.jobs import AGGREGATE_SEGMENTS, PROCESS_TRIP, Sender
 from app.store import jobs as store_jobs
 from app.store import trips as store_trips
 from app.store import utcnow
 
 log = logging.getLogger(__name__)
-
-
-class Sender(Protocol):
-    def send(self, name: str, **kwargs: object) -> None: ...
 
 
 @dataclass

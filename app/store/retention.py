@@ -1,4 +1,4 @@
-"""Deleting what users and the retention period say must go; replay fingerprints.
+"""Deleting what users and the retention period say must go.
 
 Like every repository module, nothing here commits: the caller's unit of work decides.
 """
@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from datetime import datetime
 
-from sqlalchemy import delete, select, text, update
+from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session
 
 from app.store.models import (
@@ -122,64 +122,3 @@ def settle_raw_deleted(
             )
             .execution_options(synchronize_session=False)
         )
-
-
-# --- replay fingerprints -------------------------------------------------------------------
-
-
-def lock_segments_for_fingerprints(session: Session, segment_ids: Sequence[str]) -> None:
-    """Serialise the replay check of trips that share a segment, until the transaction ends.
-
-    Two copies of one recording cover the same segments, so taking these locks (in sorted
-    order: no deadlock) before reading the candidates and writing the new fingerprint means that
-    of two copies finishing at once one always sees the other. PostgreSQL only; SQLite's single
-    writer already serialises the finishing transactions.
-    """
-    if session.get_bind().dialect.name != "postgresql":
-        return
-    for segment_id in sorted(set(segment_ids)):
-        session.execute(
-            text("SELECT pg_advisory_xact_lock(hashtextextended(:key, 0))"),
-            {"key": f"roadgrade.fingerprint:{segment_id}"},
-        )
-
-
-def candidate_fingerprints(
-    session: Session, segment_ids: Sequence[str], exclude_trip_id: str, limit: int
-) -> list[tuple[str, float, bytes]]:
-    """(trip_id, rate_hz, fingerprint) of the most recent other trips with a pass (of any
-    algorithm version) on any of `segment_ids`: a replay drives where its original did."""
-    ids = sorted(set(segment_ids))
-    if not ids:
-        return []
-    trips_on_segments = (
-        select(PassRow.trip_id)
-        .where(PassRow.segment_id.in_(ids), PassRow.trip_id != exclude_trip_id)
-        .distinct()
-    )
-    stmt = (
-        select(
-            TripFingerprintRow.trip_id, TripFingerprintRow.rate_hz, TripFingerprintRow.fingerprint
-        )
-        .where(TripFingerprintRow.trip_id.in_(trips_on_segments))
-        .order_by(TripFingerprintRow.created_at.desc())
-        .limit(limit)
-    )
-    return [(str(t), float(r), bytes(f)) for t, r, f in session.execute(stmt)]
-
-
-def save_fingerprint(
-    session: Session, trip_id: str, rate_hz: float, fingerprint: bytes, now: datetime
-) -> None:
-    row = session.get(TripFingerprintRow, trip_id)
-    if row is None:
-        row = TripFingerprintRow(trip_id=trip_id)
-        session.add(row)
-    row.rate_hz = float(rate_hz)
-    row.fingerprint = fingerprint
-    row.created_at = now
-    session.flush()
-
-
-def delete_fingerprint(session: Session, trip_id: str) -> None:
-    session.execute(delete(TripFingerprintRow).where(TripFingerprintRow.trip_id == trip_id))

@@ -34,27 +34,20 @@ sys.path.insert(0, str(HERE.parent))
 from bench_service import grid_geojson, synthetic_pass  # noqa: E402
 from common import postgis_database, write_result  # noqa: E402
 
-from app.estimation.params import EstimationParams  # noqa: E402
 from app.processing import aggregation  # noqa: E402
-from app.processing.context import ProcessingConfig, ProcessingContext, fingerprint  # noqa: E402
+from app.processing.context import ProcessingContext  # noqa: E402
 from app.roads import build_network, roads_from_geojson  # noqa: E402
+from app.settings import Settings  # noqa: E402
 from app.store import Database, TripStatus, utcnow  # noqa: E402
 from app.store import devices as store_devices  # noqa: E402
 from app.store import segments as store_segments  # noqa: E402
 from app.store import trips as store_trips  # noqa: E402
 from app.store.models import TripRow  # noqa: E402
-from app.trips.parse import TripLimits  # noqa: E402
 from app.version import ALGORITHM_VERSION  # noqa: E402
 
 
 def context(db: Database) -> ProcessingContext:
-    params = EstimationParams()
-    return ProcessingContext(
-        db,
-        ProcessingConfig(
-            params=params, trip_limits=TripLimits(), params_fingerprint=fingerprint(params)
-        ),
-    )
+    return ProcessingContext.from_settings(Settings.build(database_url=db.url), db)
 
 
 def network(n_segments: int, spacing_deg: float = 0.002) -> list[Any]:

@@ -205,7 +205,7 @@ def make_settings(database_url: str, tmp_path: Path, **overrides: Any) -> Settin
         "redis_url": None,
     }
     values.update(overrides)
-    return Settings(**values)
+    return Settings.build(**values)
 
 
 @pytest.fixture

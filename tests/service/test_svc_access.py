@@ -128,7 +128,7 @@ def test_revocation_applies_at_once_on_every_api_instance(
 
 
 def admin_operations() -> list[tuple[str, str]]:
-    app = create_app(Settings(operator_tokens=[OPERATOR_TOKEN], worker="none"))
+    app = create_app(Settings.build(operator_tokens=[OPERATOR_TOKEN], worker="none"))
     ops = []
     for r in app_routes(app.routes):
         if isinstance(r, APIRoute) and r.path.startswith("/v1/admin/"):
@@ -299,7 +299,7 @@ def test_with_redis_down_each_instance_limits_on_its_own_and_logs_it(
 def test_rate_limited_operations_document_429() -> None:
     from app.api.routers import segments, trips
 
-    spec = create_app(Settings(worker="none")).openapi()
+    spec = create_app(Settings.build(worker="none")).openapi()
     limited = [
         (m.lower(), r.path)
         for router in (trips.router, segments.router)

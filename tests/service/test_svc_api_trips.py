@@ -41,7 +41,7 @@ def test_upload_is_stored_before_the_202(server: LiveServer, device: httpx.Clien
     assert r.status_code == 202, r.text
     assert r.json() == {"trip_id": "a", "status": "queued", "duplicate": False}
     # The answer came after the commit: a fresh connection sees the raw trip.
-    url = server.settings.resolved_database_url
+    url = server.settings.store.resolved_database_url
     engine = sa.create_engine(url)
     with engine.connect() as conn:
         raw, sha, size = conn.execute(
@@ -67,7 +67,7 @@ def test_gzip_upload_and_identical_reupload(server: LiveServer, device: httpx.Cl
     r2 = device.post("/v1/trips", content=trip_bytes(doc), headers=JSON)
     assert r2.status_code == 202
     assert r2.json() == {"trip_id": "g", "status": "queued", "duplicate": True}
-    assert count_rows(server.settings.resolved_database_url, "trips") == 1
+    assert count_rows(server.settings.store.resolved_database_url, "trips") == 1
 
 
 def test_same_trip_id_other_content_is_409(server: LiveServer, device: httpx.Client) -> None:
@@ -164,7 +164,7 @@ def test_body_over_the_cap_is_413(small_cap_server: LiveServer) -> None:
         with small_cap_server.client(token) as fresh:
             r = fresh.post("/v1/trips", content=chunks(), headers=JSON)
             assert r.status_code == 413
-        assert count_rows(small_cap_server.settings.resolved_database_url, "trips") == 0
+        assert count_rows(small_cap_server.settings.store.resolved_database_url, "trips") == 0
 
 
 def test_gzip_bomb_is_413_and_cheap(small_cap_server: LiveServer) -> None:

@@ -246,10 +246,10 @@ def reference_estimates(url: str, world: World) -> dict[str, Any]:
     migrate.upgrade(url)
     db = Database(url)
     try:
-        settings = Settings(database_url=url, dem=world.dem_path, min_devices=1, worker="none")
+        settings = Settings.build(database_url=url, dem=world.dem_path, min_devices=1, worker="none")
         ctx = ProcessingContext.from_settings(settings, db)
         for trip_id in load_world(db, world):
-            assert processing_trips.process_trip(ctx, trip_id) == "processed"
+            assert processing_trips.process_stored_trip(ctx, trip_id) == "processed"
         aggregation.aggregate_dirty(ctx)
     finally:
         db.dispose()
@@ -499,7 +499,7 @@ def test_worker_write_whose_backend_is_killed_leaves_no_partial_result(
             backend_killed_on(ctx.db.engine, pg_clean_url, "INSERT INTO PASSES") as killed,
             pytest.raises(OperationalError),  # what Celery retries (autoretry_for)
         ):
-            processing_trips.process_trip(ctx, trip_id)
+            processing_trips.process_stored_trip(ctx, trip_id)
         assert killed
         for table in ("passes", "trip_results", "trip_fingerprints"):
             n = sql(pg_clean_url, f"SELECT count(*) FROM {table} WHERE trip_id = :t", t=trip_id)
@@ -510,7 +510,7 @@ def test_worker_write_whose_backend_is_killed_leaves_no_partial_result(
         assert (status, lease) == ("queued", None)  # the lease was handed back
         assert sql(pg_clean_url, "SELECT count(*) FROM segments WHERE dirty")[0][0] == 0
         # the retry claims it at once (no waiting for a lease to run out) and completes
-        assert processing_trips.process_trip(ctx, trip_id) == "processed"
+        assert processing_trips.process_stored_trip(ctx, trip_id) == "processed"
         summary = sql(pg_clean_url, "SELECT summary FROM trips WHERE trip_id = :t", t=trip_id)
         n = sql(pg_clean_url, "SELECT count(*) FROM passes WHERE trip_id = :t", t=trip_id)[0][0]
         assert n == summary[0][0]["passes"] > 0
@@ -548,7 +548,7 @@ def test_two_beats_and_a_job_at_once_count_every_pass_once(
     setup = ProcessingContext.from_settings(srv.settings)
     try:
         for trip_id in ids:
-            assert processing_trips.process_trip(setup, trip_id) == "processed"
+            assert processing_trips.process_stored_trip(setup, trip_id) == "processed"
     finally:
         setup.close()
     with srv.operator as op:

@@ -42,7 +42,7 @@ GZIP = {"Content-Type": "application/json", "Content-Encoding": "gzip"}
 # --- 1. schemathesis with every check --------------------------------------------------------
 
 schema = schemathesis.openapi.from_dict(
-    create_app(Settings(operator_tokens=[OPERATOR_TOKEN], worker="none")).openapi()
+    create_app(Settings.build(operator_tokens=[OPERATOR_TOKEN], worker="none")).openapi()
 )
 
 

@@ -197,7 +197,7 @@ def test_a_fabricating_device_is_caught_and_the_aggregate_keeps_the_fleets_accur
     ctx = processing_ctx(srv)
     _, fleet_ids = upload_fleet(srv, small_world)
     for trip_id in fleet_ids:
-        assert processing_trips.process_trip(ctx, trip_id) == "processed"
+        assert processing_trips.process_stored_trip(ctx, trip_id) == "processed"
     aggregation.aggregate_dirty(ctx)
     clean = published(srv, small_world)
     clean_accuracy = accuracy(clean, small_world)
@@ -215,7 +215,7 @@ def test_a_fabricating_device_is_caught_and_the_aggregate_keeps_the_fleets_accur
             r = dev.post("/v1/trips", content=trip_bytes(doc, compress=True), headers=GZIP)
             assert r.status_code == 202, r.text
     for trip_id in fabricated:
-        assert processing_trips.process_trip(ctx, trip_id) == "rejected", trip_id
+        assert processing_trips.process_stored_trip(ctx, trip_id) == "rejected", trip_id
     with srv.client(mallory) as dev:
         for trip_id, (_, why) in fabricated.items():
             status = dev.get(f"/v1/trips/{trip_id}").json()
@@ -233,7 +233,7 @@ def test_a_fabricating_device_is_caught_and_the_aggregate_keeps_the_fleets_accur
     # Counterfactual: with the replay check switched off, the replay is counted as a third
     # device on the segments the copied trip drove (and so published under k = 3).
     lax = processing_ctx(srv, replay_min_similarity=2.0)
-    assert processing_trips.process_trip(lax, "mallory-replay", force=True) == "processed"
+    assert processing_trips.process_stored_trip(lax, "mallory-replay", force=True) == "processed"
     aggregation.aggregate_dirty(lax)
     counted = published(srv, small_world)
     before = {s: f["properties"]["n_devices"] for s, f in clean.items()}
@@ -244,13 +244,13 @@ def test_a_fabricating_device_is_caught_and_the_aggregate_keeps_the_fleets_accur
     with srv.client(mallory) as dev:
         assert dev.get("/v1/trips/mallory-replay").json()["status"] == TripStatus.PROCESSED
     # ... and a reprocess with the check on rejects it again and restores the clean aggregate
-    assert processing_trips.process_trip(ctx, "mallory-replay", force=True) == "rejected"
+    assert processing_trips.process_stored_trip(ctx, "mallory-replay", force=True) == "rejected"
     aggregation.aggregate_dirty(ctx)
     assert without_times(published(srv, small_world)) == without_times(clean)
 
 
 def test_plausibility_thresholds_come_from_the_settings() -> None:
-    settings = Settings(plausibility_max_speed_mps=40.0, plausibility_replay_similarity=0.8)
+    settings = Settings.build(plausibility_max_speed_mps=40.0, plausibility_replay_similarity=0.8)
     config = ProcessingConfig.from_settings(settings)
     assert config.plausibility == replace(
         PlausibilityParams(), max_speed_mps=40.0, replay_min_similarity=0.8

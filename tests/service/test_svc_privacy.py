@@ -54,7 +54,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 def process_all(ctx: ProcessingContext, trip_ids: list[str]) -> None:
     for trip_id in trip_ids:
-        assert processing_trips.process_trip(ctx, trip_id) == "processed", trip_id
+        assert processing_trips.process_stored_trip(ctx, trip_id) == "processed", trip_id
 
 
 def sql(url: str, statement: str, **params: Any) -> list[Any]:
@@ -103,7 +103,7 @@ def app_routes(routes: list[Any]) -> Iterator[Any]:
 
 
 def public_get_routes() -> set[str]:
-    app = create_app(Settings(operator_tokens=[OPERATOR_TOKEN], worker="none"))
+    app = create_app(Settings.build(operator_tokens=[OPERATOR_TOKEN], worker="none"))
     paths = set()
     for r in app_routes(app.routes):
         if isinstance(r, APIRoute) and "GET" not in r.methods:
@@ -259,7 +259,7 @@ def visible(srv: LiveServer, world: World) -> tuple[dict[str, Any], int, dict[st
 
 
 def stats_segments(srv: LiveServer) -> list[str]:
-    rows = sql(srv.settings.resolved_database_url, "SELECT segment_id FROM segment_estimates")
+    rows = sql(srv.settings.store.resolved_database_url, "SELECT segment_id FROM segment_estimates")
     return [r[0] for r in rows]
 
 
@@ -300,7 +300,7 @@ def test_a_segment_is_published_only_once_k_devices_contributed(
     server_factory: Callable[..., LiveServer], pg_clean_url: str, small_world: World
 ) -> None:
     srv = server_factory(pg_clean_url, dem=small_world.dem_path)  # default k = 3
-    assert srv.settings.min_devices == 3
+    assert srv.settings.privacy.min_devices == 3
     _, ids = upload_fleet(srv, small_world)  # two phones
     ctx = ProcessingContext.from_settings(srv.settings)
     try:
@@ -352,15 +352,15 @@ def test_the_first_and_last_stretch_of_a_trip_never_contributes(
     if trim_m != 200.0:
         settings["trim_m"] = trim_m
     srv = server_factory(sqlite_url, **settings)
-    assert srv.settings.trim_m == trim_m  # 200 m is the default
+    assert srv.settings.privacy.trim_m == trim_m  # 200 m is the default
     upload_fleet(srv, small_world)
     ctx = ProcessingContext.from_settings(srv.settings)
     try:
-        assert processing_trips.process_trip(ctx, trip.trip_id) == "processed"
+        assert processing_trips.process_stored_trip(ctx, trip.trip_id) == "processed"
         s = contributing_distances(ctx.db, trip.trip_id, trip.series)
         # the same trip with trimming off reaches both ends of the drive
         untrimmed = ProcessingContext(ctx.db, _with_trim(ctx, 0.0))
-        assert processing_trips.process_trip(untrimmed, trip.trip_id, force=True) == "processed"
+        assert processing_trips.process_stored_trip(untrimmed, trip.trip_id, force=True) == "processed"
         s0 = contributing_distances(ctx.db, trip.trip_id, trip.series)
     finally:
         ctx.close()
@@ -434,10 +434,10 @@ def test_retention_deletes_old_raw_trips_and_keeps_what_aggregation_needs(
         assert published(srv, small_world) == before
         # a second run has nothing left to do; a reprocess cannot resurrect the trip
         assert retention.purge_raw_trips(ctx).trips_cleared == 0
-        assert processing_trips.process_trip(ctx, old, force=True) == "raw_deleted"
+        assert processing_trips.process_stored_trip(ctx, old, force=True) == "raw_deleted"
         with srv.operator as op:
             assert op.post(f"/v1/admin/trips/{old}/reprocess").status_code == 202
-        assert processing_trips.process_trip(ctx, old) == "raw_deleted"
+        assert processing_trips.process_stored_trip(ctx, old) == "raw_deleted"
         with ctx.db.unit_of_work(write=False) as s:
             row = store_trips.get(s, old)
             assert row is not None and row.status == TripStatus.PROCESSED

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from dataclasses import replace
 from datetime import timedelta
 from typing import Any
 
@@ -17,12 +18,13 @@ from app.estimation.params import EstimationParams
 from app.estimation.pipeline import estimate_trip
 from app.processing import aggregation, sweep
 from app.processing import trips as processing_trips
-from app.processing.context import ProcessingConfig, ProcessingContext, fingerprint
+from app.processing.context import ProcessingConfig, ProcessingContext
 from app.processing.decode import decode_upload
-from app.processing.names import PROCESS_TRIP
+from app.processing.jobs import PROCESS_TRIP
 from app.processing.roads import import_roads
 from app.processing.uploads import accept_trip
 from app.roads import build_network, roads_from_geojson
+from app.settings import Settings
 from app.store import Database, TripStatus, utcnow
 from app.store import devices as store_devices
 from app.store import segments as store_segments
@@ -39,18 +41,15 @@ PARAMS = EstimationParams(trim_m=200.0)
 
 
 def make_ctx(db: Database, world: World, **overrides: Any) -> ProcessingContext:
+    settings = Settings.build(database_url=db.url, dem=world.dem_path, min_devices=1)
     values: dict[str, Any] = {
         "params": PARAMS,
         "trip_limits": TripLimits(),
-        "dem_path": world.dem_path,
-        "min_devices": 1,
         "lease_s": 60.0,
         "max_attempts": 3,
-        "sweep_age_s": 300.0,
-        "params_fingerprint": fingerprint(PARAMS),
     }
     values.update(overrides)
-    return ProcessingContext(db, ProcessingConfig(**values))
+    return ProcessingContext(db, replace(ProcessingConfig.from_settings(settings), **values))
 
 
 def load_world(db: Database, world: World, n_trips: int | None = None) -> list[str]:
@@ -93,7 +92,7 @@ def test_processing_is_idempotent_and_marks_segments_dirty(
 ) -> None:
     ctx = make_ctx(db, small_world)
     trip_id = load_world(db, small_world, n_trips=1)[0]
-    assert processing_trips.process_trip(ctx, trip_id) == "processed"
+    assert processing_trips.process_stored_trip(ctx, trip_id) == "processed"
     with db.unit_of_work(write=False) as s:
         row = store_trips.get(s, trip_id)
         assert row is not None and row.status == "processed" and row.attempts == 1
@@ -103,12 +102,12 @@ def test_processing_is_idempotent_and_marks_segments_dirty(
         dirty = store_segments.dirty_ids(s)
     assert len(dirty) == row.summary["segments_covered"]
     # a redelivered message: nothing to do
-    assert processing_trips.process_trip(ctx, trip_id) == "already_done"
+    assert processing_trips.process_stored_trip(ctx, trip_id) == "already_done"
     # an operator's reprocess: results replaced, never duplicated
-    assert processing_trips.process_trip(ctx, trip_id, force=True) == "processed"
+    assert processing_trips.process_stored_trip(ctx, trip_id, force=True) == "processed"
     assert n_rows(db, PassRow, trip_id) == n_passes
     assert n_rows(db, TripResultRow, trip_id) == 1
-    assert processing_trips.process_trip(ctx, "no-such-trip") == "missing"
+    assert processing_trips.process_stored_trip(ctx, "no-such-trip") == "missing"
 
 
 def test_a_trip_the_core_cannot_use_is_rejected_with_a_reason(
@@ -123,7 +122,7 @@ def test_a_trip_the_core_cannot_use_is_rejected_with_a_reason(
         device_id = store_devices.create_device(s, "p", utcnow())[0].device_id
     accept_trip(db, device_id, upload, trip_bytes(trip_doc("flat"), compress=True))
     # 40 s at constant speed: no acceleration or braking to find the vehicle's forward axis
-    assert processing_trips.process_trip(ctx, "flat") == "rejected"
+    assert processing_trips.process_stored_trip(ctx, "flat") == "rejected"
     with db.unit_of_work(write=False) as s:
         row = store_trips.get(s, "flat")
         assert row is not None and row.status == TripStatus.REJECTED
@@ -139,7 +138,7 @@ def test_service_estimates_equal_the_offline_pipeline(db: Database, small_world:
     ctx = make_ctx(db, small_world)
     trip_ids = load_world(db, small_world)
     for trip_id in trip_ids:
-        assert processing_trips.process_trip(ctx, trip_id) == "processed"
+        assert processing_trips.process_stored_trip(ctx, trip_id) == "processed"
     stats = aggregation.aggregate_dirty(ctx)
     assert stats.updated >= 1 and stats.locked == 0
     # the same core, called directly on the files
@@ -183,7 +182,7 @@ def test_overlapping_aggregations_do_not_double_count(
     try:
         ctx = make_ctx(db, small_world)
         for trip_id in load_world(db, small_world):
-            processing_trips.process_trip(ctx, trip_id)
+            processing_trips.process_stored_trip(ctx, trip_id)
         with db.unit_of_work(write=False) as s:
             dirty = store_segments.dirty_ids(s)
         results: list[aggregation.AggregationStats] = []
@@ -252,7 +251,7 @@ def test_a_trip_that_keeps_failing_is_rejected(db: Database, small_world: World)
     accept_trip(db, device_id, upload, trip_bytes(trip_doc("poison"), compress=True))
     with db.unit_of_work() as s:
         s.execute(sa.text("UPDATE trips SET attempts = 2 WHERE trip_id = 'poison'"))
-    assert processing_trips.process_trip(ctx, "poison") == "gave_up"
+    assert processing_trips.process_stored_trip(ctx, "poison") == "gave_up"
     with db.unit_of_work(write=False) as s:
         row = store_trips.get(s, "poison")
         assert row is not None and row.status == "rejected" and "2 times" in (row.reason or "")

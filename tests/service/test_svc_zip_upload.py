@@ -105,7 +105,7 @@ def test_android_zip_is_read_as_android(
 ) -> None:
     r = device.post("/v1/trips", content=pune_zip, headers=ZIP)
     assert r.status_code == 202, r.text
-    _, doc, _ = stored(server.settings.resolved_database_url, r.json()["trip_id"])
+    _, doc, _ = stored(server.settings.store.resolved_database_url, r.json()["trip_id"])
     assert doc["import"]["source_format"] == "sensorlogger-zip"
     assert any("TotalAcceleration is Android-only" in n for n in doc["import"]["notes"])
     acc = np.array([doc["streams"]["accelerometer"][k] for k in "xyz"])
@@ -135,7 +135,7 @@ def test_a_climbing_member_name_is_ignored_and_cannot_stand_in_for_a_file(
     ok = zip_of(folder, extra={"../../../etc/cron.d/evil.csv": b"time,x\n1,2\n"})
     r = device.post("/v1/trips", content=ok, headers=ZIP)
     assert r.status_code == 202, r.text
-    _, doc, _ = stored(server.settings.resolved_database_url, r.json()["trip_id"])
+    _, doc, _ = stored(server.settings.store.resolved_database_url, r.json()["trip_id"])
     assert any("../../../etc/cron.d/evil.csv" in n for n in doc["import"]["notes"])
 
 
@@ -195,5 +195,5 @@ def test_the_converted_trip_is_the_uploading_devices(server: LiveServer, ios_zip
     with server.client(token) as c:
         r = c.post("/v1/trips", content=ios_zip, headers=ZIP)
         assert r.status_code == 202, r.text
-    _, doc, _ = stored(server.settings.resolved_database_url, r.json()["trip_id"])
+    _, doc, _ = stored(server.settings.store.resolved_database_url, r.json()["trip_id"])
     assert doc["device_id"] == device_id

@@ -25,7 +25,7 @@ from app.api.schemas import (
     StatsPublic,
 )
 from app.processing.decode import content_encoding_of, gunzip_capped
-from app.processing.names import AGGREGATE_SEGMENTS, PROCESS_TRIP
+from app.processing.jobs import AGGREGATE_SEGMENTS, PROCESS_TRIP
 from app.processing.roads import ROAD_MEDIA_TYPES, import_roads, road_media_type
 from app.store import TripStatus, utcnow
 from app.store import devices as store_devices
@@ -91,9 +91,9 @@ async def import_road_network(
     """Import (or update) the road network; segment ids are stable across re-imports."""
     media_type = road_media_type(request.headers.get("content-type"))
     encoding = content_encoding_of(request.headers.get("content-encoding"))
-    payload = await read_body_capped(request, settings.max_roads_bytes)
+    payload = await read_body_capped(request, settings.limits.max_roads_bytes)
     if encoding == "gzip":
-        payload = await run_in_threadpool(gunzip_capped, payload, settings.max_roads_bytes)
+        payload = await run_in_threadpool(gunzip_capped, payload, settings.limits.max_roads_bytes)
     stats = await run_in_threadpool(import_roads, db, payload, media_type)
     return FastJSONResponse(
         RoadImportPublic(**stats.__dict__).model_dump(), status_code=status.HTTP_201_CREATED
@@ -171,14 +171,14 @@ def reprocess_trip(
 @router.get("/stats", response_model=StatsPublic)
 def stats(_: OperatorDep, session: SessionDep, settings: SettingsDep) -> StatsPublic:
     """Counts for dashboards and the demo's progress bar."""
-    total, published = store_segments.estimate_counts(session, settings.min_devices)
+    total, published = store_segments.estimate_counts(session, settings.privacy.min_devices)
     return StatsPublic(
         trips=store_trips.status_counts(session),
         segments=store_segments.count(session),
         dirty_segments=store_segments.count_dirty(session),
         estimates=total,
         published_segments=published,
-        min_devices=settings.min_devices,
+        min_devices=settings.privacy.min_devices,
         algorithm_version=ALGORITHM_VERSION,
     )
 

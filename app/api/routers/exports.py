@@ -136,7 +136,7 @@ def export_geojson(
     def chunks() -> Iterator[bytes]:
         yield b'{"type":"FeatureCollection","features":['
         first = True
-        for page in published_pages(db, settings.min_devices, box):
+        for page in published_pages(db, settings.privacy.min_devices, box):
             for item in page:
                 body = orjson.dumps(
                     export_feature(item, with_profile=profile),
@@ -181,7 +181,7 @@ def export_csv(
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
         writer.writerow(CSV_COLUMNS)
-        for page in published_pages(db, settings.min_devices, box):
+        for page in published_pages(db, settings.privacy.min_devices, box):
             for item in page:
                 arrays = item.arrays()
                 grade, spread = arrays["grade_deg"], arrays["spread_deg"]
@@ -220,7 +220,7 @@ def segment_osm(segment_id: str, session: SessionDep, settings: SettingsDep) -> 
     """OSM tags for the segment's stretch of its way: ``incline`` in percent, positive uphill
     in the way's direction. For roads imported from OSM (road_id ``w<way id>``) the answer
     names the way and the stretch's vertices in it (the way may need splitting there)."""
-    item = store_segments.get_published(session, segment_id, settings.min_devices)
+    item = store_segments.get_published(session, segment_id, settings.privacy.min_devices)
     if item is None:
         raise NotFoundError(f"no published estimate for segment {segment_id!r}")
     seg = item.segment
@@ -373,7 +373,7 @@ def vector_tile(z: int, x: int, y: int, session: SessionDep, settings: SettingsD
     after: str | None = None
     while True:
         rows, after = store_segments.published_in_bbox(
-            session, box, min_devices=settings.min_devices, after=after, limit=5000
+            session, box, min_devices=settings.privacy.min_devices, after=after, limit=5000
         )
         items.extend(rows)
         if after is None:

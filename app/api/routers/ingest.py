@@ -31,6 +31,7 @@ from app.api.responses import FastJSONResponse
 from app.api.routers.trips import enqueue_quietly
 from app.processing import push
 from app.processing.decode import BodyTooLargeError, content_encoding_of, gunzip_capped
+from app.processing.jobs import FINALISE_PUSH_SESSIONS
 from app.store import Database
 from app.store import devices as store_devices
 from app.store import push as store_push
@@ -111,7 +112,7 @@ async def ingest_sensorlogger(
     secret = _token(request, token)
     if secret is None:
         return _notice(NO_TOKEN)
-    if _is_operator(secret, settings.operator_tokens):
+    if _is_operator(secret, settings.api.operator_tokens):
         return _notice(OPERATOR_TOKEN)
     device_id = await run_in_threadpool(_device_of, db, secret)
     if device_id is None:
@@ -137,7 +138,7 @@ async def ingest_sensorlogger(
     header = await run_in_threadpool(push.parse_batch, body)
     stored = await run_in_threadpool(push.store_batch, db, device_id, body, header, limits)
     if stored.parts_due_now:
-        await run_in_threadpool(enqueue_quietly, queue, push.FINALISE_PUSH_SESSIONS)
+        await run_in_threadpool(enqueue_quietly, queue, FINALISE_PUSH_SESSIONS)
     if stored.notice is not None:
         return _notice(stored.notice)
     answer = PushStored(

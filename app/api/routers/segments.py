@@ -101,15 +101,15 @@ def list_segments(
     cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
 ) -> GeoJSONResponse:
     """Published segments intersecting the bbox (GeoJSON), paged by segment_id."""
-    box = parse_bbox(bbox, settings.max_bbox_deg2)
-    page = settings.page_size if limit is None else limit
-    if page > settings.max_page_size:
+    box = parse_bbox(bbox, settings.api.max_bbox_deg2)
+    page = settings.api.page_size if limit is None else limit
+    if page > settings.api.max_page_size:
         raise InvalidParameterError(
-            ["query", "limit"], f"limit must be <= {settings.max_page_size}"
+            ["query", "limit"], f"limit must be <= {settings.api.max_page_size}"
         )
     after = None if cursor is None else _decode_cursor(cursor)
     rows, next_id = store_segments.published_in_bbox(
-        session, box, min_devices=settings.min_devices, after=after, limit=page
+        session, box, min_devices=settings.privacy.min_devices, after=after, limit=page
     )
     links = [{"rel": "self", "href": str(request.url)}]
     next_cursor = None if next_id is None else _encode_cursor(next_id)
@@ -136,7 +136,7 @@ def list_segments(
 )
 def get_segment(segment_id: str, session: SessionDep, settings: SettingsDep) -> GeoJSONResponse:
     """One segment with its profile (grade, per-bin spread and observation count)."""
-    item = store_segments.get_published(session, segment_id, settings.min_devices)
+    item = store_segments.get_published(session, segment_id, settings.privacy.min_devices)
     if item is None:
         raise NotFoundError(f"no published estimate for segment {segment_id!r}")
     return GeoJSONResponse(feature(item, with_profile=True))
@@ -157,10 +157,10 @@ def get_grade(
     ] = None,
 ) -> GradePublic:
     """The grade at a point for a direction of travel (positive = uphill that way)."""
-    radius = settings.grade_search_radius_m
+    radius = settings.api.grade_search_radius_m
     mx, my = metres_per_degree(lat)
     candidates = store_segments.published_near(
-        session, lon, lat, radius / mx, radius / my, min_devices=settings.min_devices
+        session, lon, lat, radius / mx, radius / my, min_devices=settings.privacy.min_devices
     )
     answer = grade_at(candidates, lon, lat, bearing, radius)
     if answer is None:

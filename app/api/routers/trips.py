@@ -31,7 +31,7 @@ from app.processing.decode import (
     gzip_bytes,
     media_type_of,
 )
-from app.processing.names import PROCESS_TRIP
+from app.processing.jobs import PROCESS_TRIP
 from app.processing.queue import TaskQueue
 from app.processing.retention import delete_device_trip
 from app.processing.uploads import accept_trip
@@ -111,14 +111,14 @@ async def upload_trip(
     """Upload a trip. The raw body is committed before the 202; processing is in background."""
     media_type = media_type_of(request.headers.get("content-type"))
     encoding = content_encoding_of(request.headers.get("content-encoding"))
-    payload = await read_body_capped(request, settings.max_upload_bytes)
-    limits = TripLimits(max_decompressed_bytes=settings.max_decompressed_bytes)
+    payload = await read_body_capped(request, settings.limits.max_upload_bytes)
+    limits = TripLimits(max_decompressed_bytes=settings.limits.max_decompressed_bytes)
     assert device.device_id is not None
     # a converted export (a Sensor Logger zip) becomes a trip of the uploading token's device;
     # decoding holds many times the trip's size, so only a few run at once
     upload = await anyio.to_thread.run_sync(
         partial(decode_upload, payload, media_type, encoding, limits, device_id=device.device_id),
-        limiter=decode_limiter(request.app, settings.max_concurrent_decodes),
+        limiter=decode_limiter(request.app, settings.limits.max_concurrent_decodes),
     )
     # A gzip upload is stored as sent (its decompressed bytes are what raw_sha256 hashes).
     raw_gzip = payload if encoding == "gzip" else await run_in_threadpool(gzip_bytes, upload.body)
