@@ -7,7 +7,8 @@ unexpected exception is logged and answered with a generic 500.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -16,8 +17,10 @@ from sqlalchemy.exc import OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.routing import Match
 
+from app.processing.aggregation import UnknownSegmentsError
 from app.processing.decode import BodyTooLargeError, MalformedBodyError, UnsupportedBodyError
 from app.processing.uploads import TripConflictError
+from app.store.tiles import InvalidTileError
 from app.trips import TripError
 
 log = logging.getLogger("app.api")
@@ -75,6 +78,44 @@ def trip_error_detail(exc: TripError) -> list[dict[str, Any]]:
     return [{"loc": path, "msg": exc.message, "type": "trip_invalid"}]
 
 
+@dataclass(frozen=True)
+class Mapped:
+    """How an exception of the layers below is answered: status, body detail, headers."""
+
+    status: int
+    detail: Callable[[Any], Any] = str
+    headers: dict[str, str] | None = None
+
+
+def _invalid(loc: list[str | int], type_: str) -> Callable[[Exception], list[dict[str, Any]]]:
+    return lambda exc: [{"loc": loc, "msg": str(exc), "type": type_}]
+
+
+# A lost connection, a killed backend, a deadlock victim or an exhausted pool: the unit of work
+# was rolled back, nothing partial is stored, and the same request can be retried.
+DATABASE_UNAVAILABLE = Mapped(
+    503, lambda _: "database unavailable; retry the request", {"Retry-After": "1"}
+)
+
+
+def exception_statuses() -> dict[type[Exception], Mapped]:
+    """The one table from exceptions to answers (subclasses answer as their base)."""
+    from app.roads import RoadsError
+
+    return {
+        BodyTooLargeError: Mapped(413, headers={"Connection": "close"}),
+        UnsupportedBodyError: Mapped(415),
+        MalformedBodyError: Mapped(400),
+        InvalidTileError: Mapped(400),
+        TripConflictError: Mapped(409),
+        TripError: Mapped(422, trip_error_detail),
+        RoadsError: Mapped(422, _invalid(["body"], "roads_invalid")),
+        UnknownSegmentsError: Mapped(422, _invalid(["body", "segment_ids"], "value_error")),
+        OperationalError: DATABASE_UNAVAILABLE,
+        PoolTimeoutError: DATABASE_UNAVAILABLE,
+    }
+
+
 def _json(status: int, detail: Any, headers: dict[str, str] | None = None) -> JSONResponse:
     return JSONResponse(status_code=status, content={"detail": detail}, headers=headers)
 
@@ -100,54 +141,28 @@ async def _method_not_allowed(request: Request, exc: Exception) -> JSONResponse:
     )
 
 
-async def _database_unavailable(_: Request, exc: Exception) -> JSONResponse:
-    # A lost connection, a killed backend, a deadlock victim or an exhausted pool: the unit of
-    # work was rolled back, nothing partial is stored, and the same request can be retried.
-    log.warning("database unavailable: %s", exc)
-    return JSONResponse(
-        status_code=503,
-        content={"detail": "database unavailable; retry the request"},
-        headers={"Retry-After": "1"},
-    )
+def _handler(mapped: Mapped) -> Callable[[Request, Exception], Awaitable[JSONResponse]]:
+    async def handle(_: Request, exc: Exception) -> JSONResponse:
+        if mapped.status >= 500:
+            log.warning("%s: %s", type(exc).__name__, exc)
+        return _json(mapped.status, mapped.detail(exc), mapped.headers)
+
+    return handle
+
+
+async def _api_error(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, ApiError)
+    return _json(exc.status_code, exc.detail, exc.headers)
+
+
+async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+    log.exception("unhandled error on %s %s", request.method, request.url.path)
+    return _json(500, "internal server error")
 
 
 def install(app: FastAPI) -> None:
-    from app.roads import RoadsError
-
-    @app.exception_handler(ApiError)
-    async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
-        return _json(exc.status_code, exc.detail, exc.headers)
-
-    @app.exception_handler(BodyTooLargeError)
-    async def _too_large(_: Request, exc: BodyTooLargeError) -> JSONResponse:
-        return _json(413, str(exc), {"Connection": "close"})
-
-    @app.exception_handler(UnsupportedBodyError)
-    async def _unsupported(_: Request, exc: UnsupportedBodyError) -> JSONResponse:
-        return _json(415, str(exc))
-
-    @app.exception_handler(MalformedBodyError)
-    async def _malformed(_: Request, exc: MalformedBodyError) -> JSONResponse:
-        return _json(400, str(exc))
-
-    @app.exception_handler(TripError)
-    async def _trip_invalid(_: Request, exc: TripError) -> JSONResponse:
-        return _json(422, trip_error_detail(exc))
-
-    @app.exception_handler(TripConflictError)
-    async def _conflict(_: Request, exc: TripConflictError) -> JSONResponse:
-        return _json(409, str(exc))
-
-    @app.exception_handler(RoadsError)
-    async def _roads_invalid(_: Request, exc: RoadsError) -> JSONResponse:
-        return _json(422, [{"loc": ["body"], "msg": str(exc), "type": "roads_invalid"}])
-
-    @app.exception_handler(Exception)
-    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return _json(500, "internal server error")
-
-    # a lost connection, a killed backend, an exhausted pool: 503 and the client retries
-    app.add_exception_handler(OperationalError, _database_unavailable)
-    app.add_exception_handler(PoolTimeoutError, _database_unavailable)
+    app.add_exception_handler(ApiError, _api_error)
+    for kind, mapped in exception_statuses().items():
+        app.add_exception_handler(kind, _handler(mapped))
+    app.add_exception_handler(Exception, _unexpected)
     app.add_exception_handler(405, _method_not_allowed)

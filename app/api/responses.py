@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import orjson
 from fastapi.responses import Response
 
@@ -18,9 +17,3 @@ class FastJSONResponse(Response):
 
 class GeoJSONResponse(FastJSONResponse):
     media_type = "application/geo+json"
-
-
-def nullable_list(values: np.ndarray, decimals: int = 3) -> list[float | None]:
-    """float array -> JSON list, NaN -> null."""
-    arr = np.round(np.asarray(values, dtype=np.float64), decimals)
-    return [None if v != v else v for v in arr.tolist()]

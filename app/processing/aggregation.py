@@ -17,9 +17,11 @@ from datetime import timedelta
 from typing import Literal
 
 from app.processing.context import ProcessingContext
-from app.store import JobStatus, utcnow
+from app.processing.jobs import AGGREGATE_SEGMENTS, Sender, send_quietly
+from app.store import Database, JobStatus, utcnow
 from app.store import jobs as store_jobs
 from app.store import segments as store_segments
+from app.store.models import AggregationJobRow
 from app.version import ALGORITHM_VERSION
 
 log = logging.getLogger(__name__)
@@ -139,6 +141,40 @@ def aggregate_dirty(ctx: ProcessingContext, *, batch: int = 500) -> AggregationS
 
 
 JobOutcome = Literal["succeeded", "failed", "missing", "busy"]
+
+
+class UnknownSegmentsError(ValueError):
+    """An aggregation was asked for segments that do not exist."""
+
+    def __init__(self, unknown: Sequence[str]) -> None:
+        self.unknown = list(unknown)
+        super().__init__(f"{len(unknown)} unknown segment ids, e.g. {', '.join(unknown[:5])}")
+
+
+def request_job(
+    db: Database, queue: Sender, segment_ids: Sequence[str] | None
+) -> AggregationJobRow:
+    """An operator's aggregation of all segments (None) or some: the job already queued or
+    running for the same segments, or a new one, sent to the workers after its commit."""
+    ids = None if segment_ids is None else sorted(set(segment_ids))
+    with db.unit_of_work() as session:
+        if ids is None:
+            n = store_segments.count(session)
+        else:
+            unknown = sorted(set(ids) - set(store_segments.existing_ids(session, ids)))
+            if unknown:
+                raise UnknownSegmentsError(unknown)
+            n = len(ids)
+        key = store_jobs.scope_key(ids)
+        # one request at a time per scope: two identical requests make one job
+        store_jobs.lock_scope(session, key)
+        job = store_jobs.find_active(session, key)
+        created = job is None
+        if job is None:
+            job = store_jobs.create(session, ids, n, utcnow())
+    if created:
+        send_quietly(queue, AGGREGATE_SEGMENTS, job_id=job.job_id)
+    return job
 
 
 def run_job(ctx: ProcessingContext, job_id: str) -> JobOutcome:

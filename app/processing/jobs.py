@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
@@ -35,11 +36,22 @@ SWEEP = "roadgrade.sweep"
 FINALISE_PUSH_SESSIONS = "roadgrade.finalise_push_sessions"
 PURGE_RAW_TRIPS = "roadgrade.purge_raw_trips"
 
+log = logging.getLogger(__name__)
+
 
 class Sender(Protocol):
     """Where jobs are sent by name (a `TaskQueue`: Celery, the in-process worker)."""
 
     def send(self, name: str, **kwargs: Any) -> None: ...
+
+
+def send_quietly(queue: Sender, name: str, **kwargs: Any) -> None:
+    """Send after the commit that made the row visible; if the broker is down the row stays
+    queued and the sweeper sends it later, so the caller need not fail."""
+    try:
+        queue.send(name, **kwargs)
+    except Exception:
+        log.exception("could not enqueue %s %s; the sweeper will requeue it", name, kwargs)
 
 
 @dataclass(frozen=True)

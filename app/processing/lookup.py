@@ -1,17 +1,25 @@
-"""The grade at a point for a direction of travel (GET /v1/grade)."""
+"""The grade at a point for a direction of travel (GET /v1/grade).
+
+The point is placed on the road network's own plane (`RoadNetwork.projection`), its nearby
+segments come from the network's spatial index, and distances along a segment and headings are
+the network's, so they are those of the profiles the core computed on the same geometry.
+"""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from datetime import datetime
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
+from sqlalchemy.orm import Session
 
-from app.store.segments import PublishedSegment
+from app.store import segments as store_segments
 
-EARTH_RADIUS_M = 6_371_008.8
+if TYPE_CHECKING:
+    from app.roads import RoadNetwork
+
 # A candidate whose direction differs from the travel bearing by more than this is a crossing
 # road, not the one being driven.
 MAX_HEADING_DIFF_DEG = 60.0
@@ -31,12 +39,6 @@ class GradeAtPoint:
     updated_at: datetime
 
 
-def metres_per_degree(lat_deg: float) -> tuple[float, float]:
-    """(metres per degree of longitude, of latitude) at `lat_deg` (equirectangular)."""
-    m_lat = math.pi / 180.0 * EARTH_RADIUS_M
-    return m_lat * max(math.cos(math.radians(lat_deg)), 1e-6), m_lat
-
-
 def _value_near(values: np.ndarray, i: int, reach: int = 2) -> float | None:
     n = values.size
     for d in range(reach + 1):
@@ -47,39 +49,43 @@ def _value_near(values: np.ndarray, i: int, reach: int = 2) -> float | None:
 
 
 def grade_at(
-    candidates: list[PublishedSegment],
+    session: Session,
+    network: RoadNetwork | None,
     lon: float,
     lat: float,
     bearing_deg: float | None,
+    *,
     radius_m: float,
+    min_devices: int,
 ) -> GradeAtPoint | None:
     """The nearest published segment within `radius_m` that runs along `bearing_deg`."""
-    mx, my = metres_per_degree(lat)
-    origin = shapely.Point(0.0, 0.0)
+    if network is None or not len(network):
+        return None
+    x, y = network.projection.to_xy(lon, lat)
+    point = shapely.Point(float(x), float(y))
+    near = network.tree.query(point, predicate="dwithin", distance=radius_m)
+    ids = [network.segments[int(i)].segment_id for i in near]
+    published = {
+        p.segment.segment_id: p
+        for p in store_segments.published_by_ids(session, ids, min_devices=min_devices)
+    }
     best: tuple[float, GradeAtPoint] | None = None
-    for cand in candidates:
-        coords = shapely.get_coordinates(cand.segment.geom)
-        xy = np.column_stack([(coords[:, 0] - lon) * mx, (coords[:, 1] - lat) * my])
-        line = shapely.LineString(xy)
-        dist = float(line.distance(origin))
-        if dist > radius_m or line.length <= 0:
+    for index in near:
+        cand = published.get(network.segments[int(index)].segment_id)
+        if cand is None:
             continue
-        s_local = float(line.project(origin))
-        a = line.interpolate(max(s_local - 1.0, 0.0))
-        b = line.interpolate(min(s_local + 1.0, line.length))
-        heading = math.degrees(math.atan2(b.x - a.x, b.y - a.y)) % 360.0
+        line = network.lines[int(index)]
+        dist = float(line.distance(point))
+        s_m = float(line.project(point))
+        heading = float(network.heading_at(int(index), s_m))
         forward = True
         if bearing_deg is not None:
             diff = abs((bearing_deg - heading + 180.0) % 360.0 - 180.0)
             forward = diff <= 90.0
             if min(diff, 180.0 - diff) > MAX_HEADING_DIFF_DEG:
                 continue
-        # Distances on the stored profile are along the core's metric length.
-        scale = cand.segment.length_m / line.length
-        s_m = s_local * scale
         arrays = cand.arrays()
-        step = cand.estimate.step_m
-        i = min(int(s_m // step), max(arrays["grade_deg"].size - 1, 0))
+        i = min(int(s_m // cand.estimate.step_m), max(arrays["grade_deg"].size - 1, 0))
         grade = _value_near(arrays["grade_deg"], i)
         spread = _value_near(arrays["spread_deg"], i)
         if grade is not None and not forward:

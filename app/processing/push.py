@@ -40,7 +40,7 @@ from app.processing.decode import (
     gunzip_capped,
     gzip_bytes,
 )
-from app.processing.jobs import PROCESS_TRIP, Sender
+from app.processing.jobs import PROCESS_TRIP, Sender, send_quietly
 from app.settings import Settings
 from app.store import Database, TripStatus, utcnow
 from app.store import push as store_push
@@ -352,11 +352,7 @@ def finalise_push_sessions(
             continue
         stats.parts_closed += 1
         stats.trips_created += 1
-        # Enqueue only after the commit that made the trip visible.
-        try:
-            queue.send(PROCESS_TRIP, trip_id=trip_id)
-        except Exception:
-            log.exception("could not enqueue push trip %s; the sweeper will requeue it", trip_id)
+        send_quietly(queue, PROCESS_TRIP, trip_id=trip_id)
     if stats.trips_created:
         log.info("push finaliser: %d session parts became trips", stats.trips_created)
     return stats

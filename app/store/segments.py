@@ -407,22 +407,16 @@ def published_in_bbox(
     return rows, next_cursor
 
 
-def published_near(
-    session: Session,
-    lon: float,
-    lat: float,
-    radius_deg_lon: float,
-    radius_deg_lat: float,
-    *,
-    min_devices: int,
-    limit: int = 50,
+def published_by_ids(
+    session: Session, segment_ids: Sequence[str], *, min_devices: int
 ) -> list[PublishedSegment]:
-    """Published segments whose bounding box is within the given degrees of the point."""
-    bbox = BBox(
-        lon - radius_deg_lon, lat - radius_deg_lat, lon + radius_deg_lon, lat + radius_deg_lat
-    )
-    stmt = _bbox_filter(session, _published(min_devices), bbox).limit(limit)
-    return [PublishedSegment(s, e) for s, e in session.execute(stmt)]
+    """The published ones of `segment_ids`."""
+    found: list[PublishedSegment] = []
+    ids = sorted(set(segment_ids))
+    for start in range(0, len(ids), 500):
+        stmt = _published(min_devices).where(SegmentRow.segment_id.in_(ids[start : start + 500]))
+        found.extend(PublishedSegment(s, e) for s, e in session.execute(stmt))
+    return found
 
 
 def estimate_counts(session: Session, min_devices: int) -> tuple[int, int]:

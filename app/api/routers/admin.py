@@ -11,9 +11,8 @@ from pydantic import BaseModel, ConfigDict
 
 from app.api.body import read_body_capped
 from app.api.deps import DatabaseDep, OperatorDep, QueueDep, SessionDep, SettingsDep
-from app.api.errors import InvalidParameterError, NotFoundError
+from app.api.errors import NotFoundError
 from app.api.responses import FastJSONResponse
-from app.api.routers.trips import enqueue_quietly
 from app.api.schemas import (
     AggregationCreate,
     AggregationJobPublic,
@@ -24,8 +23,9 @@ from app.api.schemas import (
     RoadImportPublic,
     StatsPublic,
 )
+from app.processing.aggregation import request_job
 from app.processing.decode import content_encoding_of, gunzip_capped
-from app.processing.jobs import AGGREGATE_SEGMENTS, PROCESS_TRIP
+from app.processing.jobs import PROCESS_TRIP, send_quietly
 from app.processing.roads import ROAD_MEDIA_TYPES, import_roads, road_media_type
 from app.store import TripStatus, utcnow
 from app.store import devices as store_devices
@@ -107,32 +107,12 @@ async def import_road_network(
     responses={422: {"description": "Unknown segment ids"}},
 )
 def start_aggregation(
-    _: OperatorDep, session: SessionDep, queue: QueueDep, body: AggregationCreate | None = None
+    _: OperatorDep, db: DatabaseDep, queue: QueueDep, body: AggregationCreate | None = None
 ) -> AggregationJobPublic:
     """Re-aggregate all segments, or some; a job already queued or running for the same
     segments is returned instead of a new one."""
-    ids = None if body is None or body.segment_ids is None else sorted(set(body.segment_ids))
-    if ids is not None:
-        known = store_segments.existing_ids(session, ids)
-        unknown = sorted(set(ids) - set(known))
-        if unknown:
-            raise InvalidParameterError(
-                ["body", "segment_ids"],
-                f"{len(unknown)} unknown segment ids, e.g. {', '.join(unknown[:5])}",
-            )
-        n = len(ids)
-    else:
-        n = store_segments.count(session)
-    key = store_jobs.scope_key(ids)
-    store_jobs.lock_scope(session, key)
-    job = store_jobs.find_active(session, key)
-    created = job is None
-    if job is None:
-        job = store_jobs.create(session, ids, n, utcnow())
-    session.commit()
-    if created:
-        enqueue_quietly(queue, AGGREGATE_SEGMENTS, job_id=job.job_id)
-    return AggregationJobPublic.model_validate(job)
+    ids = None if body is None else body.segment_ids
+    return AggregationJobPublic.model_validate(request_job(db, queue, ids))
 
 
 @router.get(
@@ -162,7 +142,7 @@ def reprocess_trip(
         raise NotFoundError(f"no trip {trip_id!r}")
     requeued = store_trips.requeue(session, trip_id, utcnow(), reset_attempts=True)
     session.commit()
-    enqueue_quietly(queue, PROCESS_TRIP, trip_id=trip_id, force=True)
+    send_quietly(queue, PROCESS_TRIP, trip_id=trip_id, force=True)
     return ReprocessAccepted(
         trip_id=trip_id, status=TripStatus.QUEUED if requeued else TripStatus.PROCESSING
     )

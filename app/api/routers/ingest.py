@@ -28,10 +28,9 @@ from app.api.deps import (
 )
 from app.api.ratelimit import TooManyRequestsError
 from app.api.responses import FastJSONResponse
-from app.api.routers.trips import enqueue_quietly
 from app.processing import push
 from app.processing.decode import BodyTooLargeError, content_encoding_of, gunzip_capped
-from app.processing.jobs import FINALISE_PUSH_SESSIONS
+from app.processing.jobs import FINALISE_PUSH_SESSIONS, send_quietly
 from app.store import Database
 from app.store import devices as store_devices
 from app.store import push as store_push
@@ -138,7 +137,7 @@ async def ingest_sensorlogger(
     header = await run_in_threadpool(push.parse_batch, body)
     stored = await run_in_threadpool(push.store_batch, db, device_id, body, header, limits)
     if stored.parts_due_now:
-        await run_in_threadpool(enqueue_quietly, queue, FINALISE_PUSH_SESSIONS)
+        await run_in_threadpool(send_quietly, queue, FINALISE_PUSH_SESSIONS)
     if stored.notice is not None:
         return _notice(stored.notice)
     answer = PushStored(

@@ -4,74 +4,20 @@ from __future__ import annotations
 
 import base64
 import binascii
-import math
-from typing import Annotated, Any
+from typing import Annotated
 
-import shapely
 from fastapi import APIRouter, Query, Request
 
-from app.api.deps import SessionDep, SettingsDep
+from app.api.deps import ContextDep, SessionDep, SettingsDep
 from app.api.errors import InvalidParameterError, NotFoundError
-from app.api.responses import GeoJSONResponse, nullable_list
+from app.api.params import BBoxDep
+from app.api.responses import GeoJSONResponse
 from app.api.schemas import GradePublic, SegmentCollection, SegmentFeature
-from app.processing.lookup import grade_at, metres_per_degree
+from app.processing.exports import segment_feature
+from app.processing.lookup import grade_at
 from app.store import segments as store_segments
-from app.store.segments import BBox, PublishedSegment
 
 router = APIRouter(prefix="/v1", tags=["segments"])
-
-
-def feature(item: PublishedSegment, *, with_profile: bool) -> dict[str, Any]:
-    seg, est = item.segment, item.estimate
-    props: dict[str, Any] = {
-        "segment_id": seg.segment_id,
-        "road_id": seg.road_id,
-        "length_m": round(seg.length_m, 3),
-        "n_trips": est.n_trips,
-        "n_devices": est.n_devices,
-        "n_sources": est.n_sources,
-        "coverage": round(est.coverage, 4),
-        "method": est.method,
-        "algorithm_version": est.algorithm_version,
-        "updated_at": est.updated_at,
-    }
-    if with_profile:
-        arrays = item.arrays()
-        props["profile"] = {
-            "step_m": est.step_m,
-            "grade_deg": nullable_list(arrays["grade_deg"]),
-            "spread_deg": nullable_list(arrays["spread_deg"]),
-            "n_obs": nullable_list(arrays["n_obs"], 1),
-        }
-    return {
-        "type": "Feature",
-        "id": seg.segment_id,
-        "geometry": {"type": "LineString", "coordinates": shapely.get_coordinates(seg.geom)},
-        "properties": props,
-    }
-
-
-def parse_bbox(raw: str, max_area_deg2: float) -> BBox:
-    parts = raw.split(",")
-    loc: list[str | int] = ["query", "bbox"]
-    if len(parts) != 4:
-        raise InvalidParameterError(loc, "bbox must be minlon,minlat,maxlon,maxlat")
-    try:
-        vals = [float(p) for p in parts]
-    except ValueError:
-        raise InvalidParameterError(loc, "bbox values must be numbers") from None
-    if not all(math.isfinite(v) for v in vals):
-        raise InvalidParameterError(loc, "bbox values must be finite")
-    box = BBox(*vals)
-    if not (-180 <= box.min_lon <= box.max_lon <= 180 and -90 <= box.min_lat <= box.max_lat <= 90):
-        raise InvalidParameterError(
-            loc, "bbox must satisfy -180 <= minlon <= maxlon <= 180, -90 <= minlat <= maxlat <= 90"
-        )
-    if box.area_deg2 > max_area_deg2:
-        raise InvalidParameterError(
-            loc, f"bbox covers {box.area_deg2:.4g} square degrees; at most {max_area_deg2:g}"
-        )
-    return box
 
 
 def _encode_cursor(segment_id: str) -> str:
@@ -95,13 +41,12 @@ def list_segments(
     request: Request,
     session: SessionDep,
     settings: SettingsDep,
-    bbox: Annotated[str, Query(description="minlon,minlat,maxlon,maxlat (WGS84)")],
+    bbox: BBoxDep,
     profile: Annotated[bool, Query(description="Include each segment's full profile")] = False,
     limit: Annotated[int | None, Query(ge=1, description="Page size")] = None,
     cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
 ) -> GeoJSONResponse:
     """Published segments intersecting the bbox (GeoJSON), paged by segment_id."""
-    box = parse_bbox(bbox, settings.api.max_bbox_deg2)
     page = settings.api.page_size if limit is None else limit
     if page > settings.api.max_page_size:
         raise InvalidParameterError(
@@ -109,7 +54,7 @@ def list_segments(
         )
     after = None if cursor is None else _decode_cursor(cursor)
     rows, next_id = store_segments.published_in_bbox(
-        session, box, min_devices=settings.privacy.min_devices, after=after, limit=page
+        session, bbox, min_devices=settings.privacy.min_devices, after=after, limit=page
     )
     links = [{"rel": "self", "href": str(request.url)}]
     next_cursor = None if next_id is None else _encode_cursor(next_id)
@@ -120,7 +65,7 @@ def list_segments(
     return GeoJSONResponse(
         {
             "type": "FeatureCollection",
-            "features": [feature(r, with_profile=profile) for r in rows],
+            "features": [segment_feature(r, with_profile=profile) for r in rows],
             "numberReturned": len(rows),
             "next_cursor": next_cursor,
             "links": links,
@@ -139,7 +84,7 @@ def get_segment(segment_id: str, session: SessionDep, settings: SettingsDep) -> 
     item = store_segments.get_published(session, segment_id, settings.privacy.min_devices)
     if item is None:
         raise NotFoundError(f"no published estimate for segment {segment_id!r}")
-    return GeoJSONResponse(feature(item, with_profile=True))
+    return GeoJSONResponse(segment_feature(item, with_profile=True))
 
 
 @router.get(
@@ -150,6 +95,7 @@ def get_segment(segment_id: str, session: SessionDep, settings: SettingsDep) -> 
 def get_grade(
     session: SessionDep,
     settings: SettingsDep,
+    ctx: ContextDep,
     lat: Annotated[float, Query(ge=-90, le=90)],
     lon: Annotated[float, Query(ge=-180, le=180)],
     bearing: Annotated[
@@ -158,11 +104,15 @@ def get_grade(
 ) -> GradePublic:
     """The grade at a point for a direction of travel (positive = uphill that way)."""
     radius = settings.api.grade_search_radius_m
-    mx, my = metres_per_degree(lat)
-    candidates = store_segments.published_near(
-        session, lon, lat, radius / mx, radius / my, min_devices=settings.privacy.min_devices
+    answer = grade_at(
+        session,
+        ctx.network(),
+        lon,
+        lat,
+        bearing,
+        radius_m=radius,
+        min_devices=settings.privacy.min_devices,
     )
-    answer = grade_at(candidates, lon, lat, bearing, radius)
     if answer is None:
         raise NotFoundError(f"no published segment within {radius:g} m of the point")
     return GradePublic(**answer.__dict__)

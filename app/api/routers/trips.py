@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 from functools import partial
 from typing import Any
 
@@ -31,14 +30,12 @@ from app.processing.decode import (
     gzip_bytes,
     media_type_of,
 )
-from app.processing.jobs import PROCESS_TRIP
-from app.processing.queue import TaskQueue
+from app.processing.jobs import PROCESS_TRIP, send_quietly
 from app.processing.retention import delete_device_trip
 from app.processing.uploads import accept_trip
 from app.store import trips as store_trips
 from app.trips.parse import TripLimits
 
-log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/trips", tags=["trips"])
 
 _UPLOAD_BODY = {
@@ -64,14 +61,6 @@ _UPLOAD_BODY = {
         },
     }
 }
-
-
-def enqueue_quietly(queue: TaskQueue, name: str, **kwargs: object) -> None:
-    """Publish after the commit; if the broker is down the row stays queued for the sweeper."""
-    try:
-        queue.send(name, **kwargs)
-    except Exception:
-        log.exception("could not enqueue %s %s; the sweeper will requeue it", name, kwargs)
 
 
 def decode_limiter(app: Any, tokens: int) -> anyio.CapacityLimiter:
@@ -124,7 +113,7 @@ async def upload_trip(
     raw_gzip = payload if encoding == "gzip" else await run_in_threadpool(gzip_bytes, upload.body)
     accepted = await run_in_threadpool(accept_trip, db, device.device_id, upload, raw_gzip)
     if accepted.created:
-        await run_in_threadpool(enqueue_quietly, queue, PROCESS_TRIP, trip_id=accepted.trip_id)
+        await run_in_threadpool(send_quietly, queue, PROCESS_TRIP, trip_id=accepted.trip_id)
     body = TripAccepted(
         trip_id=accepted.trip_id, status=accepted.status, duplicate=not accepted.created
     )
