@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import sys
 
@@ -23,6 +24,30 @@ app = typer.Typer(
 )
 
 _DEBUG = False
+
+# What `pip install 'roadgrade[service]'` brings (pyproject.toml); the batch commands need none.
+SERVICE_MODULES = ("fastapi", "uvicorn", "pydantic_settings", "sqlalchemy", "alembic", "httpx")
+
+
+class MissingExtraError(RuntimeError):
+    """A command needs an optional dependency group that is not installed."""
+
+
+def require_service(command: str) -> None:
+    """Refuse `command` in one line when the service extra is not installed (no traceback)."""
+    missing = []
+    for name in SERVICE_MODULES:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):  # ValueError: a module known to be absent
+            found = False
+        if not found:
+            missing.append(name)
+    if missing:
+        raise MissingExtraError(
+            f"`roadgrade {command}` needs the service extra, which is not installed "
+            f"(no {', '.join(missing)}): pip install 'roadgrade[service]'"
+        )
 
 
 @app.callback()

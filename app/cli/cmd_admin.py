@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from app.cli import app
+from app.cli import app, require_service
 
 admin = typer.Typer(
     help=(
@@ -16,6 +16,11 @@ admin = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(admin, name="admin")
+
+
+@admin.callback()
+def _needs_service() -> None:
+    require_service("admin")
 
 
 @admin.command("migrate")

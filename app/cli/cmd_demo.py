@@ -15,7 +15,7 @@ from typing import Annotated, Any
 
 import typer
 
-from app.cli import app
+from app.cli import app, require_service
 
 DEMO_SCENARIO = "demo"
 
@@ -89,6 +89,7 @@ def demo(
 
     Example: roadgrade demo --port 8000   (or --exit to stop after the accuracy table)
     """
+    require_service("demo")
     import gzip
 
     import httpx

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from app.cli import app
+from app.cli import app, require_service
 
 
 def configure_logging(level: str) -> None:
@@ -37,6 +37,7 @@ def serve(
 
     Example: ROADGRADE_OPERATOR_TOKENS=my-operator-token-0123 roadgrade serve --port 8000
     """
+    require_service("serve")
     import uvicorn
 
     from app.api.main import create_app
