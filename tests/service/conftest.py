@@ -9,7 +9,6 @@ A service that cannot be reached skips its tests locally and FAILS them when CI=
 from __future__ import annotations
 
 import os
-import socket
 import threading
 import time
 import uuid
@@ -28,6 +27,8 @@ from app.api.main import create_app
 from app.settings import Settings
 from app.store import Database, migrate
 from app.store.models import Base
+
+from .helpers import CeleryWorker, PrivateRedis, free_port
 
 OPERATOR_TOKEN = "op-test-token-0123456789abcdef"
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -143,13 +144,39 @@ def redis_clean_url(redis_url: str) -> str:
     return redis_url
 
 
+@pytest.fixture
+def private_redis(tmp_path: Path) -> Iterator[PrivateRedis]:
+    """A redis-server of the test's own, started; stopped at the end whatever happened."""
+    server = PrivateRedis(tmp_path)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+# --- Celery workers -------------------------------------------------------------------------
+
+
+@pytest.fixture
+def start_celery_worker(tmp_path: Path) -> Iterator[Callable[..., CeleryWorker]]:
+    """`start(db_url, redis_url, world, name, beat=True, **ROADGRADE_overrides)` starts a
+    Celery worker process (`CeleryWorker.start`); every one is stopped at the end."""
+    started: list[CeleryWorker] = []
+
+    def start(
+        db_url: str, redis_url: str, world: World, name: str = "w1", **options: Any
+    ) -> CeleryWorker:
+        worker = CeleryWorker.start(tmp_path, db_url, redis_url, world, name, **options)
+        started.append(worker)
+        return worker
+
+    yield start
+    for worker in started:
+        worker.stop()
+
+
 # --- HTTP servers ---------------------------------------------------------------------------
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass

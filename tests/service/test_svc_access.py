@@ -8,7 +8,6 @@ import logging
 import re
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
@@ -23,8 +22,7 @@ from app.api.ratelimit import REDIS_RETRY_S, Limit, LocalBuckets
 from app.settings import Settings
 
 from .conftest import OPERATOR_TOKEN, LiveServer
-from .test_svc_faults import PrivateRedis
-from .test_svc_privacy import app_routes
+from .helpers import PrivateRedis, app_routes
 from .tripdata import trip_bytes, trip_doc
 
 JSON = {"Content-Type": "application/json"}
@@ -260,40 +258,36 @@ def test_the_limit_is_shared_by_api_instances_through_redis(
 def test_with_redis_down_each_instance_limits_on_its_own_and_logs_it(
     server_factory: Callable[..., LiveServer],
     sqlite_url: str,
-    tmp_path: Path,
+    private_redis: PrivateRedis,
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     """Defined behaviour: fail open to a local bucket. Requests are served (never a 5xx), each
     API process keeps limiting with its own in-process bucket, one warning per outage is logged,
     and the shared buckets are used again once Redis answers."""
-    private = PrivateRedis(tmp_path)
-    private.start()
-    try:
-        limits = {"rate_limit_uploads_per_min": 1, "rate_limit_upload_burst": 3}
-        srv = server_factory(sqlite_url, redis_url=private.url, **limits)
-        device_id, token = srv.new_device()
-        with srv.client(token) as dev:
-            assert post_upload(dev).status_code == 422  # one token taken in Redis
-            private.stop()
-            t0 = time.monotonic()
-            codes = [post_upload(dev).status_code for _ in range(4)]
-            assert time.monotonic() - t0 < 3.0  # no waiting on the dead store
-            # the local bucket starts full: 3 more, then 429, whatever Redis had counted
-            assert codes == [422, 422, 422, 429]
-            warnings = [r for r in caplog.records if "Redis unreachable" in r.getMessage()]
-            assert len(warnings) == 1 and warnings[0].levelno == logging.WARNING
-            private.start()  # empty (no persistence): the shared bucket starts full
-            time.sleep(REDIS_RETRY_S + 0.2)
-            # back on Redis: the local bucket is empty (it would answer 429), Redis's is full
-            assert [post_upload(dev).status_code for _ in range(4)] == [422, 422, 422, 429]
-        assert "Redis reachable again" in caplog.text
-        client = redis.Redis.from_url(private.url)
-        try:
-            assert client.exists(f"roadgrade:ratelimit:uploads:{device_id}")
-        finally:
-            client.close()
-    finally:
+    private = private_redis
+    limits = {"rate_limit_uploads_per_min": 1, "rate_limit_upload_burst": 3}
+    srv = server_factory(sqlite_url, redis_url=private.url, **limits)
+    device_id, token = srv.new_device()
+    with srv.client(token) as dev:
+        assert post_upload(dev).status_code == 422  # one token taken in Redis
         private.stop()
+        t0 = time.monotonic()
+        codes = [post_upload(dev).status_code for _ in range(4)]
+        assert time.monotonic() - t0 < 3.0  # no waiting on the dead store
+        # the local bucket starts full: 3 more, then 429, whatever Redis had counted
+        assert codes == [422, 422, 422, 429]
+        warnings = [r for r in caplog.records if "Redis unreachable" in r.getMessage()]
+        assert len(warnings) == 1 and warnings[0].levelno == logging.WARNING
+        private.start()  # empty (no persistence): the shared bucket starts full
+        time.sleep(REDIS_RETRY_S + 0.2)
+        # back on Redis: the local bucket is empty (it would answer 429), Redis's is full
+        assert [post_upload(dev).status_code for _ in range(4)] == [422, 422, 422, 429]
+    assert "Redis reachable again" in caplog.text
+    client = redis.Redis.from_url(private.url)
+    try:
+        assert client.exists(f"roadgrade:ratelimit:uploads:{device_id}")
+    finally:
+        client.close()
 
 
 def test_rate_limited_operations_document_429() -> None:

@@ -9,7 +9,7 @@ import orjson
 import pytest
 
 from .conftest import OPERATOR_TOKEN, LiveServer
-from .test_svc_store import grid_roads
+from .helpers import grid_roads
 from .tripdata import trip_bytes, trip_doc
 
 JSON = {"Content-Type": "application/json"}

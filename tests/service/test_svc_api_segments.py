@@ -17,7 +17,7 @@ from app.store import Database, utcnow
 from app.store import segments as store_segments
 
 from .conftest import LiveServer
-from .test_svc_store import grid_roads
+from .helpers import grid_roads
 
 
 def ramp_estimate(segment_id: str, length_m: float) -> SegmentEstimate:

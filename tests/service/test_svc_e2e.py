@@ -15,7 +15,8 @@ import pytest
 
 from app.evaluation.metrics import ErrorSample
 
-from .conftest import OPERATOR_TOKEN, World, free_port
+from .conftest import OPERATOR_TOKEN, World
+from .helpers import free_port
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 

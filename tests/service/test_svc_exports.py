@@ -23,7 +23,7 @@ from app.store import Database, utcnow
 from app.store import segments as store_segments
 
 from .conftest import LiveServer
-from .test_svc_store import grid_roads
+from .helpers import grid_roads
 
 FEATURE_PROPERTIES = {
     "segment_id",

@@ -19,10 +19,6 @@ from __future__ import annotations
 
 import gzip
 import hashlib
-import os
-import shutil
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -47,177 +43,19 @@ from app.store import segments as store_segments
 from app.store.codec import decode_f32
 from app.store.models import SegmentEstimateRow
 
-from .conftest import LiveServer, World, free_port
-from .test_svc_celery import Worker
-from .test_svc_poisoning import GZIP, upload_fleet
+from .conftest import LiveServer, World
+from .helpers import (
+    GZIP,
+    JSON,
+    CeleryWorker,
+    PrivateRedis,
+    grid_roads,
+    load_world,
+    sql,
+    upload_fleet,
+    wait_until,
+)
 from .tripdata import trip_bytes, trip_doc
-
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
-JSON = {"Content-Type": "application/json"}
-
-
-def sql(url: str, statement: str, **params: Any) -> list[Any]:
-    engine = sa.create_engine(url)
-    with engine.begin() as conn:
-        result = conn.execute(sa.text(statement), params)
-        rows = list(result) if result.returns_rows else []
-    engine.dispose()
-    return rows
-
-
-def wait_until(
-    predicate: Callable[[], Any], timeout_s: float, what: str, log: Callable[[], str]
-) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}\n{log()[-4000:]}")
-
-
-# --- Celery workers and a private Redis ------------------------------------------------------
-
-
-class CeleryWorker(Worker):
-    """`celery -A workers.celery_app worker` (with beat) as a process group of its own."""
-
-    @classmethod
-    def start(
-        cls,
-        tmp_path: Path,
-        db_url: str,
-        redis_url: str,
-        world: World,
-        name: str,
-        *,
-        beat: bool = True,
-        **env_overrides: str,
-    ) -> CeleryWorker:
-        env = {k: v for k, v in os.environ.items() if not k.startswith("ROADGRADE_")}
-        env.update(
-            ROADGRADE_DATABASE_URL=db_url,
-            ROADGRADE_REDIS_URL=redis_url,
-            ROADGRADE_DEM=str(world.dem_path),
-            ROADGRADE_MIN_DEVICES="1",
-            ROADGRADE_TASK_TIME_LIMIT_S="10",  # leases of 15 s
-            ROADGRADE_VISIBILITY_TIMEOUT_S="20",
-            ROADGRADE_AGGREGATION_INTERVAL_S="2",
-            ROADGRADE_SWEEP_INTERVAL_S="1",
-            ROADGRADE_SWEEP_AGE_S="30",
-            PYTHONPATH=str(PROJECT_ROOT),
-        )
-        env.update(env_overrides)
-        log_path = tmp_path / f"celery-{name}.log"
-        cmd = [
-            sys.executable,
-            "-m",
-            "celery",
-            "-A",
-            "workers.celery_app",
-            "worker",
-            "--loglevel=INFO",
-            "--concurrency=1",
-            "--pool=prefork",
-            "-n",
-            f"{name}@%h",
-            "--without-gossip",
-            "--without-mingle",
-        ]
-        if beat:
-            cmd += ["-B", "-s", str(tmp_path / f"beat-{name}")]
-        proc = subprocess.Popen(
-            cmd,
-            cwd=PROJECT_ROOT,
-            env=env,
-            stdout=log_path.open("wb"),
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        worker = cls(proc, log_path)
-        deadline = time.monotonic() + 60
-        while "ready." not in worker.log():
-            if proc.poll() is not None or time.monotonic() > deadline:
-                worker.stop()
-                raise RuntimeError(f"celery worker did not start:\n{worker.log()[-3000:]}")
-            time.sleep(0.2)
-        return worker
-
-
-class PrivateRedis:
-    """A redis-server of this test's own (no persistence, like CI's), stopped and started at
-    will; always stopped at the end."""
-
-    def __init__(self, tmp_path: Path) -> None:
-        binary = shutil.which("redis-server")
-        if binary is None:
-            pytest.fail("redis-server is not installed", pytrace=False)
-        self.binary = binary
-        self.port = free_port()
-        self.dir = tmp_path / f"redis-{self.port}"
-        self.dir.mkdir()
-        self.proc: subprocess.Popen[bytes] | None = None
-
-    @property
-    def url(self) -> str:
-        return f"redis://127.0.0.1:{self.port}/0"
-
-    def start(self) -> None:
-        self.proc = subprocess.Popen(
-            [
-                self.binary,
-                "--bind",
-                "127.0.0.1",
-                "--port",
-                str(self.port),
-                "--save",
-                "",
-                "--appendonly",
-                "no",
-                "--dir",
-                str(self.dir),
-            ],
-            stdout=(self.dir / "redis.log").open("ab"),
-            stderr=subprocess.STDOUT,
-        )
-        import redis
-
-        client = redis.Redis.from_url(self.url, socket_connect_timeout=0.5)
-        deadline = time.monotonic() + 10
-        while True:
-            try:
-                client.ping()
-                break
-            except redis.RedisError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.05)
-        client.close()
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            self.proc.wait(10)
-        self.proc = None
-
-
-@pytest.fixture
-def private_redis(tmp_path: Path) -> Iterator[PrivateRedis]:
-    server = PrivateRedis(tmp_path)
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
-@pytest.fixture
-def workers(tmp_path: Path) -> Iterator[list[CeleryWorker]]:
-    started: list[CeleryWorker] = []
-    yield started
-    for w in started:
-        w.stop()
 
 
 def estimates(url: str) -> dict[str, dict[str, Any]]:
@@ -241,12 +79,12 @@ def estimates(url: str) -> dict[str, dict[str, Any]]:
 def reference_estimates(url: str, world: World) -> dict[str, Any]:
     """The world's trips processed and aggregated in-process, without any fault, with the
     settings of the workers under test (the DEM, k = 1, the default trimming)."""
-    from .test_svc_processing import load_world
-
     migrate.upgrade(url)
     db = Database(url)
     try:
-        settings = Settings.build(database_url=url, dem=world.dem_path, min_devices=1, worker="none")
+        settings = Settings.build(
+            database_url=url, dem=world.dem_path, min_devices=1, worker="none"
+        )
         ctx = ProcessingContext.from_settings(settings, db)
         for trip_id in load_world(db, world):
             assert processing_trips.process_stored_trip(ctx, trip_id) == "processed"
@@ -307,13 +145,10 @@ def test_sigkilled_worker_changes_nothing_in_the_aggregates(
     redis_clean_url: str,
     small_world: World,
     tmp_path: Path,
-    workers: list[CeleryWorker],
+    start_celery_worker: Callable[..., CeleryWorker],
 ) -> None:
     api = server_factory(pg_clean_url, worker="celery", redis_url=redis_clean_url, min_devices=1)
-    victim = CeleryWorker.start(
-        tmp_path, pg_clean_url, redis_clean_url, small_world, "victim", beat=False
-    )
-    workers.append(victim)
+    victim = start_celery_worker(pg_clean_url, redis_clean_url, small_world, "victim", beat=False)
     _, ids = upload_fleet(api, small_world)
     engine = sa.create_engine(pg_clean_url)
     try:
@@ -337,8 +172,7 @@ def test_sigkilled_worker_changes_nothing_in_the_aggregates(
         "processing"
     ), "the trip finished before the kill"
     assert sql(pg_clean_url, "SELECT count(*) FROM passes WHERE trip_id = :t", t=killed)[0][0] == 0
-    rescuer = CeleryWorker.start(tmp_path, pg_clean_url, redis_clean_url, small_world, "rescuer")
-    workers.append(rescuer)
+    rescuer = start_celery_worker(pg_clean_url, redis_clean_url, small_world, "rescuer")
     wait_until(lambda: settled(api), 180, "every trip processed and aggregated", rescuer.log)
     all_processed_once(pg_clean_url, ids)
     attempts = sql(pg_clean_url, "SELECT attempts FROM trips WHERE trip_id = :t", t=killed)[0][0]
@@ -361,14 +195,13 @@ def test_trips_uploaded_while_redis_is_down_are_all_processed_after_it_returns(
     private_redis: PrivateRedis,
     small_world: World,
     tmp_path: Path,
-    workers: list[CeleryWorker],
+    start_celery_worker: Callable[..., CeleryWorker],
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     api = server_factory(pg_clean_url, worker="celery", redis_url=private_redis.url, min_devices=1)
-    worker = CeleryWorker.start(
-        tmp_path, pg_clean_url, private_redis.url, small_world, "w", ROADGRADE_SWEEP_AGE_S="3"
+    worker = start_celery_worker(
+        pg_clean_url, private_redis.url, small_world, "w", ROADGRADE_SWEEP_AGE_S="3"
     )
-    workers.append(worker)
     with api.operator as op:
         assert (
             op.post(
@@ -598,8 +431,6 @@ def test_two_beats_and_a_job_at_once_count_every_pass_once(
 def test_concurrent_identical_job_requests_make_one_job(
     server_factory: Callable[..., LiveServer], pg_clean_url: str
 ) -> None:
-    from .test_svc_store import grid_roads
-
     srv = server_factory(pg_clean_url)
     with srv.operator as op:
         op.post(

@@ -33,11 +33,10 @@ from app.settings import Settings
 from app.store import migrate
 
 from .conftest import OPERATOR_TOKEN, LiveServer, make_settings, start_server
-from .test_svc_store import grid_roads
+from .helpers import GZIP, grid_roads
 from .tripdata import trip_doc
 
 JSON = {"Content-Type": "application/json"}
-GZIP = {"Content-Type": "application/json", "Content-Encoding": "gzip"}
 
 # --- 1. schemathesis with every check --------------------------------------------------------
 

@@ -29,7 +29,7 @@ from app.processing.push import push_trip_id
 from app.trips.parse import TripLimits
 
 from .conftest import LiveServer, World
-from .test_svc_celery import Worker, start_worker, worker_env  # noqa: F401  (fixtures)
+from .helpers import CeleryWorker
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -389,18 +389,20 @@ def test_a_drive_pushed_live_is_processed_into_passes(
 @pytest.mark.slow
 def test_celery_beat_finalises_an_idle_session(
     server_factory: Callable[..., LiveServer],
-    worker_env: dict[str, str],  # noqa: F811
-    start_worker: Callable[..., Worker],  # noqa: F811
+    pg_clean_url: str,
+    redis_clean_url: str,
+    small_world: World,
+    start_celery_worker: Callable[..., CeleryWorker],
     ios_messages: list[dict[str, Any]],
 ) -> None:
     # The API only stores the batches; the finaliser runs on beat's schedule in the worker.
     srv = server_factory(
-        worker_env["ROADGRADE_DATABASE_URL"],
+        pg_clean_url,
         worker="celery",
-        redis_url=worker_env["ROADGRADE_REDIS_URL"],
+        redis_url=redis_clean_url,
         push_idle_s=1.0,
     )
-    worker = start_worker("push", beat=True)
+    worker = start_celery_worker(pg_clean_url, redis_clean_url, small_world, "push")
     device_id, token = srv.new_device()
     with srv.client(token) as c:
         for msg in ios_messages:

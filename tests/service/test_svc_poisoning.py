@@ -31,56 +31,10 @@ from app.settings import Settings
 from app.store import TripStatus
 
 from .conftest import LiveServer, World
+from .helpers import GZIP, published, upload_fleet
 from .tripdata import trip_bytes
 
 pytestmark = [pytest.mark.postgis, pytest.mark.slow, pytest.mark.timeout(600)]
-
-GZIP = {"Content-Type": "application/json", "Content-Encoding": "gzip"}
-
-
-# --- helpers shared with the privacy and fault tests -----------------------------------------
-
-
-def world_bbox(world: World) -> str:
-    coords = np.concatenate(
-        [
-            np.asarray(f["geometry"]["coordinates"], dtype=float).reshape(-1, 2)
-            for f in orjson.loads(world.roads_bytes)["features"]
-        ]
-    )
-    lo, hi = coords.min(axis=0) - 0.001, coords.max(axis=0) + 0.001
-    return f"{lo[0]},{lo[1]},{hi[0]},{hi[1]}"
-
-
-def upload_fleet(srv: LiveServer, world: World) -> tuple[dict[str, str], list[str]]:
-    """Roads imported, one registered device per simulated phone, every trip uploaded.
-    Returns (phone -> token, trip ids)."""
-    with srv.operator as op:
-        r = op.post(
-            "/v1/admin/roads",
-            content=world.roads_bytes,
-            headers={"Content-Type": "application/geo+json"},
-        )
-        assert r.status_code == 201, r.text
-    tokens: dict[str, str] = {}
-    ids = []
-    for path in world.trip_paths:
-        trip_id = path.name.split(".")[0]
-        phone = world.device_of[trip_id]
-        if phone not in tokens:
-            tokens[phone] = srv.new_device(phone)[1]
-        with srv.client(tokens[phone]) as dev:
-            r = dev.post("/v1/trips", content=path.read_bytes(), headers=GZIP)
-            assert r.status_code == 202, r.text
-        ids.append(trip_id)
-    return tokens, ids
-
-
-def published(srv: LiveServer, world: World) -> dict[str, dict[str, Any]]:
-    """segment_id -> its public Feature (with the profile), as any client sees it."""
-    with srv.client() as anon:
-        fc = anon.get("/v1/segments", params={"bbox": world_bbox(world), "limit": 1000}).json()
-        return {f["id"]: anon.get(f"/v1/segments/{f['id']}").json() for f in fc["features"]}
 
 
 def accuracy(features: dict[str, dict[str, Any]], world: World) -> dict[str, float | None]:

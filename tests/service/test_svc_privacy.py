@@ -20,9 +20,8 @@ import itertools
 import math
 import re
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from datetime import datetime, timedelta
-from pathlib import Path
 from typing import Any
 
 import mapbox_vector_tile
@@ -47,7 +46,7 @@ from app.store.retention import RAW_DELETED_REASON
 from app.version import ALGORITHM_VERSION
 
 from .conftest import OPERATOR_TOKEN, LiveServer, World
-from .test_svc_poisoning import GZIP, published, upload_fleet, world_bbox
+from .helpers import GZIP, CeleryWorker, app_routes, published, sql, upload_fleet, world_bbox
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -55,15 +54,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 def process_all(ctx: ProcessingContext, trip_ids: list[str]) -> None:
     for trip_id in trip_ids:
         assert processing_trips.process_stored_trip(ctx, trip_id) == "processed", trip_id
-
-
-def sql(url: str, statement: str, **params: Any) -> list[Any]:
-    engine = sa.create_engine(url)
-    with engine.begin() as conn:
-        result = conn.execute(sa.text(statement), params)
-        rows = list(result) if result.returns_rows else []
-    engine.dispose()
-    return rows
 
 
 # --- 1. public responses ---------------------------------------------------------------------
@@ -89,17 +79,6 @@ AUDITED_PUBLIC_ROUTES: dict[str, list[str]] = {
 }
 STATIC_ROUTES = {"/", "/static/{name}", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"}
 AUTHENTICATED_PREFIXES = ("/v1/admin/", "/v1/trips", "/v1/ingest/")
-
-
-def app_routes(routes: list[Any]) -> Iterator[Any]:
-    """Every route of the app; newer FastAPI keeps included routers as branches (the routers
-    here are included without an extra prefix, so their routes' paths are complete)."""
-    for route in routes:
-        inner = getattr(route, "original_router", None)
-        if inner is not None:
-            yield from app_routes(inner.routes)
-        else:
-            yield route
 
 
 def public_get_routes() -> set[str]:
@@ -360,7 +339,9 @@ def test_the_first_and_last_stretch_of_a_trip_never_contributes(
         s = contributing_distances(ctx.db, trip.trip_id, trip.series)
         # the same trip with trimming off reaches both ends of the drive
         untrimmed = ProcessingContext(ctx.db, _with_trim(ctx, 0.0))
-        assert processing_trips.process_stored_trip(untrimmed, trip.trip_id, force=True) == "processed"
+        assert (
+            processing_trips.process_stored_trip(untrimmed, trip.trip_id, force=True) == "processed"
+        )
         s0 = contributing_distances(ctx.db, trip.trip_id, trip.series)
     finally:
         ctx.close()
@@ -584,10 +565,8 @@ def test_celery_beat_runs_the_retention_job(
     pg_clean_url: str,
     redis_clean_url: str,
     small_world: World,
-    tmp_path: Path,
+    start_celery_worker: Callable[..., CeleryWorker],
 ) -> None:
-    from .test_svc_faults import CeleryWorker
-
     srv = server_factory(pg_clean_url, min_devices=1, dem=small_world.dem_path)
     _, ids = upload_fleet(srv, small_world)
     ctx = ProcessingContext.from_settings(srv.settings)
@@ -596,8 +575,7 @@ def test_celery_beat_runs_the_retention_job(
     finally:
         ctx.close()
     age_trip(pg_clean_url, ids[0], 3)
-    worker = CeleryWorker.start(
-        tmp_path,
+    worker = start_celery_worker(
         pg_clean_url,
         redis_clean_url,
         small_world,
@@ -606,21 +584,18 @@ def test_celery_beat_runs_the_retention_job(
         ROADGRADE_RETENTION_INTERVAL_S="1",
         ROADGRADE_SWEEP_AGE_S="3600",
     )
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            rows = sql(
-                pg_clean_url,
-                "SELECT trip_id, raw_deleted_at, status FROM trips ORDER BY trip_id",
-            )
-            done = {r[0]: (r[1] is not None, r[2]) for r in rows}
-            if done[ids[0]][0]:
-                break
-            assert time.monotonic() < deadline, worker.log()[-3000:]
-            time.sleep(0.3)
-        assert done[ids[0]] == (True, TripStatus.PROCESSED)
-        # the others were uploaded just now: kept (and still queued: the sweeper waits an hour)
-        assert all(done[t] == (False, TripStatus.QUEUED) for t in ids[1:])
-        assert "roadgrade.purge_raw_trips" in worker.log()
-    finally:
-        worker.stop()
+    deadline = time.monotonic() + 60
+    while True:
+        rows = sql(
+            pg_clean_url,
+            "SELECT trip_id, raw_deleted_at, status FROM trips ORDER BY trip_id",
+        )
+        done = {r[0]: (r[1] is not None, r[2]) for r in rows}
+        if done[ids[0]][0]:
+            break
+        assert time.monotonic() < deadline, worker.log()[-3000:]
+        time.sleep(0.3)
+    assert done[ids[0]] == (True, TripStatus.PROCESSED)
+    # the others were uploaded just now: kept (and still queued: the sweeper waits an hour)
+    assert all(done[t] == (False, TripStatus.QUEUED) for t in ids[1:])
+    assert "roadgrade.purge_raw_trips" in worker.log()

@@ -35,6 +35,7 @@ from app.trips.parse import TripLimits
 from app.version import ALGORITHM_VERSION
 
 from .conftest import World
+from .helpers import load_world
 from .tripdata import trip_bytes, trip_doc
 
 PARAMS = EstimationParams(trim_m=200.0)
@@ -50,23 +51,6 @@ def make_ctx(db: Database, world: World, **overrides: Any) -> ProcessingContext:
     }
     values.update(overrides)
     return ProcessingContext(db, replace(ProcessingConfig.from_settings(settings), **values))
-
-
-def load_world(db: Database, world: World, n_trips: int | None = None) -> list[str]:
-    """Roads imported, one registered device per simulated phone, trips accepted (queued)."""
-    import_roads(db, world.roads_bytes, "application/geo+json")
-    devices: dict[str, str] = {}
-    ids = []
-    for path in world.trip_paths[:n_trips]:
-        upload = decode_upload(path.read_bytes(), "application/json", "gzip", TripLimits())
-        phone = upload.trip.device_id
-        if phone not in devices:
-            with db.unit_of_work() as s:
-                devices[phone] = store_devices.create_device(s, phone, utcnow())[0].device_id
-        accepted = accept_trip(db, devices[phone], upload, path.read_bytes())
-        assert accepted.created
-        ids.append(accepted.trip_id)
-    return ids
 
 
 class Recorder:

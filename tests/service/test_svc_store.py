@@ -23,34 +23,7 @@ from app.store.codec import decode_f32, decode_f64, encode_f32, encode_f64
 from app.store.models import Base, PassRow, TripRow
 from app.store.segments import BBox
 
-
-def grid_roads(n: int = 4, spacing_deg: float = 0.001, lon0: float = 7.40, lat0: float = 43.70):
-    """An n x n street grid as GeoJSON (rows west-east, columns south-north)."""
-    feats = []
-    for i in range(n):
-        lat = lat0 + i * spacing_deg
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"id": f"row{i}"},
-                "geometry": {
-                    "type": "LineString",
-                    "coordinates": [[lon0 + j * spacing_deg, lat] for j in range(n)],
-                },
-            }
-        )
-        lon = lon0 + i * spacing_deg
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"id": f"col{i}"},
-                "geometry": {
-                    "type": "LineString",
-                    "coordinates": [[lon, lat0 + j * spacing_deg] for j in range(n)],
-                },
-            }
-        )
-    return {"type": "FeatureCollection", "features": feats}
+from .helpers import grid_roads
 
 
 def import_grid(db: Database, n: int = 4) -> list[str]:

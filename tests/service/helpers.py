@@ -1,0 +1,316 @@
+"""Helpers shared by the service tests (the fixtures built on them are in conftest.py).
+
+Real processes and servers: Celery workers (`CeleryWorker`), a redis-server of a test's own
+(`PrivateRedis`); the simulated world uploaded through the API (`upload_fleet`) or loaded
+straight into the store (`load_world`); a street grid (`grid_roads`); raw SQL (`sql`).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import orjson
+import pytest
+import sqlalchemy as sa
+
+from app.processing.decode import decode_upload
+from app.processing.roads import import_roads
+from app.processing.uploads import accept_trip
+from app.store import Database, utcnow
+from app.store import devices as store_devices
+from app.trips.parse import TripLimits
+
+if TYPE_CHECKING:
+    from .conftest import LiveServer, World
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+JSON = {"Content-Type": "application/json"}
+GZIP = {"Content-Type": "application/json", "Content-Encoding": "gzip"}
+GEOJSON = {"Content-Type": "application/geo+json"}
+
+
+def sql(url: str, statement: str, **params: Any) -> list[Any]:
+    engine = sa.create_engine(url)
+    with engine.begin() as conn:
+        result = conn.execute(sa.text(statement), params)
+        rows = list(result) if result.returns_rows else []
+    engine.dispose()
+    return rows
+
+
+def wait_until(
+    predicate: Callable[[], Any], timeout_s: float, what: str, log: Callable[[], str]
+) -> Any:
+    """The first truthy value of `predicate` within `timeout_s`, else a failure with `log`."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}\n{log()[-4000:]}")
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# --- roads and the simulated world -------------------------------------------------------------
+
+
+def grid_roads(n: int = 4, spacing_deg: float = 0.001, lon0: float = 7.40, lat0: float = 43.70):
+    """An n x n street grid as GeoJSON (rows west-east, columns south-north)."""
+    feats = []
+    for i in range(n):
+        lat = lat0 + i * spacing_deg
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"id": f"row{i}"},
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": [[lon0 + j * spacing_deg, lat] for j in range(n)],
+                },
+            }
+        )
+        lon = lon0 + i * spacing_deg
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"id": f"col{i}"},
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": [[lon, lat0 + j * spacing_deg] for j in range(n)],
+                },
+            }
+        )
+    return {"type": "FeatureCollection", "features": feats}
+
+
+def world_bbox(world: World) -> str:
+    coords = np.concatenate(
+        [
+            np.asarray(f["geometry"]["coordinates"], dtype=float).reshape(-1, 2)
+            for f in orjson.loads(world.roads_bytes)["features"]
+        ]
+    )
+    lo, hi = coords.min(axis=0) - 0.001, coords.max(axis=0) + 0.001
+    return f"{lo[0]},{lo[1]},{hi[0]},{hi[1]}"
+
+
+def upload_fleet(
+    srv: LiveServer, world: World, n: int | None = None
+) -> tuple[dict[str, str], list[str]]:
+    """Roads imported, one registered device per simulated phone, the first `n` trips (all
+    by default) uploaded through the API. Returns (phone -> token, trip ids)."""
+    with srv.operator as op:
+        r = op.post("/v1/admin/roads", content=world.roads_bytes, headers=GEOJSON)
+        assert r.status_code == 201, r.text
+    tokens: dict[str, str] = {}
+    ids = []
+    for path in world.trip_paths[:n]:
+        trip_id = path.name.split(".")[0]
+        phone = world.device_of[trip_id]
+        if phone not in tokens:
+            tokens[phone] = srv.new_device(phone)[1]
+        with srv.client(tokens[phone]) as dev:
+            r = dev.post("/v1/trips", content=path.read_bytes(), headers=GZIP)
+            assert r.status_code == 202, r.text
+        ids.append(trip_id)
+    return tokens, ids
+
+
+def load_world(db: Database, world: World, n_trips: int | None = None) -> list[str]:
+    """Roads imported, one registered device per simulated phone, trips accepted (queued),
+    straight into the store."""
+    import_roads(db, world.roads_bytes, "application/geo+json")
+    devices: dict[str, str] = {}
+    ids = []
+    for path in world.trip_paths[:n_trips]:
+        upload = decode_upload(path.read_bytes(), "application/json", "gzip", TripLimits())
+        phone = upload.trip.device_id
+        if phone not in devices:
+            with db.unit_of_work() as s:
+                devices[phone] = store_devices.create_device(s, phone, utcnow())[0].device_id
+        accepted = accept_trip(db, devices[phone], upload, path.read_bytes())
+        assert accepted.created
+        ids.append(accepted.trip_id)
+    return ids
+
+
+def published(srv: LiveServer, world: World) -> dict[str, dict[str, Any]]:
+    """segment_id -> its public Feature (with the profile), as any client sees it."""
+    with srv.client() as anon:
+        fc = anon.get("/v1/segments", params={"bbox": world_bbox(world), "limit": 1000}).json()
+        return {f["id"]: anon.get(f"/v1/segments/{f['id']}").json() for f in fc["features"]}
+
+
+def app_routes(routes: list[Any]) -> Iterator[Any]:
+    """Every route of the app; newer FastAPI keeps included routers as branches (the routers
+    here are included without an extra prefix, so their routes' paths are complete)."""
+    for route in routes:
+        inner = getattr(route, "original_router", None)
+        if inner is not None:
+            yield from app_routes(inner.routes)
+        else:
+            yield route
+
+
+# --- Celery workers and a private Redis --------------------------------------------------------
+
+
+class CeleryWorker:
+    """`celery -A workers.celery_app worker` (with beat) as a process group of its own, on the
+    settings the worker tests share (leases of 15 s, beat every 1-2 s)."""
+
+    def __init__(self, proc: subprocess.Popen[bytes], log_path: Path) -> None:
+        self.proc = proc
+        self.log_path = log_path
+
+    @classmethod
+    def start(
+        cls,
+        tmp_path: Path,
+        db_url: str,
+        redis_url: str,
+        world: World,
+        name: str,
+        *,
+        beat: bool = True,
+        **env_overrides: str,
+    ) -> CeleryWorker:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("ROADGRADE_")}
+        env.update(
+            ROADGRADE_DATABASE_URL=db_url,
+            ROADGRADE_REDIS_URL=redis_url,
+            ROADGRADE_DEM=str(world.dem_path),
+            ROADGRADE_MIN_DEVICES="1",
+            ROADGRADE_TASK_TIME_LIMIT_S="10",  # leases of 15 s
+            ROADGRADE_VISIBILITY_TIMEOUT_S="20",
+            ROADGRADE_AGGREGATION_INTERVAL_S="2",
+            ROADGRADE_SWEEP_INTERVAL_S="1",
+            ROADGRADE_SWEEP_AGE_S="30",
+            PYTHONPATH=str(PROJECT_ROOT),
+        )
+        env.update(env_overrides)
+        log_path = tmp_path / f"celery-{name}.log"
+        cmd = [
+            sys.executable,
+            "-m",
+            "celery",
+            "-A",
+            "workers.celery_app",
+            "worker",
+            "--loglevel=INFO",
+            "--concurrency=1",
+            "--pool=prefork",
+            "-n",
+            f"{name}@%h",
+            "--without-gossip",
+            "--without-mingle",
+        ]
+        if beat:
+            cmd += ["-B", "-s", str(tmp_path / f"beat-{name}")]
+        proc = subprocess.Popen(
+            cmd,
+            cwd=PROJECT_ROOT,
+            env=env,
+            stdout=log_path.open("wb"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        worker = cls(proc, log_path)
+        deadline = time.monotonic() + 60
+        while "ready." not in worker.log():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                worker.stop()
+                raise RuntimeError(f"celery worker did not start:\n{worker.log()[-3000:]}")
+            time.sleep(0.2)
+        return worker
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def kill(self) -> None:
+        """SIGKILL the worker's whole process group (main process and pool children)."""
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+
+class PrivateRedis:
+    """A redis-server of this test's own (no persistence, like CI's) on a free port, stopped
+    and started at will, so that stopping it disturbs nothing else."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        binary = shutil.which("redis-server")
+        if binary is None:
+            pytest.fail("redis-server is not installed", pytrace=False)
+        self.binary = binary
+        self.port = free_port()
+        self.dir = tmp_path / f"redis-{self.port}"
+        self.dir.mkdir()
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(
+            [
+                self.binary,
+                "--bind",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+                "--dir",
+                str(self.dir),
+            ],
+            stdout=(self.dir / "redis.log").open("ab"),
+            stderr=subprocess.STDOUT,
+        )
+        import redis
+
+        client = redis.Redis.from_url(self.url, socket_connect_timeout=0.5)
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                client.ping()
+                break
+            except redis.RedisError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+        client.close()
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(10)
+        self.proc = None
