@@ -255,18 +255,12 @@ class PrivacySettings(_Group):
     """What is published and what is kept."""
 
     min_devices: int = Field(
-        default=3,
-        ge=1,
-        description="k-anonymity: publish a segment only when this many devices contributed to it.",
+        default=3, ge=1, description="k-anonymity: publish a segment with this many devices."
     )
     # The service trims more than the core's own default (EstimationParams.trim_m): it is a
     # privacy choice of the operator, not an estimation parameter.
-    trim_m: float = Field(
-        default=200.0, ge=0, description="The first and last metres of a trip never contribute."
-    )
-    retention_days: float = Field(
-        default=30.0, gt=0, description="Raw trip bodies older than this are deleted."
-    )
+    trim_m: float = Field(default=200.0, ge=0, description="Trip ends that never contribute (m).")
+    retention_days: float = Field(default=30.0, gt=0, description="Raw bodies kept this long.")
 
 
 class PushSettings(_Group):
@@ -297,38 +291,35 @@ class EstimationSettings(_Group):
     _unset_empty = field_validator("dem", "params_file", mode="before")(_empty_is_unset)
 
 
+def _threshold(name: str, description: str, *, le: float | None = None) -> Any:
+    """A positive threshold whose default is `PlausibilityParams`'s field `name`."""
+    return Field(
+        default=_default_of(PlausibilityParams, name), gt=0, le=le, description=description
+    )
+
+
 class PlausibilitySettings(_Group):
     """Thresholds of the data-poisoning checks (``ROADGRADE_PLAUSIBILITY_*``); their defaults
     are `PlausibilityParams`'s."""
 
     model_config = SettingsConfigDict(env_prefix=f"{ENV_PREFIX}PLAUSIBILITY_")
 
-    max_speed_mps: float = Field(
-        default=_default_of(PlausibilityParams, "max_speed_mps"),
-        gt=0,
-        description="Fastest plausible vehicle speed (m/s).",
+    max_speed_mps: float = _threshold("max_speed_mps", "Fastest plausible vehicle speed (m/s).")
+    max_accel_mps2: float = _threshold(
+        "max_accel_mps2", "Largest plausible longitudinal acceleration (m/s^2)."
     )
-    max_accel_mps2: float = Field(
-        default=_default_of(PlausibilityParams, "max_accel_mps2"),
-        gt=0,
-        description="Largest plausible longitudinal acceleration (m/s^2).",
+    max_jerk_mps3: float = _threshold(
+        "max_jerk_mps3", "Largest plausible jerk on a 1 s grid (m/s^3)."
     )
-    max_jerk_mps3: float = Field(
-        default=_default_of(PlausibilityParams, "max_jerk_mps3"),
-        gt=0,
-        description="Largest plausible jerk on a 1 s grid (m/s^3).",
-    )
-    max_flat_fraction: float = Field(
-        default=_default_of(PlausibilityParams, "max_flat_fraction"),
-        gt=0,
+    max_flat_fraction: float = _threshold(
+        "max_flat_fraction",
+        "Largest share of 5 s windows in which an IMU stream may be exactly constant.",
         le=1,
-        description="Largest share of 5 s windows in which an IMU stream may be exactly constant.",
     )
-    replay_similarity: float = Field(
-        default=_default_of(PlausibilityParams, "replay_min_similarity"),
-        gt=0,
+    replay_similarity: float = _threshold(
+        "replay_min_similarity",
+        "Fingerprint correlation above which a trip replays a stored one.",
         le=1,
-        description="Fingerprint correlation above which a trip replays a stored one.",
     )
 
     def params(self) -> PlausibilityParams:

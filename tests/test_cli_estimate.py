@@ -1,25 +1,24 @@
 """End to end: `roadgrade simulate` and `roadgrade estimate` as a user runs them, the output
-checked against the contract (section 4) and the truth."""
+checked against the contract (section 4) and the truth. They run as on an installation without
+the service extra (its libraries refused on import): the batch commands need the core only."""
 
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import orjson
 import pytest
+from without_service import roadgrade_without_service
 
 from app.evaluation.metrics import ErrorSample
 from app.roads import build_network, read_roads
 from app.simulation import load_truth
 
-ROADGRADE = [sys.executable, "-m", "app"]
-
 
 def run(*args: str, ok: bool = True) -> subprocess.CompletedProcess[str]:
-    proc = subprocess.run([*ROADGRADE, *args], capture_output=True, text=True, timeout=600)
+    proc = roadgrade_without_service(*args)
     if ok:
         assert proc.returncode == 0, proc.stderr
     return proc

@@ -188,11 +188,18 @@ def store_batch(
             assert part is not None
             return BatchStored(push_trip_id(device_id, sid, part.part), True, None, 0)
         due = 0
-        if part is None or part.status != PushSessionStatus.OPEN:
-            number = 0 if part is None else part.part + 1
-            if part is None:
-                # A new recording: whatever the device was pushing before is finished.
-                due += store_push.end_other_sessions(session, device_id, sid, now, "new_session")
+        number: int | None = None  # of a part to open for this batch
+        if part is None:
+            # A new recording: whatever the device was pushing before is finished.
+            due += store_push.end_other_sessions(session, device_id, sid, now, "new_session")
+            number = 0
+        elif part.status != PushSessionStatus.OPEN:
+            number = part.part + 1
+        elif part.n_bytes + len(body) > limits.max_session_bytes:
+            part.due_at, part.close_reason = now, "size"
+            due += 1
+            number = part.part + 1
+        if number is not None:
             part = store_push.add_part(
                 session,
                 device_id=device_id,
@@ -202,18 +209,7 @@ def store_batch(
                 now=now,
                 due_at=now + timedelta(seconds=limits.idle_s),
             )
-        elif part.n_bytes + len(body) > limits.max_session_bytes:
-            part.due_at, part.close_reason = now, "size"
-            due += 1
-            part = store_push.add_part(
-                session,
-                device_id=device_id,
-                session_id=sid,
-                part=part.part + 1,
-                reported_device_id=header.reported_device_id,
-                now=now,
-                due_at=now + timedelta(seconds=limits.idle_s),
-            )
+        assert part is not None
         store_push.add_message(
             session,
             device_id=device_id,

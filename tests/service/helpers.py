@@ -22,8 +22,11 @@ import orjson
 import pytest
 import sqlalchemy as sa
 
+from app.processing import aggregation
+from app.processing.context import ProcessingContext
 from app.processing.decode import decode_upload
 from app.processing.roads import import_roads
+from app.processing.trips import process_stored_trip
 from app.processing.uploads import accept_trip
 from app.store import Database, utcnow
 from app.store import devices as store_devices
@@ -73,30 +76,16 @@ def free_port() -> int:
 
 def grid_roads(n: int = 4, spacing_deg: float = 0.001, lon0: float = 7.40, lat0: float = 43.70):
     """An n x n street grid as GeoJSON (rows west-east, columns south-north)."""
+    steps = [k * spacing_deg for k in range(n)]
+
+    def road(road_id: str, coords: list[list[float]]) -> dict[str, Any]:
+        geometry = {"type": "LineString", "coordinates": coords}
+        return {"type": "Feature", "properties": {"id": road_id}, "geometry": geometry}
+
     feats = []
-    for i in range(n):
-        lat = lat0 + i * spacing_deg
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"id": f"row{i}"},
-                "geometry": {
-                    "type": "LineString",
-                    "coordinates": [[lon0 + j * spacing_deg, lat] for j in range(n)],
-                },
-            }
-        )
-        lon = lon0 + i * spacing_deg
-        feats.append(
-            {
-                "type": "Feature",
-                "properties": {"id": f"col{i}"},
-                "geometry": {
-                    "type": "LineString",
-                    "coordinates": [[lon, lat0 + j * spacing_deg] for j in range(n)],
-                },
-            }
-        )
+    for i, d in enumerate(steps):
+        feats.append(road(f"row{i}", [[lon0 + e, lat0 + d] for e in steps]))
+        feats.append(road(f"col{i}", [[lon0 + d, lat0 + e] for e in steps]))
     return {"type": "FeatureCollection", "features": feats}
 
 
@@ -130,6 +119,23 @@ def upload_fleet(
             r = dev.post("/v1/trips", content=path.read_bytes(), headers=GZIP)
             assert r.status_code == 202, r.text
         ids.append(trip_id)
+    return tokens, ids
+
+
+def process_fleet(
+    srv: LiveServer, world: World, *, n_processed: int | None = None, aggregate: bool = True
+) -> tuple[dict[str, str], list[str]]:
+    """`upload_fleet`, then the first `n_processed` trips (all by default) processed and the
+    dirty segments aggregated in-process, by the code the Celery tasks run."""
+    tokens, ids = upload_fleet(srv, world)
+    ctx = ProcessingContext.from_settings(srv.settings)
+    try:
+        for trip_id in ids[:n_processed]:
+            assert process_stored_trip(ctx, trip_id) == "processed", trip_id
+        if aggregate:
+            aggregation.aggregate_dirty(ctx)
+    finally:
+        ctx.close()
     return tokens, ids
 
 

@@ -16,7 +16,7 @@ import pytest
 from app.evaluation.metrics import ErrorSample
 
 from .conftest import OPERATOR_TOKEN, World
-from .helpers import free_port
+from .helpers import free_port, world_bbox
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -122,7 +122,7 @@ def test_fleet_over_http_matches_truth(served: tuple[str, Path], small_world: Wo
     assert state["status"] == "succeeded"
 
     fc = httpx.get(
-        f"{base}/v1/segments", params={"bbox": _bbox(small_world), "limit": 1000}, timeout=60
+        f"{base}/v1/segments", params={"bbox": world_bbox(small_world), "limit": 1000}, timeout=60
     ).json()
     assert fc["numberReturned"] >= 1
     sample = ErrorSample()
@@ -149,19 +149,6 @@ def test_fleet_over_http_matches_truth(served: tuple[str, Path], small_world: Wo
     ).json()["summary"]
     assert summary["segments_covered"] >= 1 and summary["anchors_found"] > 0
     assert summary["calibration_quality"] is not None
-
-
-def _bbox(world: World) -> str:
-    import orjson
-
-    coords = np.concatenate(
-        [
-            np.asarray(f["geometry"]["coordinates"], dtype=float).reshape(-1, 2)
-            for f in orjson.loads(world.roads_bytes)["features"]
-        ]
-    )
-    lo, hi = coords.min(axis=0) - 0.001, coords.max(axis=0) + 0.001
-    return f"{lo[0]},{lo[1]},{hi[0]},{hi[1]}"
 
 
 def test_demo_command_runs_end_to_end(tmp_path: Path) -> None:

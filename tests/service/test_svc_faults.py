@@ -51,6 +51,7 @@ from .helpers import (
     PrivateRedis,
     grid_roads,
     load_world,
+    process_fleet,
     sql,
     upload_fleet,
     wait_until,
@@ -377,13 +378,7 @@ def test_two_beats_and_a_job_at_once_count_every_pass_once(
     tmp_path: Path,
 ) -> None:
     srv = server_factory(pg_clean_url, min_devices=1, dem=small_world.dem_path)
-    _, ids = upload_fleet(srv, small_world)
-    setup = ProcessingContext.from_settings(srv.settings)
-    try:
-        for trip_id in ids:
-            assert processing_trips.process_stored_trip(setup, trip_id) == "processed"
-    finally:
-        setup.close()
+    process_fleet(srv, small_world, aggregate=False)
     with srv.operator as op:
         job_id = op.post("/v1/admin/aggregations").json()["job_id"]
     # three "processes": separate engines, so separate connections and advisory locks

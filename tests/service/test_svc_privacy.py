@@ -46,7 +46,16 @@ from app.store.retention import RAW_DELETED_REASON
 from app.version import ALGORITHM_VERSION
 
 from .conftest import OPERATOR_TOKEN, LiveServer, World
-from .helpers import GZIP, CeleryWorker, app_routes, published, sql, upload_fleet, world_bbox
+from .helpers import (
+    GZIP,
+    CeleryWorker,
+    app_routes,
+    process_fleet,
+    published,
+    sql,
+    upload_fleet,
+    world_bbox,
+)
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -167,13 +176,7 @@ def test_public_responses_hold_no_trip_device_raw_point_or_trip_time(
     server_factory: Callable[..., LiveServer], pg_clean_url: str, small_world: World
 ) -> None:
     srv = server_factory(pg_clean_url, min_devices=1, dem=small_world.dem_path)
-    _, trip_ids = upload_fleet(srv, small_world)
-    ctx = ProcessingContext.from_settings(srv.settings)
-    try:
-        process_all(ctx, trip_ids)
-        aggregation.aggregate_dirty(ctx)
-    finally:
-        ctx.close()
+    _, trip_ids = process_fleet(srv, small_world)
     # the stored estimates do carry trip ids (CRH source weights): they must stay inside
     weights = sql(pg_clean_url, "SELECT source_weights FROM segment_estimates")
     assert any(set(w[0]) & set(trip_ids) for w in weights)
@@ -280,13 +283,7 @@ def test_a_segment_is_published_only_once_k_devices_contributed(
 ) -> None:
     srv = server_factory(pg_clean_url, dem=small_world.dem_path)  # default k = 3
     assert srv.settings.privacy.min_devices == 3
-    _, ids = upload_fleet(srv, small_world)  # two phones
-    ctx = ProcessingContext.from_settings(srv.settings)
-    try:
-        process_all(ctx, ids)
-        aggregation.aggregate_dirty(ctx)
-    finally:
-        ctx.close()
+    process_fleet(srv, small_world)  # two phones
     _, n_estimates, counts = visible(srv, small_world)
     assert n_estimates > 0 and set(counts.values()) == {0}, counts
     with srv.client() as anon:
@@ -568,12 +565,7 @@ def test_celery_beat_runs_the_retention_job(
     start_celery_worker: Callable[..., CeleryWorker],
 ) -> None:
     srv = server_factory(pg_clean_url, min_devices=1, dem=small_world.dem_path)
-    _, ids = upload_fleet(srv, small_world)
-    ctx = ProcessingContext.from_settings(srv.settings)
-    try:
-        process_all(ctx, ids[:1])
-    finally:
-        ctx.close()
+    _, ids = process_fleet(srv, small_world, n_processed=1, aggregate=False)
     age_trip(pg_clean_url, ids[0], 3)
     worker = start_celery_worker(
         pg_clean_url,
