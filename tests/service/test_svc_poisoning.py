@@ -22,6 +22,7 @@ import numpy as np
 import orjson
 import pytest
 
+from app.estimation import pipeline
 from app.estimation.plausibility import PlausibilityParams
 from app.evaluation.metrics import ErrorSample
 from app.processing import aggregation
@@ -146,6 +147,7 @@ def test_a_fabricating_device_is_caught_and_the_aggregate_keeps_the_fleets_accur
     pg_clean_url: str,
     small_world: World,
     processing_ctx: Callable[..., ProcessingContext],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     srv = server_factory(pg_clean_url, min_devices=1, dem=small_world.dem_path)
     ctx = processing_ctx(srv)
@@ -197,8 +199,15 @@ def test_a_fabricating_device_is_caught_and_the_aggregate_keeps_the_fleets_accur
     assert any(after[s] >= 3 > before.get(s, 0) for s in grown), (before, after)
     with srv.client(mallory) as dev:
         assert dev.get("/v1/trips/mallory-replay").json()["status"] == TripStatus.PROCESSED
-    # ... and a reprocess with the check on rejects it again and restores the clean aggregate
+    # ... and a reprocess with the check on rejects it again, before the core runs, and
+    # restores the clean aggregate
+    core_runs: list[str] = []
+    monkeypatch.setattr(
+        pipeline, "estimate_trip", lambda trip, *a, **k: core_runs.append(trip.trip_id)
+    )
     assert processing_trips.process_stored_trip(ctx, "mallory-replay", force=True) == "rejected"
+    assert core_runs == []
+    monkeypatch.undo()
     aggregation.aggregate_dirty(ctx)
     assert without_times(published(srv, small_world)) == without_times(clean)
 
