@@ -124,7 +124,8 @@ def test_map_page_draws_the_segments_and_shows_a_profile_on_click(
             page.on("pageerror", lambda exc: errors.append(str(exc)))
             page.on("console", lambda msg: errors.append(msg.text) if msg.type == "error" else None)
             page.goto(f"{srv.url}/", wait_until="load")
-            page.wait_for_function("document.body.dataset.loaded === 'true'", timeout=20_000)
+            # a selector, not a JS predicate: polling one needs eval, which the page's CSP refuses
+            page.wait_for_selector("body[data-loaded='true']", state="attached", timeout=20_000)
             drawn = int(page.evaluate("document.body.dataset.segmentsDrawn"))
             assert drawn == len(features)
             legend = page.inner_text("#legend-ticks")
