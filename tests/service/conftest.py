@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import orjson
 import pytest
 import sqlalchemy as sa
 import uvicorn
@@ -200,6 +201,16 @@ class LiveServer:
             assert r.status_code == 201, r.text
             body = r.json()
             return body["device_id"], body["token"]
+
+    def import_roads(
+        self, roads: dict[str, Any] | bytes, media_type: str = "application/geo+json"
+    ) -> dict[str, Any]:
+        """A road network imported by the operator (201 asserted); the import's counts."""
+        body = roads if isinstance(roads, bytes) else orjson.dumps(roads)
+        with self.operator as op:
+            r = op.post("/v1/admin/roads", content=body, headers={"Content-Type": media_type})
+        assert r.status_code == 201, r.text
+        return dict(r.json())
 
     def stop(self) -> None:
         self.server.should_exit = True

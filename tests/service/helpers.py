@@ -17,11 +17,13 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import httpx
 import numpy as np
 import orjson
 import pytest
 import sqlalchemy as sa
 
+from app.estimation.products import SegmentEstimate
 from app.processing import aggregation
 from app.processing.context import ProcessingContext
 from app.processing.decode import decode_upload
@@ -38,7 +40,6 @@ if TYPE_CHECKING:
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 JSON = {"Content-Type": "application/json"}
 GZIP = {"Content-Type": "application/json", "Content-Encoding": "gzip"}
-GEOJSON = {"Content-Type": "application/geo+json"}
 
 
 def sql(url: str, statement: str, **params: Any) -> list[Any]:
@@ -61,6 +62,16 @@ def wait_until(
             return value
         time.sleep(0.2)
     raise AssertionError(f"timed out waiting for {what}\n{log()[-4000:]}")
+
+
+def wait_for_job(op: httpx.Client, job_id: str, log: Callable[[], str]) -> dict[str, Any]:
+    """An aggregation job's final state (succeeded or failed), read through the API."""
+
+    def final() -> dict[str, Any] | None:
+        job = op.get(f"/v1/admin/aggregations/{job_id}").json()
+        return dict(job) if job["status"] in ("succeeded", "failed") else None
+
+    return dict(wait_until(final, 60, f"aggregation job {job_id}", log))
 
 
 def free_port() -> int:
@@ -89,6 +100,39 @@ def grid_roads(n: int = 4, spacing_deg: float = 0.001, lon0: float = 7.40, lat0:
     return {"type": "FeatureCollection", "features": feats}
 
 
+def metre_estimate(
+    segment_id: str,
+    length_m: float,
+    grade_deg: np.ndarray,
+    anchors_deg: np.ndarray,
+    *,
+    spread_deg: float,
+    n_obs: float,
+    counts: tuple[int, int, int],
+    source_weights: dict[str, float],
+) -> SegmentEstimate:
+    """A segment estimate to store as the aggregation would: one bin per metre of
+    `grade_deg` (its first bin unknown), a constant spread and count; counts are (n_trips,
+    n_sources, n_devices)."""
+    grade = np.asarray(grade_deg, dtype=np.float32).copy()
+    grade[0] = np.nan
+    n = grade.size
+    return SegmentEstimate(
+        segment_id=segment_id,
+        length_m=length_m,
+        step_m=1.0,
+        grade_deg=grade,
+        spread_deg=np.full(n, spread_deg, dtype=np.float32),
+        n_obs=np.full(n, n_obs, dtype=np.float32),
+        anchors_deg=np.asarray(anchors_deg, dtype=np.float32),
+        n_trips=counts[0],
+        n_sources=counts[1],
+        n_devices=counts[2],
+        method="crh",
+        source_weights=source_weights,
+    )
+
+
 def world_bbox(world: World) -> str:
     coords = np.concatenate(
         [
@@ -105,9 +149,7 @@ def upload_fleet(
 ) -> tuple[dict[str, str], list[str]]:
     """Roads imported, one registered device per simulated phone, the first `n` trips (all
     by default) uploaded through the API. Returns (phone -> token, trip ids)."""
-    with srv.operator as op:
-        r = op.post("/v1/admin/roads", content=world.roads_bytes, headers=GEOJSON)
-        assert r.status_code == 201, r.text
+    srv.import_roads(world.roads_bytes)
     tokens: dict[str, str] = {}
     ids = []
     for path in world.trip_paths[:n]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-import orjson
 import pytest
 
 from app.estimation.products import SegmentEstimate
@@ -17,40 +16,31 @@ from app.store import Database, utcnow
 from app.store import segments as store_segments
 
 from .conftest import LiveServer
-from .helpers import grid_roads
+from .helpers import grid_roads, metre_estimate
 
 
 def ramp_estimate(segment_id: str, length_m: float) -> SegmentEstimate:
     """Grade rising 0 -> 4 degrees along the geometry, unknown in the first metre."""
     n = int(np.ceil(length_m))
-    grade = np.linspace(0.0, 4.0, n).astype(np.float32)
-    grade[0] = np.nan
-    return SegmentEstimate(
-        segment_id=segment_id,
-        length_m=length_m,
-        step_m=1.0,
-        grade_deg=grade,
-        spread_deg=np.full(n, 0.2, dtype=np.float32),
-        n_obs=np.full(n, 4, dtype=np.float32),
-        anchors_deg=np.linspace(0, 4, max(n // 2, 1)).astype(np.float32),
-        n_trips=4,
-        n_sources=4,
-        n_devices=4,
-        method="crh",
-        source_weights={"a": 0.5, "b": 0.5},
+    ramp = np.linspace(0.0, 4.0, n)
+    anchors = np.linspace(0, 4, max(n // 2, 1))
+    weights = {"a": 0.5, "b": 0.5}
+    return metre_estimate(
+        segment_id,
+        length_m,
+        ramp,
+        anchors,
+        spread_deg=0.2,
+        n_obs=4,
+        counts=(4, 4, 4),
+        source_weights=weights,
     )
 
 
 @pytest.fixture
 def world(server_factory: Callable[..., LiveServer], db_url: str) -> tuple[LiveServer, list[str]]:
     srv = server_factory(db_url, min_devices=3, max_bbox_deg2=0.01, max_page_size=5)
-    with srv.operator as op:
-        r = op.post(
-            "/v1/admin/roads",
-            content=orjson.dumps(grid_roads(4)),
-            headers={"Content-Type": "application/geo+json"},
-        )
-        assert r.status_code == 201
+    srv.import_roads(grid_roads(4))
     db = Database(db_url)
     with db.unit_of_work() as s:
         ids = store_segments.all_ids(s)

@@ -13,7 +13,7 @@ import httpx
 import pytest
 
 from .conftest import LiveServer, World
-from .helpers import CeleryWorker, upload_fleet, wait_until
+from .helpers import CeleryWorker, upload_fleet, wait_for_job, wait_until
 
 pytestmark = [
     pytest.mark.redis,
@@ -63,16 +63,7 @@ def test_worker_processes_uploads_then_beat_aggregates(
         assert stats["trips"]["processed"] == 2
         # an operator's job through the worker: queued -> running -> succeeded
         job = op.post("/v1/admin/aggregations").json()
-        done = wait_until(
-            lambda: (
-                (j := op.get(f"/v1/admin/aggregations/{job['job_id']}").json())["status"]
-                in ("succeeded", "failed")
-                and j
-            ),
-            60,
-            "aggregation job",
-            worker.log,
-        )
+        done = wait_for_job(op, job["job_id"], worker.log)
         assert done["status"] == "succeeded" and done["n_done"] == done["n_segments"] > 0
         # nothing changed since the periodic run: no estimate was rewritten
         assert done["n_updated"] == 0

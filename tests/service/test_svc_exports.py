@@ -14,7 +14,6 @@ from collections.abc import Callable
 
 import mapbox_vector_tile
 import numpy as np
-import orjson
 import pytest
 import shapely
 
@@ -23,7 +22,7 @@ from app.store import Database, utcnow
 from app.store import segments as store_segments
 
 from .conftest import LiveServer
-from .helpers import grid_roads
+from .helpers import grid_roads, metre_estimate
 
 FEATURE_PROPERTIES = {
     "segment_id",
@@ -50,20 +49,15 @@ def grade_of(k: int) -> float:
 
 def constant_estimate(segment_id: str, length_m: float, grade_deg: float) -> SegmentEstimate:
     n = int(np.ceil(length_m))
-    grade = np.full(n, grade_deg, dtype=np.float32)
-    grade[0] = np.nan
-    return SegmentEstimate(
-        segment_id=segment_id,
-        length_m=length_m,
-        step_m=1.0,
-        grade_deg=grade,
-        spread_deg=np.full(n, 0.3, dtype=np.float32),
-        n_obs=np.full(n, 4, dtype=np.float32),
-        anchors_deg=np.full(max(n // 2, 1), grade_deg, dtype=np.float32),
-        n_trips=5,
-        n_sources=4,
-        n_devices=4,
-        method="crh",
+    anchors = np.full(max(n // 2, 1), grade_deg)
+    return metre_estimate(
+        segment_id,
+        length_m,
+        np.full(n, grade_deg),
+        anchors,
+        spread_deg=0.3,
+        n_obs=4,
+        counts=(5, 4, 4),
         source_weights={"a": 0.5, "b": 0.5},
     )
 
@@ -93,13 +87,7 @@ def world(
 ) -> tuple[LiveServer, dict[str, float | None], str]:
     """A 4 x 4 street grid; segment 0 unpublished (2 devices), segment 1 without any grade."""
     srv = server_factory(db_url, min_devices=3)
-    with srv.operator as op:
-        r = op.post(
-            "/v1/admin/roads",
-            content=orjson.dumps(grid_roads(4)),
-            headers={"Content-Type": "application/geo+json"},
-        )
-        assert r.status_code == 201
+    srv.import_roads(grid_roads(4))
     db = Database(db_url)
     with db.unit_of_work() as s:
         ids = store_segments.all_ids(s)

@@ -28,7 +28,6 @@ from typing import Any
 
 import httpx
 import numpy as np
-import orjson
 import pytest
 import sqlalchemy as sa
 from sqlalchemy import event
@@ -54,6 +53,7 @@ from .helpers import (
     process_fleet,
     sql,
     upload_fleet,
+    wait_for_job,
     wait_until,
 )
 from .tripdata import trip_bytes, trip_doc
@@ -253,16 +253,7 @@ def test_trips_uploaded_while_redis_is_down_are_all_processed_after_it_returns(
     # the canary: a job through the API's producer, the broker and the worker
     with api.operator as op:
         job = op.post("/v1/admin/aggregations").json()
-        done = wait_until(
-            lambda: (
-                (j := op.get(f"/v1/admin/aggregations/{job['job_id']}").json())["status"]
-                in ("succeeded", "failed")
-                and j
-            ),
-            60,
-            "the canary aggregation job",
-            worker.log,
-        )
+        done = wait_for_job(op, job["job_id"], worker.log)
         assert done["status"] == "succeeded" and done["n_done"] == done["n_segments"] > 0
 
 
@@ -427,12 +418,7 @@ def test_concurrent_identical_job_requests_make_one_job(
     server_factory: Callable[..., LiveServer], pg_clean_url: str
 ) -> None:
     srv = server_factory(pg_clean_url)
-    with srv.operator as op:
-        op.post(
-            "/v1/admin/roads",
-            content=orjson.dumps(grid_roads(3)),
-            headers={"Content-Type": "application/geo+json"},
-        )
+    srv.import_roads(grid_roads(3))
 
     def post() -> httpx.Response:
         with srv.operator as op:

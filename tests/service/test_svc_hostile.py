@@ -61,12 +61,7 @@ def checked_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[L
             rate_limit_requests_per_min=0,
         )
     )
-    with srv.operator as op:
-        op.post(
-            "/v1/admin/roads",
-            content=orjson.dumps(grid_roads(3)),
-            headers={"Content-Type": "application/geo+json"},
-        )
+    srv.import_roads(grid_roads(3))
     _, token = srv.new_device("fuzzer")
     yield srv, token
     srv.stop()

@@ -463,11 +463,9 @@ def test_a_device_deletes_its_trip_and_the_next_aggregation_forgets_it(
     server_factory: Callable[..., LiveServer], pg_clean_url: str, small_world: World
 ) -> None:
     srv = server_factory(pg_clean_url, min_devices=1, dem=small_world.dem_path)
-    tokens, ids = upload_fleet(srv, small_world)
+    tokens, ids = process_fleet(srv, small_world)
     ctx = ProcessingContext.from_settings(srv.settings)
     try:
-        process_all(ctx, ids)
-        aggregation.aggregate_dirty(ctx)
         before = published(srv, small_world)
         victim = ids[0]
         with ctx.db.unit_of_work(write=False) as s:

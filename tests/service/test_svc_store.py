@@ -23,7 +23,7 @@ from app.store.codec import decode_f32, decode_f64, encode_f32, encode_f64
 from app.store.models import Base, PassRow, TripRow
 from app.store.segments import BBox
 
-from .helpers import grid_roads
+from .helpers import grid_roads, metre_estimate
 
 
 def import_grid(db: Database, n: int = 4) -> list[str]:
@@ -94,20 +94,14 @@ def result_fields(offset: float = 0.1) -> store_trips.ResultFields:
 
 def an_estimate(segment_id: str, length_m: float, grade: float = 2.0) -> SegmentEstimate:
     n = max(int(length_m), 1)
-    g = np.full(n, grade, dtype=np.float32)
-    g[0] = np.nan
-    return SegmentEstimate(
-        segment_id=segment_id,
-        length_m=length_m,
-        step_m=1.0,
-        grade_deg=g,
-        spread_deg=np.full(n, 0.1, dtype=np.float32),
-        n_obs=np.full(n, 3, dtype=np.float32),
-        anchors_deg=np.full(max(n // 2, 1), grade, dtype=np.float32),
-        n_trips=3,
-        n_sources=3,
-        n_devices=3,
-        method="crh",
+    return metre_estimate(
+        segment_id,
+        length_m,
+        np.full(n, grade),
+        np.full(max(n // 2, 1), grade),
+        spread_deg=0.1,
+        n_obs=3,
+        counts=(3, 3, 3),
         source_weights={"a": 1.0},
     )
 
