@@ -16,7 +16,7 @@ COPY pyproject.toml README.md alembic.ini ./
 COPY app ./app
 COPY workers ./workers
 COPY migrations ./migrations
-RUN pip install .
+RUN pip install '.[service]'
 
 RUN useradd --create-home --uid 10001 roadgrade && mkdir -p /data && chown roadgrade /data
 USER roadgrade

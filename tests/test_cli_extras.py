@@ -17,3 +17,11 @@ def test_service_commands_name_the_missing_extra_in_one_line(args: tuple[str, ..
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert f"`roadgrade {args[0]}` needs the service extra" in lines[0]
     assert "pip install 'roadgrade[service]'" in lines[0]
+
+
+def test_the_service_image_installs_the_service_extra() -> None:
+    from pathlib import Path
+
+    dockerfile = (Path(__file__).resolve().parents[1] / "Dockerfile").read_text()
+    installs = [line for line in dockerfile.splitlines() if "pip install" in line]
+    assert installs and all("[service]" in line for line in installs), installs
