@@ -14,6 +14,13 @@ SCHEMA = "roadgrade.trip/v1"
 GRAVITY_MPS2 = 9.80665
 
 
+def median_rate_hz(t_s: np.ndarray) -> float:
+    """Median sample rate in Hz of (n,) increasing times in seconds (0 for fewer than two)."""
+    if t_s.size < 2:
+        return 0.0
+    return float(1.0 / np.median(np.diff(t_s)))
+
+
 @dataclass(frozen=True, slots=True)
 class Vector3Series:
     """A three-axis sensor stream in the phone's own axes.
@@ -34,9 +41,7 @@ class Vector3Series:
     @property
     def rate_hz(self) -> float:
         """Median sample rate in Hz."""
-        if self.t_s.size < 2:
-            return 0.0
-        return float(1.0 / np.median(np.diff(self.t_s)))
+        return median_rate_hz(self.t_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,7 +51,11 @@ class GpsSeries:
     Attributes
     ----------
     t_s, lat_deg, lon_deg : (n,) time and WGS84 position.
-    speed_mps, bearing_deg, accuracy_m, altitude_m : (n,) optional, NaN when absent.
+    speed_mps, bearing_deg, accuracy_m, altitude_m : (n,) optional, NaN when absent
+        (`accuracy_m` is the horizontal accuracy in metres).
+    vertical_accuracy_m : (n,) optional 1-sigma accuracy of `altitude_m` in metres, as Android's
+        ``Location.getVerticalAccuracyMeters()`` and iOS's ``CLLocation.verticalAccuracy``
+        report it; NaN when absent or invalid. Left out of the constructor, it is all NaN.
     """
 
     t_s: np.ndarray
@@ -56,6 +65,14 @@ class GpsSeries:
     bearing_deg: np.ndarray
     accuracy_m: np.ndarray
     altitude_m: np.ndarray
+    vertical_accuracy_m: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+    def __post_init__(self) -> None:
+        if self.vertical_accuracy_m.size != self.t_s.size:
+            if self.vertical_accuracy_m.size:
+                raise ValueError("vertical_accuracy_m must have one value per fix")
+            # frozen: the all-NaN column for a series built without it
+            object.__setattr__(self, "vertical_accuracy_m", np.full(self.t_s.size, np.nan))
 
     def __len__(self) -> int:
         return int(self.t_s.size)
@@ -76,6 +93,29 @@ class SpeedSeries:
         return int(self.t_s.size)
 
 
+@dataclass(frozen=True, slots=True)
+class BarometerSeries:
+    """Air pressure from the phone's barometer (static pressure inside the vehicle).
+
+    Attributes
+    ----------
+    t_s : (n,) seconds on the trip's clock, strictly increasing.
+    pressure_hpa : (n,) pressure in hPa (= mbar), finite and within the plausible range the
+        parser enforces (300-1100 hPa: sea level is ~1013, 5,000 m ~540).
+    """
+
+    t_s: np.ndarray
+    pressure_hpa: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    @property
+    def rate_hz(self) -> float:
+        """Median sample rate in Hz."""
+        return median_rate_hz(self.t_s)
+
+
 @dataclass(frozen=True)
 class Trip:
     """One recording of one phone in one vehicle.
@@ -93,6 +133,7 @@ class Trip:
     phone_model: str | None = None
     magnetometer: Vector3Series | None = None
     obd_speed: SpeedSeries | None = None
+    barometer: BarometerSeries | None = None
     notes: tuple[str, ...] = field(default=())
 
     @property

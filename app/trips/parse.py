@@ -5,6 +5,13 @@ Every problem is reported as a `TripError` whose `field` names the offending JSO
 unambiguous repair (time stamps in milliseconds, an accelerometer in g, a gyroscope in deg/s,
 exact duplicate samples, a few non-finite samples, a few out-of-order samples) are repaired and
 the repair is recorded in `Trip.notes`; anything else rejects the trip.
+
+The barometer is the exception: an optional stream that the trip is usable without, it never
+rejects the trip. Its problems are repaired and noted like the others' where the repair is
+unambiguous (Pa or kPa for hPa, a few bad samples, isolated spikes, a stretch where the sensor
+froze); anything else drops the stream, and the note names its field and the problem exactly as
+the error would have. An optional ``gps.vertical_accuracy`` that cannot be read is ignored the
+same way.
 """
 
 from __future__ import annotations
@@ -18,10 +25,12 @@ from typing import Any
 
 import numpy as np
 import orjson
+from scipy.ndimage import median_filter
 
 from app.trips.model import (
     GRAVITY_MPS2,
     SCHEMA,
+    BarometerSeries,
     GpsSeries,
     SpeedSeries,
     Trip,
@@ -49,7 +58,14 @@ class TripLimits:
     min_imu_samples, min_imu_duration_s : shortest usable accelerometer/gyroscope stream.
     min_gps_fixes : fewest GNSS fixes.
     max_bad_fraction : largest share of non-finite, duplicated or out-of-order samples that is
-        repaired by dropping or sorting; above it the trip is rejected.
+        repaired by dropping or sorting; above it the trip is rejected (the barometer stream is
+        dropped instead). The same share bounds the barometer samples dropped as out of range
+        or as spikes.
+    min_barometer_samples, min_barometer_duration_s : shortest barometer stream kept.
+    barometer_spike_hpa : smallest departure from the running median (hPa) that can be a spike;
+        ~4 m of height, which no car climbs and descends again within a few samples.
+    barometer_stuck_s, barometer_stuck_moved_m : a barometer reading exactly the same value for
+        this long while the vehicle covers this distance has stopped measuring.
     """
 
     max_samples_per_stream: int = 6 * 3600 * 400
@@ -59,12 +75,34 @@ class TripLimits:
     min_gps_fixes: int = 10
     max_bad_fraction: float = 0.05
     max_id_length: int = 128
+    min_barometer_samples: int = 10
+    min_barometer_duration_s: float = 30.0
+    barometer_spike_hpa: float = 0.5
+    barometer_stuck_s: float = 60.0
+    barometer_stuck_moved_m: float = 300.0
 
 
 DEFAULT_LIMITS = TripLimits()
 
 _VECTOR_STREAMS = ("accelerometer", "gyroscope", "magnetometer")
 _GPS_OPTIONAL = ("speed", "bearing", "accuracy", "altitude")
+# Plausible static pressure: above the highest road (~5,800 m, ~500 hPa) with margin, below the
+# deepest depression (Dead Sea, ~1,065 hPa) with margin.
+PRESSURE_RANGE_HPA = (300.0, 1100.0)
+# (lowest, highest median, factor to hPa, unit) of the units a barometer is reported in
+_PRESSURE_UNITS = (
+    (30_000.0, 110_000.0, 0.01, "Pa"),
+    (30.0, 110.0, 10.0, "kPa"),
+)
+# Running median window (samples) of the spike test: spikes of up to 4 samples stand out.
+_SPIKE_WINDOW = 9
+# A spike departs from the running median by this many robust standard deviations (or by
+# `TripLimits.barometer_spike_hpa`, whichever is larger).
+_SPIKE_SIGMAS = 8.0
+# A stuck stretch holds at least this many samples (two readings a minute apart that happen to
+# agree, around a gap, are no dead sensor).
+_STUCK_MIN_SAMPLES = 10
+_BAROMETER_DROPPED = "the optional barometer stream is dropped (the trip is used without it)"
 
 
 def load_trip(path: str | Path, limits: TripLimits = DEFAULT_LIMITS) -> Trip:
@@ -139,7 +177,7 @@ def _array(obj: Mapping[str, Any], key: str, path: str, limits: TripLimits) -> n
             )
         try:
             return raw.astype(np.float64)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise TripError(f"{path}.{key}", "must be a flat array of numbers") from exc
     if not isinstance(raw, list):
         raise TripError(f"{path}.{key}", f"must be an array of numbers, got {type(raw).__name__}")
@@ -150,7 +188,7 @@ def _array(obj: Mapping[str, Any], key: str, path: str, limits: TripLimits) -> n
         )
     try:
         arr = np.asarray(raw, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise TripError(f"{path}.{key}", "must be a flat array of numbers") from exc
     if arr.ndim != 1:
         raise TripError(f"{path}.{key}", "must be a flat array of numbers")
@@ -172,7 +210,8 @@ def _optional_array(
 
 def _time_unit_fix(t: np.ndarray, path: str, notes: list[str]) -> np.ndarray:
     """Convert ms/us/ns epoch stamps to seconds (unambiguous by magnitude)."""
-    med = float(np.nanmedian(np.abs(t))) if t.size else 0.0
+    finite = t[np.isfinite(t)]
+    med = float(np.median(np.abs(finite))) if finite.size else 0.0
     for threshold, factor, unit in (
         (1e17, 1e-9, "nanoseconds"),
         (1e14, 1e-6, "microseconds"),
@@ -233,22 +272,38 @@ def _clean_series(
     return t, cols
 
 
-def _vector_stream(
-    streams: Mapping[str, Any], name: str, notes: list[str], limits: TripLimits
-) -> Vector3Series | None:
+def _read_stream(
+    streams: Mapping[str, Any],
+    name: str,
+    keys: tuple[str, ...],
+    notes: list[str],
+    limits: TripLimits,
+) -> tuple[np.ndarray, list[np.ndarray]] | None:
+    """Read stream `name` = ``{t, <keys>}``, all arrays required and of one length: times in
+    seconds, cleaned by `_clean_series`. None when the stream is absent."""
     path = f"streams.{name}"
     obj = streams.get(name)
     if obj is None:
         return None
     if not isinstance(obj, Mapping):
-        raise TripError(path, f"must be an object with t, x, y, z arrays, got {type(obj).__name__}")
+        arrays = (" and " if len(keys) == 1 else ", ").join(("t", *keys))
+        raise TripError(path, f"must be an object with {arrays} arrays, got {type(obj).__name__}")
     t = _array(obj, "t", path, limits)
-    xyz = [_array(obj, k, path, limits) for k in ("x", "y", "z")]
-    for k, a in zip("xyz", xyz, strict=True):
+    cols = [_array(obj, k, path, limits) for k in keys]
+    for k, a in zip(keys, cols, strict=True):
         if a.size != t.size:
             raise TripError(f"{path}.{k}", f"has {a.size} values but {path}.t has {t.size}")
     t = _time_unit_fix(t, path, notes)
-    t, xyz = _clean_series(t, xyz, 3, path, notes, limits)
+    return _clean_series(t, cols, len(keys), path, notes, limits)
+
+
+def _vector_stream(
+    streams: Mapping[str, Any], name: str, notes: list[str], limits: TripLimits
+) -> Vector3Series | None:
+    got = _read_stream(streams, name, ("x", "y", "z"), notes, limits)
+    if got is None:
+        return None
+    t, xyz = got
     return Vector3Series(t_s=t, xyz=np.column_stack(xyz))
 
 
@@ -280,6 +335,13 @@ def _gps_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits
         if a.size != t.size:
             raise TripError(f"{path}.{k}", f"has {a.size} values but {path}.t has {t.size}")
     opt = [_optional_array(obj, k, path, t.size, limits) for k in _GPS_OPTIONAL]
+    try:
+        vacc = _optional_array(obj, "vertical_accuracy", path, t.size, limits)
+    except TripError as exc:
+        # added to the contract later than the others: a client's mistake in it costs the
+        # trip nothing but the altitude weights
+        notes.append(f"{exc}; ignored (optional)")
+        vacc = np.full(t.size, np.nan)
     t = _time_unit_fix(t, path, notes)
     fin = np.isfinite(lat) & np.isfinite(lon)
     bad = fin & ((np.abs(lat) > 90) | (np.abs(lon) > 180))
@@ -294,32 +356,25 @@ def _gps_stream(streams: Mapping[str, Any], notes: list[str], limits: TripLimits
         lat = lat.copy()
         lat[zero] = np.nan
         notes.append(f"{path}: dropped {int(zero.sum())} fixes at (0, 0)")
-    t, cols = _clean_series(t, [lat, lon, *opt], 2, path, notes, limits)
-    lat, lon, speed, bearing, acc, alt = cols
+    t, cols = _clean_series(t, [lat, lon, *opt, vacc], 2, path, notes, limits)
+    lat, lon, speed, bearing, acc, alt, vacc = cols
     speed = speed.copy()
     speed[speed < 0] = np.nan  # negative speed marks "invalid" on Android and iOS
+    vacc = vacc.copy()
+    vacc[vacc <= 0] = np.nan  # iOS: negative = altitude invalid; Android: 0 = not reported
     if t.size < limits.min_gps_fixes:
         raise TripError(path, f"only {t.size} fixes; at least {limits.min_gps_fixes} are needed")
-    return GpsSeries(t, lat, lon, speed, bearing, acc, alt)
+    return GpsSeries(t, lat, lon, speed, bearing, acc, alt, vacc)
 
 
 def _obd_stream(
     streams: Mapping[str, Any], notes: list[str], limits: TripLimits
 ) -> SpeedSeries | None:
     path = "streams.obd_speed"
-    obj = streams.get("obd_speed")
-    if obj is None:
+    got = _read_stream(streams, "obd_speed", ("speed",), notes, limits)
+    if got is None:
         return None
-    if not isinstance(obj, Mapping):
-        raise TripError(
-            path, f"must be an object with t and speed arrays, got {type(obj).__name__}"
-        )
-    t = _array(obj, "t", path, limits)
-    v = _array(obj, "speed", path, limits)
-    if v.size != t.size:
-        raise TripError(f"{path}.speed", f"has {v.size} values but {path}.t has {t.size}")
-    t = _time_unit_fix(t, path, notes)
-    t, (v,) = _clean_series(t, [v], 1, path, notes, limits)
+    t, (v,) = got
     if (v < -0.5).any():
         raise TripError(f"{path}.speed", "negative vehicle speed")
     if float(np.max(v, initial=0.0)) > 90.0:
@@ -330,6 +385,188 @@ def _obd_stream(
     if t.size < 10:
         return None
     return SpeedSeries(t, np.clip(v, 0.0, None))
+
+
+def _barometer_stream(
+    streams: Mapping[str, Any],
+    gps: GpsSeries,
+    imu_span_s: tuple[float, float],
+    notes: list[str],
+    limits: TripLimits,
+) -> BarometerSeries | None:
+    """The optional barometer, repaired where that is unambiguous; None (with a note naming the
+    field and the problem) where it is absent or unusable. Never raises for its content."""
+    own: list[str] = []
+    try:
+        got = _read_stream(streams, "barometer", ("pressure",), own, limits)
+        if got is None:
+            return None
+        t, (p,) = got
+        series = _checked_barometer(t, p, gps, imu_span_s, own, limits)
+    except TripError as exc:
+        # the repairs made before the stream proved unusable concern nothing the trip keeps
+        notes.append(f"{exc}; {_BAROMETER_DROPPED}")
+        return None
+    notes.extend(own)
+    return series
+
+
+def _checked_barometer(
+    t: np.ndarray,
+    p: np.ndarray,
+    gps: GpsSeries,
+    imu_span_s: tuple[float, float],
+    notes: list[str],
+    limits: TripLimits,
+) -> BarometerSeries:
+    """The barometer's values in hPa without bad samples, or a TripError saying why it is of
+    no use (`t`, `p`: the stream as `_read_stream` cleaned it)."""
+    path = "streams.barometer"
+    p = _pressure_units(p, f"{path}.pressure", notes)
+    t, p = _drop_out_of_range(t, p, f"{path}.pressure", notes, limits)
+    t, p = _drop_spikes(t, p, f"{path}.pressure", notes, limits)
+    t, p = _drop_stuck(t, p, gps, f"{path}.pressure", notes, limits)
+    if t.size < limits.min_barometer_samples:
+        raise TripError(
+            path, f"only {t.size} samples; at least {limits.min_barometer_samples} are needed"
+        )
+    span = float(t[-1] - t[0])
+    if span < limits.min_barometer_duration_s:
+        raise TripError(
+            path,
+            f"covers {span:.1f} s; at least {limits.min_barometer_duration_s:.0f} s are needed",
+        )
+    _check_one_clock("barometer", t, imu_span_s)
+    return BarometerSeries(t, p)
+
+
+def _pressure_units(p: np.ndarray, path: str, notes: list[str]) -> np.ndarray:
+    """Pressure in hPa: Pa and kPa told apart by magnitude (their ranges do not overlap)."""
+    n_zero = int((p == 0).sum())
+    if 2 * n_zero >= p.size:
+        raise TripError(path, f"{n_zero} of {p.size} values are 0: the phone measured nothing")
+    med = float(np.median(p))
+    lo, hi = PRESSURE_RANGE_HPA
+    if lo <= med <= hi:
+        return p
+    for unit_lo, unit_hi, factor, unit in _PRESSURE_UNITS:
+        if unit_lo <= med <= unit_hi:
+            notes.append(f"{path}: median {med:.6g} looks like {unit}; converted to hPa")
+            return p * factor
+    raise TripError(
+        path,
+        f"median {med:.6g} is no air pressure in hPa ({lo:.0f}-{hi:.0f}), kPa or Pa",
+    )
+
+
+def _drop_samples(
+    t: np.ndarray,
+    p: np.ndarray,
+    bad: np.ndarray,
+    what: str,
+    path: str,
+    notes: list[str],
+    limits: TripLimits,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the `bad` samples when they are few (noted), else give up on the stream."""
+    n_bad = int(bad.sum())
+    if not n_bad:
+        return t, p
+    if n_bad > limits.max_bad_fraction * p.size:
+        raise TripError(path, f"{n_bad} of {p.size} samples {what}: too many to repair")
+    notes.append(f"{path}: dropped {n_bad} samples {what}")
+    return t[~bad], p[~bad]
+
+
+def _drop_out_of_range(
+    t: np.ndarray, p: np.ndarray, path: str, notes: list[str], limits: TripLimits
+) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = PRESSURE_RANGE_HPA
+    bad = (p < lo) | (p > hi)
+    return _drop_samples(t, p, bad, f"outside {lo:.0f}-{hi:.0f} hPa", path, notes, limits)
+
+
+def _drop_spikes(
+    t: np.ndarray, p: np.ndarray, path: str, notes: list[str], limits: TripLimits
+) -> tuple[np.ndarray, np.ndarray]:
+    """Isolated spikes: samples far from the running median of their neighbours.
+
+    A running median follows ramps and steps (a climb, a window opened) exactly, so only
+    short excursions stand out. The scale is the residuals' median absolute deviation, floored
+    by `TripLimits.barometer_spike_hpa` so that a quantised, nearly constant signal (MAD 0) does
+    not make every quantum step a spike.
+    """
+    if p.size < _SPIKE_WINDOW:
+        return t, p
+    resid = p - median_filter(p, size=_SPIKE_WINDOW, mode="nearest")
+    sigma = 1.4826 * float(np.median(np.abs(resid)))
+    thresh = max(_SPIKE_SIGMAS * sigma, limits.barometer_spike_hpa)
+    bad = np.abs(resid) > thresh
+    what = f"more than {thresh:.2f} hPa off the running median of {_SPIKE_WINDOW} (spikes)"
+    return _drop_samples(t, p, bad, what, path, notes, limits)
+
+
+def _distance_covered_m(gps: GpsSeries, t0: float, t1: float) -> float:
+    """How far the vehicle got between t0 and t1 by its GNSS track: the integrated speed (0
+    where the fixes have none) or the farthest fix from the first (great circle), whichever is
+    larger; position jitter at a standstill adds little to either."""
+    i, j = np.searchsorted(gps.t_s, [t0, t1])
+    t = np.concatenate(([t0], gps.t_s[i:j], [t1]))
+    v = np.interp(t, gps.t_s, np.nan_to_num(gps.speed_mps))
+    travelled = float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)))
+    if j - i < 2:
+        return travelled
+    lat, lon = np.radians(gps.lat_deg[i:j]), np.radians(gps.lon_deg[i:j])
+    hav = (
+        np.sin(0.5 * (lat - lat[0])) ** 2
+        + np.cos(lat) * np.cos(lat[0]) * np.sin(0.5 * (lon - lon[0])) ** 2
+    )
+    farthest = float(2.0 * 6_371_000.0 * np.arcsin(np.sqrt(np.clip(hav, 0.0, 1.0))).max())
+    return max(travelled, farthest)
+
+
+def _drop_stuck(
+    t: np.ndarray,
+    p: np.ndarray,
+    gps: GpsSeries,
+    path: str,
+    notes: list[str],
+    limits: TripLimits,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A sensor that stopped measuring: exactly one value for `barometer_stuck_s` or longer
+    while the vehicle covered `barometer_stuck_moved_m` (a real barometer's noise and the
+    road's height change move the reading well within that). Those samples are dropped; the
+    stream, when they are most of it."""
+    if p.size < 2:
+        return t, p
+    # runs of equal consecutive values: [starts[k], ends[k]] inclusive
+    change = np.flatnonzero(np.diff(p) != 0)
+    starts = np.concatenate(([0], change + 1))
+    ends = np.concatenate((change, [p.size - 1]))
+    long = (t[ends] - t[starts] >= limits.barometer_stuck_s) & (
+        ends - starts + 1 >= _STUCK_MIN_SAMPLES
+    )
+    stuck = np.zeros(p.size, dtype=bool)
+    worst: tuple[float, float, float] | None = None  # (duration, moved, value)
+    for a, b in zip(starts[long], ends[long], strict=True):
+        moved = _distance_covered_m(gps, float(t[a]), float(t[b]))
+        if moved < limits.barometer_stuck_moved_m:
+            continue
+        stuck[a : b + 1] = True
+        duration = float(t[b] - t[a])
+        if worst is None or duration > worst[0]:
+            worst = (duration, moved, float(p[a]))
+    if worst is None:
+        return t, p
+    duration, moved, value = worst
+    why = (
+        f"stuck at {value:.6g} hPa for {duration:.0f} s while the vehicle moved "
+        f"{moved / 1000:.1f} km: the sensor stopped measuring"
+    )
+    if 2 * int(stuck.sum()) >= p.size:
+        raise TripError(path, why)
+    notes.append(f"{path}: dropped {int(stuck.sum())} samples, {why}")
+    return t[~stuck], p[~stuck]
 
 
 def _still_magnitude(acc: Vector3Series) -> float:
@@ -460,15 +697,9 @@ def parse_trip(doc: Any, limits: TripLimits = DEFAULT_LIMITS) -> Trip:
     if t1 - t0 < limits.min_imu_duration_s:
         raise TripError("streams.gyroscope.t", "accelerometer and gyroscope do not overlap in time")
     for name, s_t in (("gps", gps.t_s), ("obd_speed", obd.t_s if obd is not None else None)):
-        if s_t is None:
-            continue
-        overlap = min(t1, s_t[-1]) - max(t0, s_t[0])
-        if overlap < 0.5 * (t1 - t0) and overlap < 60.0:
-            raise TripError(
-                f"streams.{name}.t",
-                f"spans {s_t[0]:.1f}..{s_t[-1]:.1f} s but the IMU spans {t0:.1f}..{t1:.1f} s: "
-                "all streams must share one clock",
-            )
+        if s_t is not None:
+            _check_one_clock(name, s_t, (t0, t1))
+    baro = _barometer_stream(streams, gps, (t0, t1), notes, limits)
     acc = _fix_accelerometer_units(acc, notes)
     gyro = _fix_gyroscope_units(gyro, gps, notes)
     return Trip(
@@ -481,8 +712,22 @@ def parse_trip(doc: Any, limits: TripLimits = DEFAULT_LIMITS) -> Trip:
         magnetometer=mag,
         gps=gps,
         obd_speed=obd,
+        barometer=baro,
         notes=tuple(notes),
     )
+
+
+def _check_one_clock(name: str, s_t: np.ndarray, imu_span_s: tuple[float, float]) -> None:
+    """Raise unless stream `name` (times `s_t`) overlaps the IMU's span enough to share its
+    clock: half the IMU span or a minute."""
+    t0, t1 = imu_span_s
+    overlap = min(t1, s_t[-1]) - max(t0, s_t[0])
+    if overlap < 0.5 * (t1 - t0) and overlap < 60.0:
+        raise TripError(
+            f"streams.{name}.t",
+            f"spans {s_t[0]:.1f}..{s_t[-1]:.1f} s but the IMU spans {t0:.1f}..{t1:.1f} s: "
+            "all streams must share one clock",
+        )
 
 
 def read_json_maybe_gzip(path: str | Path) -> Any:

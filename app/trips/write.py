@@ -13,7 +13,9 @@ from app.trips.model import SCHEMA, Trip, Vector3Series
 
 
 def _vec(s: Vector3Series) -> dict[str, Any]:
-    return {"t": s.t_s, "x": s.xyz[:, 0], "y": s.xyz[:, 1], "z": s.xyz[:, 2]}
+    # orjson serialises C-contiguous arrays only; a column of the (n, 3) array is strided
+    x, y, z = (np.ascontiguousarray(s.xyz[:, k]) for k in range(3))
+    return {"t": s.t_s, "x": x, "y": y, "z": z}
 
 
 def _nan_to_none(a: np.ndarray) -> Any:
@@ -31,6 +33,7 @@ def trip_to_dict(trip: Trip) -> dict[str, Any]:
         ("bearing", gps.bearing_deg),
         ("accuracy", gps.accuracy_m),
         ("altitude", gps.altitude_m),
+        ("vertical_accuracy", gps.vertical_accuracy_m),
     ):
         if np.isfinite(arr).any():
             g[key] = _nan_to_none(arr)
@@ -43,6 +46,8 @@ def trip_to_dict(trip: Trip) -> dict[str, Any]:
         streams["magnetometer"] = _vec(trip.magnetometer)
     if trip.obd_speed is not None:
         streams["obd_speed"] = {"t": trip.obd_speed.t_s, "speed": trip.obd_speed.speed_mps}
+    if trip.barometer is not None:
+        streams["barometer"] = {"t": trip.barometer.t_s, "pressure": trip.barometer.pressure_hpa}
     doc: dict[str, Any] = {"schema": SCHEMA, "trip_id": trip.trip_id, "device_id": trip.device_id}
     if trip.vehicle_id:
         doc["vehicle_id"] = trip.vehicle_id
