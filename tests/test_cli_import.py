@@ -53,6 +53,17 @@ def test_sensorlogger_zip_becomes_a_valid_trip_file(tmp_path: Path) -> None:
     assert f"sensorlogger-zip -> {out}" in proc.stdout
     assert "note: accelerometer: iOS sign convention negated to Android's" in proc.stdout
     assert "4/4" in proc.stdout  # the progress bar ran to its end
+    # the real Barometer.csv (hPa, ~1 Hz) travels into the trip file
+    assert trip.barometer is not None
+    np.testing.assert_array_equal(
+        trip.barometer.pressure_hpa, expected["streams"]["barometer"]["pressure"]
+    )
+    assert 1019.4 < trip.barometer.pressure_hpa.min() < trip.barometer.pressure_hpa.max() < 1019.7
+    summary = next(ln for ln in proc.stdout.splitlines() if ln.strip().startswith("barometer"))
+    assert summary.split()[1:3] == ["84", "samples"]
+    np.testing.assert_array_equal(
+        trip.gps.vertical_accuracy_m, expected["streams"]["gps"]["vertical_accuracy"]
+    )
 
 
 def test_without_out_the_file_is_named_after_the_trip(tmp_path: Path) -> None:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import orjson
 import pytest
+from test_importers_hostile import RELATIVE_ALTITUDE_ONLY, without_barometer
 
 from app.importers import (
     LoggerFormatError,
@@ -63,6 +64,8 @@ SENSORLOG_ZIP = (
     DATA / "sensorlog-ios-waterways" / "SensorLogFiles_my_iOS_device_250311_14-55-58.zip"
 )
 TORQUE = DATA / "torque-pro-tracklog-malaysia" / "trackLog.csv"
+# the iOS zip's sensors that a trip uses, as files and as push names (lower case)
+EXPORT_SENSORS = ("Accelerometer", "Gravity", "Gyroscope", "Magnetometer", "Location", "Barometer")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -210,6 +213,10 @@ def test_android_gps_is_in_pune_with_speeds_in_mps(pune: Any) -> None:
     speed = np.nan_to_num(gps.speed_mps)
     ride = np.sum(0.5 * (speed[1:] + speed[:-1]) * np.diff(gps.t_s))
     assert 0.7 < ride / step.sum() < 1.3
+    # Android 1.28's verticalAccuracy (m) is the altitude's accuracy
+    raw = read_csv_file(PUNE / "Location.csv")
+    assert len(gps) == len(raw["time"])
+    np.testing.assert_allclose(gps.vertical_accuracy_m, np.array(raw["verticalAccuracy"], float))
 
 
 def test_android_gyroscope_turns_with_the_gnss_course(pune: Any) -> None:
@@ -281,6 +288,9 @@ def test_repeated_android_fixes_are_dropped_on_the_real_highway_track() -> None:
     assert within(gps.lon_deg, -81.5, -80.5)
     assert result.trip["device_id"] == "37c29426-27fd-4ad3-a356-42ce4313d67e"
     assert result.trip["phone_model"] == "SM-S926U1"
+    # verticalAccuracy is 0 (Android: none reported) in every row: no vertical accuracy at all
+    assert "vertical_accuracy" not in result.trip["streams"]["gps"]
+    assert np.isnan(gps.vertical_accuracy_m).all()
 
 
 # ------------------------------------------------------------------- Sensor Logger, iOS
@@ -371,6 +381,43 @@ def test_ios_location_drops_the_stale_fix_and_invalid_speeds(ios: Any) -> None:
     assert 0 < gps.t_s[0] - start_s < 5.0
 
 
+def test_ios_barometer_is_read_in_hpa_at_1_hz_on_the_trip_clock(ios: Any) -> None:
+    raw = read_zip_csv(IOS_ZIP, "Barometer.csv")
+    assert list(raw) == ["time", "seconds_elapsed", "relativeAltitude", "pressure"]
+    fresh = [i for i, e in enumerate(raw["seconds_elapsed"]) if float(e) >= 0]
+    assert len(fresh) == len(raw["time"]) - 1 == 84
+    assert (
+        "Barometer: dropped 1 samples with negative seconds_elapsed (buffered before the "
+        "recording started, up to 1 s)"
+    ) in ios.notes
+    baro = validated(ios.trip).barometer
+    assert baro is not None and len(baro) == 84
+    # the values as written (hPa), at the time stamps as written
+    np.testing.assert_array_equal(baro.pressure_hpa, [float(raw["pressure"][i]) for i in fresh])
+    t_raw = seconds_from_ns_text([raw["time"][i] for i in fresh])
+    np.testing.assert_allclose(baro.t_s, t_raw, rtol=0, atol=1e-6)
+    # indoors in Baltimore, near sea level, on a calm evening: ~1019.5 hPa, steady to 0.05 hPa
+    assert within(baro.pressure_hpa, 1019.4, 1019.7)
+    assert np.ptp(baro.pressure_hpa) < 0.05
+    assert 0.9 < baro.rate_hz < 1.0  # iOS CMAltimeter: one sample every ~1.03-1.06 s
+    # the same clock as the IMU: inside its 91 s span
+    acc_t = ios.trip["streams"]["accelerometer"]["t"]
+    assert acc_t[0] < baro.t_s[0] < acc_t[0] + 2.0
+    assert acc_t[-1] - 5.0 < baro.t_s[-1] < acc_t[-1]
+
+
+def test_ios_location_vertical_accuracy_becomes_gps_vertical_accuracy(ios: Any) -> None:
+    location = read_zip_csv(IOS_ZIP, "Location.csv")
+    gps = validated(ios.trip).gps
+    kept = [
+        float(v)
+        for v, e in zip(location["verticalAccuracy"], location["seconds_elapsed"], strict=True)
+        if float(e) >= 0
+    ]
+    np.testing.assert_allclose(gps.vertical_accuracy_m, kept)
+    assert within(gps.vertical_accuracy_m, 2.9, 3.3)
+
+
 def test_ios_metadata_gives_model_and_a_name_hash_device_id(ios: Any) -> None:
     assert ios.trip["phone_model"] == "iPhone 13"
     assert ios.trip["device_id"].startswith("name-")
@@ -441,6 +488,20 @@ def test_json_export_reads_strings_and_drops_the_stale_zero_samples() -> None:
     gps = streams["gps"]
     assert within(gps["lat"], 47.12, 47.14)  # Styria, Austria
     assert within(gps["lon"], 15.20, 15.22)
+    fixes = [r for r in records if r["sensor"] == "Location" and float(r["seconds_elapsed"]) > 0]
+    np.testing.assert_array_equal(
+        gps["vertical_accuracy"], [float(r["verticalAccuracy"]) for r in fixes]
+    )
+    # Barometer records (strings too): the one before the start is dropped, hPa kept as written
+    baro = [r for r in records if r["sensor"] == "Barometer"]
+    assert len(baro) == 6 and float(baro[0]["seconds_elapsed"]) < 0
+    np.testing.assert_array_equal(
+        streams["barometer"]["pressure"], [float(r["pressure"]) for r in baro[1:]]
+    )
+    np.testing.assert_allclose(
+        streams["barometer"]["t"], seconds_from_ns_text([r["time"] for r in baro[1:]]), atol=1e-6
+    )
+    assert within(streams["barometer"]["pressure"], 927.6, 927.7)  # ~800 m above sea level
 
 
 def test_json_export_is_too_short_for_a_trip_and_the_validator_says_why() -> None:
@@ -459,7 +520,7 @@ def sensorlogger_json_from_zip(zip_path: Path) -> bytes:
     records: list[dict[str, str]] = []
     meta = read_zip_csv(zip_path, "Metadata.csv")
     records.append({"sensor": "Metadata", **{k: v[0] for k, v in meta.items()}})
-    for sensor in ("Accelerometer", "Gravity", "Gyroscope", "Magnetometer", "Location"):
+    for sensor in EXPORT_SENSORS:
         cols = read_zip_csv(zip_path, f"{sensor}.csv")
         first = {k: v[0] for k, v in cols.items()}
         stale = {k: ("0" if k not in ("time", "seconds_elapsed") else v) for k, v in first.items()}
@@ -480,6 +541,14 @@ def test_json_export_of_a_real_recording_matches_its_zip_and_validates(ios: Any)
             np.testing.assert_array_equal(
                 result.trip["streams"][name][key], ios.trip["streams"][name][key]
             )
+    for key in ("t", "pressure"):
+        np.testing.assert_array_equal(
+            result.trip["streams"]["barometer"][key], ios.trip["streams"]["barometer"][key]
+        )
+    assert trip.barometer is not None and len(trip.barometer) == 84
+    np.testing.assert_array_equal(
+        trip.gps.vertical_accuracy_m, ios.trip["streams"]["gps"]["vertical_accuracy"]
+    )
     assert any("up to 328883 s" in n for n in result.notes)
 
 
@@ -490,7 +559,7 @@ def push_messages_from_zip(zip_path: Path, batch_s: float = 1.0) -> list[dict[st
     """HTTP Push bodies for the real iOS recording: one message per batch period, numbers as
     JSON numbers, no seconds_elapsed (PUSHING.md)."""
     samples: list[tuple[int, dict[str, Any]]] = []
-    for sensor in ("Accelerometer", "Gravity", "Gyroscope", "Magnetometer", "Location"):
+    for sensor in EXPORT_SENSORS:
         cols = read_zip_csv(zip_path, f"{sensor}.csv")
         keys = [k for k in cols if k not in ("time", "seconds_elapsed")]
         for i, t in enumerate(cols["time"]):
@@ -538,6 +607,65 @@ def test_push_assembly_of_a_real_recording_validates_and_matches_the_export(
                 result.trip["streams"][name][key], ios.trip["streams"][name][key], atol=1e-9
             )
     assert len(trip.gps) == len(ios.trip["streams"]["gps"]["t"])
+    # barometer records {pressure, relativeAltitude}: the export's pressure at the export's times
+    assert trip.barometer is not None
+    for key in ("t", "pressure"):
+        np.testing.assert_allclose(
+            result.trip["streams"]["barometer"][key], ios.trip["streams"]["barometer"][key]
+        )
+    np.testing.assert_allclose(
+        trip.gps.vertical_accuracy_m, ios.trip["streams"]["gps"]["vertical_accuracy"]
+    )
+
+
+def test_push_barometer_records_with_only_relative_altitude_make_no_pressure(
+    push_messages: list[dict[str, Any]],
+) -> None:
+    messages = [
+        {
+            **m,
+            "payload": [
+                {**e, "values": {"relativeAltitude": e["values"]["relativeAltitude"]}}
+                if e["name"] == "barometer"
+                else e
+                for e in m["payload"]
+            ],
+        }
+        for m in push_messages
+    ]
+    result = assemble_sensorlogger_push(messages)
+    without_barometer(result, RELATIVE_ALTITUDE_ONLY)
+
+
+def test_push_malformed_barometer_samples_are_skipped_not_fatal(
+    push_messages: list[dict[str, Any]],
+) -> None:
+    bad = [
+        {"name": "barometer", "time": 1.5e18, "values": {"pressure": 1000.0}},
+        {"name": "barometer", "time": push_messages[2]["payload"][0]["time"], "values": [1, 2]},
+        {"name": "Barometer", "time": 17},  # no values at all
+    ]
+    extra = {"messageId": 9_000, "sessionId": "s-1", "deviceId": "dev-42", "payload": bad}
+    result = assemble_sensorlogger_push([*push_messages, extra])
+    assert (
+        "push: skipped 3 malformed barometer samples (no 'values' object or no integer ns 'time')"
+    ) in result.notes
+    np.testing.assert_array_equal(
+        result.trip["streams"]["barometer"]["pressure"],
+        assemble_sensorlogger_push(push_messages).trip["streams"]["barometer"]["pressure"],
+    )
+    # a text pressure in one sample spoils the column: the trip goes without a barometer
+    text = {"name": "barometer", "time": bad[1]["time"] + 1, "values": {"pressure": "high"}}
+    result = assemble_sensorlogger_push([*push_messages, {**extra, "payload": [text]}])
+    # the text sample's row among the session's barometer samples, sorted by time
+    times = sorted(
+        e["time"] for m in push_messages for e in m["payload"] if e["name"] == "barometer"
+    )
+    row = 2 + int(np.searchsorted(times, text["time"]))
+    left_out = "not a number; the optional barometer stream is left out"
+    without_barometer(
+        result, f"push barometer: column 'pressure' row {row} holds 'high', {left_out}"
+    )
 
 
 def test_push_shuffled_and_repeated_messages_give_the_same_trip(
@@ -708,6 +836,38 @@ def test_sensorlog_zip_reads_the_82_column_export(walk: Any) -> None:
     assert cosine(acc.mean(axis=0), gravity.mean(axis=0)) < -0.99
     assert "magnetometer: motionMagneticField (calibrated)" in walk.notes
     assert walk.trip["device_id"].startswith("name-")
+
+
+def test_sensorlog_altimeter_pressure_in_kpa_becomes_the_barometer_in_hpa(walk: Any) -> None:
+    raw = read_zip_csv(SENSORLOG_ZIP, "2025-03-11_14_44_11_my_iOS_device.csv")
+    stamps = {
+        float(v): float(p)
+        for v, p in zip(
+            raw["altimeterTimestamp_sinceReboot(s)"], raw["altimeterPressure(kPa)"], strict=True
+        )
+    }
+    baro = walk.trip["streams"]["barometer"]
+    # one sample per distinct altimeter stamp (each is repeated in the rows until the next)
+    assert len(baro["t"]) == len(stamps) == 650
+    assert "barometer: 650 samples of altimeterPressure(kPa) in hPa" in walk.notes
+    np.testing.assert_allclose(
+        baro["pressure"], 10.0 * np.array([stamps[k] for k in sorted(stamps)])
+    )
+    assert within(baro["pressure"], 1000.0, 1003.0)  # 100.1 kPa
+    # on the motion clock: spacing as stamped (~1 Hz), inside the walk's span
+    np.testing.assert_allclose(np.diff(baro["t"]), np.diff(sorted(stamps)), atol=1e-6)
+    acc_t = walk.trip["streams"]["accelerometer"]["t"]
+    assert acc_t[0] - 5.0 < baro["t"][0] and baro["t"][-1] < acc_t[-1]
+    assert 0.9 < 1.0 / np.median(np.diff(baro["t"])) < 1.0
+    np.testing.assert_array_equal(walk.trip["streams"]["gps"]["vertical_accuracy"], 3.0)
+
+
+def test_sensorlog_without_an_altimeter_has_no_barometer(austin: Any) -> None:
+    assert "barometer" not in austin.trip["streams"]
+    gps = validated(austin.trip).gps
+    raw = read_csv_file(AUSTIN_PHONE)["locationVerticalAccuracy(m)"]
+    assert np.isfinite(gps.vertical_accuracy_m).all()
+    assert set(gps.vertical_accuracy_m) <= {float(v) for v in raw}
 
 
 def test_sensorlog_zip_and_its_csv_are_the_same_trip(walk: Any) -> None:

@@ -47,6 +47,21 @@ def validated(doc: dict[str, Any]) -> Trip:
     return parse_trip(orjson.loads(trip_to_bytes(doc)))
 
 
+RELATIVE_ALTITUDE_ONLY = (
+    "Barometer: relativeAltitude without pressure; no barometer stream (a pressure is not made "
+    "up from a height change)"
+)
+
+
+def without_barometer(result: Any, note: str) -> Trip:
+    """An import that went on without its barometer, saying `note`; its trip, validated."""
+    assert "barometer" not in result.trip["streams"]
+    assert note in result.notes, result.notes
+    trip = validated(result.trip)
+    assert trip.barometer is None
+    return trip
+
+
 # ------------------------------------------------------------- a synthetic Sensor Logger
 
 
@@ -108,6 +123,138 @@ def test_synthetic_android_recording_converts_exactly() -> None:
     np.testing.assert_allclose(trip.gps.speed_mps, 10.0)
     assert result.trip["device_id"] == "dev-123"
     assert result.trip["phone_model"] == "Pixel 8"
+
+
+# --------------------------------------------------------------- Sensor Logger barometer
+
+
+def barometer_csv(
+    *, seconds: float = 60.0, rate_hz: float = 5.0, relative: bool = True, scale: float = 1.0
+) -> str:
+    """Barometer.csv in Sensor Logger's column order (relativeAltitude: iOS), ``time`` in ns;
+    pressure from 1000 hPa falling 0.01 hPa/s (a climb of ~0.1 m/s), times `scale`."""
+    step = int(1e9 / rate_hz)
+    rows = [
+        "time,seconds_elapsed,relativeAltitude,pressure"
+        if relative
+        else "time,seconds_elapsed,pressure"
+    ]
+    for i in range(int(seconds * rate_hz)):
+        p = scale * (1000.0 - 0.01 * i / rate_hz)
+        alt = f"{0.1 * i / rate_hz:.4f}," if relative else ""
+        rows.append(f"{T0_NS + i * step},{i / rate_hz:.6f},{alt}{p:.5f}")
+    return "\n".join(rows) + "\n"
+
+
+@pytest.mark.parametrize("relative", [True, False])
+def test_sensorlogger_barometer_csv_becomes_the_barometer_stream(relative: bool) -> None:
+    files = {**android_files(), "Barometer.csv": barometer_csv(relative=relative)}
+    result = import_sensorlogger(make_zip(files))
+    trip = validated(result.trip)
+    assert trip.barometer is not None and len(trip.barometer) == 300
+    assert trip.barometer.t_s[0] == pytest.approx(T0_NS / 1e9, abs=1e-6)
+    np.testing.assert_allclose(np.diff(trip.barometer.t_s), 0.2, atol=1e-6)
+    np.testing.assert_allclose(trip.barometer.pressure_hpa[[0, -1]], [1000.0, 1000.0 - 0.01 * 59.8])
+    # Android 1.28 Location's verticalAccuracy (2 m in the synthetic file)
+    np.testing.assert_array_equal(trip.gps.vertical_accuracy_m, 2.0)
+    assert trip.notes == ()
+
+
+def test_sensorlogger_barometer_in_pa_is_converted_by_the_validator() -> None:
+    files = {**android_files(), "Barometer.csv": barometer_csv(scale=100.0)}  # 1000 hPa in Pa
+    trip = validated(import_sensorlogger(make_zip(files)).trip)
+    assert trip.barometer is not None and trip.barometer.pressure_hpa[0] == pytest.approx(1000.0)
+    assert trip.notes == (
+        "streams.barometer.pressure: median 99970.1 looks like Pa; converted to hPa",
+    )
+
+
+def broken_barometer(kind: str) -> str | bytes:
+    good = barometer_csv()
+    lines = good.splitlines()
+    if kind == "text in pressure":
+        lines[7] = lines[7].rsplit(",", 1)[0] + ",n/a"
+        return "\n".join(lines) + "\n"
+    if kind == "no time column":
+        return good.replace("time,seconds_elapsed,", "t,seconds_elapsed,", 1)
+    if kind == "bad time stamps":
+        return good.replace(str(T0_NS + 10**9), "yesterday", 1)
+    if kind == "not utf-8":
+        return b"time,seconds_elapsed,pressure\n\xff\xfe\x00,1,2\n"
+    if kind == "duplicated columns":
+        return good.replace("relativeAltitude", "pressure", 1)
+    if kind == "header only":
+        return lines[0] + "\n"
+    raise AssertionError(kind)
+
+
+@pytest.mark.parametrize(
+    ("kind", "note"),
+    [
+        (
+            "text in pressure",
+            "Barometer.csv: column 'pressure' row 8 holds 'n/a', not a number; the optional "
+            "barometer stream is left out",
+        ),
+        (
+            "no time column",
+            "Barometer.csv: missing column 'time' (it has: t, seconds_elapsed, relativeAltitude, "
+            "pressure); the optional barometer stream is left out",
+        ),
+        (
+            "bad time stamps",
+            "Barometer.csv: column 'time' row 7 holds 'yesterday', not an integer time stamp; "
+            "the optional barometer stream is left out",
+        ),
+        (
+            "not utf-8",
+            "Barometer.csv: not UTF-8 text (invalid start byte at byte 30); the optional "
+            "barometer stream is left out",
+        ),
+        (
+            "duplicated columns",
+            "Barometer.csv: duplicated column names ['pressure']; the optional barometer "
+            "stream is left out",
+        ),
+        ("header only", "Barometer: no pressure values; no barometer stream"),
+    ],
+)
+def test_a_broken_barometer_csv_costs_the_barometer_not_the_trip(kind: str, note: str) -> None:
+    files: dict[str, str | bytes] = {**android_files(), "Barometer.csv": broken_barometer(kind)}
+    without_barometer(import_sensorlogger(make_zip(files)), note)
+
+
+def test_relative_altitude_without_pressure_is_not_turned_into_a_pressure() -> None:
+    text = "time,seconds_elapsed,relativeAltitude\n" + "".join(
+        f"{T0_NS + i * 10**9},{i}.0,{0.1 * i}\n" for i in range(60)
+    )
+    result = import_sensorlogger(make_zip({**android_files(), "Barometer.csv": text}))
+    without_barometer(result, RELATIVE_ALTITUDE_ONLY)
+
+
+def test_a_barometer_the_validator_drops_still_makes_a_trip() -> None:
+    """Readable but wrong (all zeros): the importer passes it on, the validator drops it."""
+    zeros = barometer_csv(scale=0.0)
+    trip = validated(
+        import_sensorlogger(make_zip({**android_files(), "Barometer.csv": zeros})).trip
+    )
+    assert trip.barometer is None
+    (note,) = trip.notes
+    assert note.startswith("streams.barometer.pressure: 300 of 300 values are 0")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.one_of(st.binary(max_size=300), st.text(max_size=300)).map(
+        lambda x: x if isinstance(x, bytes) else x.encode()
+    )
+)
+def test_any_barometer_csv_content_leaves_the_import_standing(content: bytes) -> None:
+    header = b"time,seconds_elapsed,relativeAltitude,pressure\n"
+    for body in (content, header + content):
+        result = import_sensorlogger(make_zip({**android_files(), "Barometer.csv": body}))
+        trip = validated(result.trip)
+        assert len(trip.gyroscope) == 3000
 
 
 # -------------------------------------------------------------------------- unsafe zips
@@ -466,7 +613,11 @@ def phyphox_csv(header: list[str], rows: list[list[float]], *, sep: str = ",") -
 START_S = 1_710_697_732.324872  # a real meta/time.csv's START system time
 
 
-def phyphox_zip(*, linear_only: bool = False, pause: bool = True) -> bytes:
+def phyphox_zip(
+    *, linear_only: bool = False, pause: bool = True, pressure: str | None = None
+) -> bytes:
+    """A phyphox zip export; with `pressure` also Pressure.csv, the "Pressure" sensor's
+    export (its CSV text)."""
     t = np.arange(0.0, 80.0, 0.01)  # experiment time, 100 Hz
     acc_name = "Linear Acceleration" if linear_only else "Acceleration"
     acc = phyphox_csv(
@@ -503,15 +654,22 @@ def phyphox_zip(*, linear_only: bool = False, pause: bool = True) -> bytes:
         f'"{e}",{x:.15E},{s:.15E},"x"\n' for e, x, s in events
     )
     device = '"property","value"\n"deviceModel","SM-G991B"\n"deviceBrand","samsung"\n'
-    return make_zip(
-        {
-            "Accelerometer.csv": acc,
-            "Gyroscope.csv": gyro,
-            "Location.csv": loc,
-            "meta/time.csv": time_csv,
-            "meta/device.csv": device,
-        }
-    )
+    members = {
+        "Accelerometer.csv": acc,
+        "Gyroscope.csv": gyro,
+        "Location.csv": loc,
+        "meta/time.csv": time_csv,
+        "meta/device.csv": device,
+    }
+    if pressure is not None:
+        members["Pressure.csv"] = pressure
+    return make_zip(members)
+
+
+def phyphox_pressure_csv() -> str:
+    """The "Pressure" sensor at 5 Hz over the 80 s of experiment time: 1000 hPa falling."""
+    t = np.arange(0.0, 80.0, 0.2)
+    return phyphox_csv(["Time (s)", "Pressure (hPa)"], [[ti, 1000.0 - 0.01 * ti] for ti in t])
 
 
 def test_phyphox_zip_maps_experiment_time_across_a_pause() -> None:
@@ -563,6 +721,39 @@ def test_phyphox_single_csv_semicolon_decimal_comma_needs_a_start_time() -> None
     assert trip.accelerometer.t_s[-1] == pytest.approx(START_S + 59.98)
 
 
+def test_phyphox_pressure_and_vertical_accuracy() -> None:
+    result = import_phyphox(phyphox_zip(pressure=phyphox_pressure_csv()))
+    trip = validated(result.trip)
+    baro = trip.barometer
+    assert baro is not None and len(baro) == 400
+    assert baro.t_s[0] == pytest.approx(START_S)
+    # on the experiment clock mapped across the pause like the other sensors
+    i = int(np.searchsorted(baro.t_s, START_S + 100.0))
+    assert baro.t_s[i] == pytest.approx(START_S + 140.0)
+    assert baro.pressure_hpa[i] == pytest.approx(1000.0 - 0.01 * 40.0)
+    # "Vertical Accuracy (m)" of the location export (3 m)
+    np.testing.assert_array_equal(trip.gps.vertical_accuracy_m, 3.0)
+    assert not any("barometer" in n or "pressure" in n for n in trip.notes)
+
+
+def test_phyphox_unreadable_pressure_costs_only_the_barometer() -> None:
+    text = phyphox_pressure_csv().replace("9.999200000E+02", "oops", 1)
+    assert "oops" in text
+    result = import_phyphox(phyphox_zip(pressure=text))
+    without_barometer(
+        result,
+        (
+            "Pressure.csv: column 'Pressure (hPa)' row 42 holds 'oops', not a number; the optional "
+            "barometer stream is left out"
+        ),
+    )
+    # a lone Pressure export is phyphox's, and not enough for a trip
+    data = phyphox_pressure_csv().encode()
+    assert detect_format(data) == "phyphox-csv"
+    with pytest.raises(LoggerFormatError, match="no accelerometer and gyroscope and GPS: "):
+        import_phyphox(data, start_epoch_s=START_S)
+
+
 def test_phyphox_linear_acceleration_is_not_enough() -> None:
     with pytest.raises(LoggerFormatError, match="export 'Acceleration with g'"):
         import_phyphox(phyphox_zip(linear_only=True))
@@ -581,10 +772,28 @@ SENSORLOG_HEADER = (
 )
 
 
-def sensorlog_csv(*, zone: str = "", epoch_columns: bool = True) -> str:
+# the current export's altimeter columns, in its order, and its vertical accuracy column
+SENSORLOG_ALTIMETER = (
+    "altimeterTimestamp_sinceReboot(s),altimeterReset(bool),altimeterRelativeAltitude(m),"
+    "altimeterPressure(kPa)"
+)
+
+
+def sensorlog_csv(
+    *, zone: str = "", epoch_columns: bool = True, altimeter: str | None = None
+) -> str:
     """10 Hz for 60 s from 2023-11-14T22:13:20Z, the local clock at UTC+01:00; each row is
-    logged 0-20 ms after its sample."""
-    rows = [SENSORLOG_HEADER]
+    logged 0-20 ms after its sample. With `altimeter` (the pressure column's header), also
+    ``locationVerticalAccuracy(m)`` (3 m) and a 1 Hz altimeter repeated in every row until its
+    next sample, as SensorLog writes it: 100 kPa falling 0.001 kPa/s."""
+    header = SENSORLOG_HEADER
+    if altimeter is not None:
+        header = header.replace(
+            "locationHorizontalAccuracy(m)",
+            "locationVerticalAccuracy(m),locationHorizontalAccuracy(m)",
+        )
+        header += "," + SENSORLOG_ALTIMETER.replace("altimeterPressure(kPa)", altimeter)
+    rows = [header]
     boot = 1_700_000_000.0 - 5000.0  # the phone booted 5000 s before the first sample
     latency = np.random.default_rng(3).uniform(0.0, 0.02, 600)
     for i in range(600):
@@ -592,10 +801,15 @@ def sensorlog_csv(*, zone: str = "", epoch_columns: bool = True) -> str:
         local = datetime_text(t + latency[i] + 3600) + zone
         fix = float(int(t)) if epoch_columns else ""
         lat = LAT0 + int(t - 1_700_000_000.0) * 1e-4
-        rows.append(
-            f"{local},{fix},{lat},{LON0},10.0,0.5,4.0,{t - boot:.6f},0.0,0.0,-1.0,"
+        vertical = "3.0," if altimeter is not None else ""
+        row = (
+            f"{local},{fix},{lat},{LON0},10.0,0.5,{vertical}4.0,{t - boot:.6f},0.0,0.0,-1.0,"
             f"{t - boot:.6f},0.0,0.0,0.01"
         )
+        if altimeter is not None:
+            k = i // 10  # the latest 1 Hz altimeter sample
+            row += f",{1_700_000_000.0 + k - boot:.6f},0,{0.08 * k:.3f},{100.0 - 0.001 * k:.4f}"
+        rows.append(row)
     return "\n".join(rows) + "\n"
 
 
@@ -616,6 +830,52 @@ def test_sensorlog_naive_times_get_their_offset_from_the_epoch_columns() -> None
         with_zone.trip["streams"]["accelerometer"]["t"],
         result.trip["streams"]["accelerometer"]["t"],
     )
+
+
+def test_sensorlog_altimeter_pressure_in_kpa_becomes_the_barometer_in_hpa() -> None:
+    result = import_sensorlog(
+        sensorlog_csv(zone="+01:00", altimeter="altimeterPressure(kPa)").encode()
+    )
+    trip = validated(result.trip)
+    baro = trip.barometer
+    assert baro is not None and len(baro) == 60  # one per altimeter stamp, not per row
+    np.testing.assert_allclose(baro.pressure_hpa, 1000.0 - 0.01 * np.arange(60), atol=1e-9)
+    # the altimeter stamp is on the motion clock: the same boot offset as the accelerometer
+    np.testing.assert_allclose(baro.t_s, trip.accelerometer.t_s[::10], atol=1e-6)
+    assert "barometer: 60 samples of altimeterPressure(kPa) in hPa" in result.notes
+    np.testing.assert_array_equal(trip.gps.vertical_accuracy_m, 3.0)
+    assert trip.notes == ()
+
+
+def test_sensorlog_unreadable_altimeter_costs_only_the_barometer() -> None:
+    text = sensorlog_csv(zone="+01:00", altimeter="altimeterPressure(kPa)")
+    lines = text.splitlines()
+    lines[12] = lines[12].rsplit(",", 1)[0] + ",--"
+    result = import_sensorlog(("\n".join(lines) + "\n").encode())
+    without_barometer(
+        result,
+        (
+            "upload: column 'altimeterPressure(kPa)' row 13 holds '--', not a number; the optional "
+            "barometer stream is left out"
+        ),
+    )
+
+
+def test_sensorlog_altimeter_units_come_from_the_header_and_the_validator_checks() -> None:
+    # kPa values under an hPa header: passed on as hPa, recognised by the validator
+    mislabelled = sensorlog_csv(zone="+01:00", altimeter="altimeterPressure(hPa)")
+    trip = validated(import_sensorlog(mislabelled.encode()).trip)
+    assert trip.barometer is not None
+    assert trip.barometer.pressure_hpa[0] == pytest.approx(1000.0)
+    assert trip.notes == (
+        "streams.barometer.pressure: median 99.9705 looks like kPa; converted to hPa",
+    )
+    result = import_sensorlog(
+        sensorlog_csv(zone="+01:00", altimeter="altimeterPressure(atm)").encode()
+    )
+    assert (
+        "barometer: unknown unit in 'altimeterPressure(atm)'; its values are passed on as they are"
+    ) in result.notes
 
 
 def test_sensorlog_without_any_clock_reference_asks_for_the_offset() -> None:

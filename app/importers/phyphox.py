@@ -6,8 +6,9 @@ test data):
 - Headers are quoted, English by default: ``"Time (s)","Acceleration x (m/s^2)",...``,
   ``"Gyroscope x (rad/s)"``, ``"Magnetic field x (µT)"``, location ``"Latitude (°)"``,
   ``"Longitude (°)"``, ``"Altitude (m)"`` (older: ``"Height (m)"``), ``"Speed (m/s)"`` (older:
-  ``"Velocity (m/s)"``), ``"Direction (°)"``, ``"Horizontal Accuracy (m)"``. Three dialects:
-  comma, tab, and semicolon with decimal commas.
+  ``"Velocity (m/s)"``), ``"Direction (°)"``, ``"Horizontal Accuracy (m)"``,
+  ``"Vertical Accuracy (m)"``; the "Pressure" sensor ``"Time (s)","Pressure (hPa)"``. Three
+  dialects: comma, tab, and semicolon with decimal commas.
 - ``"Linear Acceleration x (m/s^2)"`` ("Acceleration without g") has gravity removed; the
   contract needs "Acceleration with g".
 - ``Time (s)`` counts from the experiment's start; ``meta/time.csv`` maps it to the clock
@@ -44,6 +45,7 @@ from app.importers.result import (
     choose_device_id,
     content_trip_id,
     gps_stream,
+    left_out_note,
     require_streams,
     vector_stream,
 )
@@ -52,6 +54,8 @@ from app.importers.timebase import sort_unique
 
 # experiment seconds -> epoch seconds
 ToEpoch = Callable[[np.ndarray], np.ndarray]
+# a trip document's stream: name -> values
+Stream = dict[str, np.ndarray]
 
 _TIME = re.compile(r"^time \(s\)(?: #\d+)?$", re.I)
 _VECTORS = {
@@ -67,7 +71,11 @@ _LOCATION = {
     "speed": re.compile(r"^(?:speed|velocity) \(m/s\)$", re.I),
     "bearing": re.compile(r"^direction \(°\)$", re.I),
     "accuracy": re.compile(r"^horizontal accuracy \(m\)$", re.I),
+    "vertical_accuracy": re.compile(r"^vertical accuracy \(m\)$", re.I),
 }
+_PRESSURE = re.compile(r"^pressure \((hpa|kpa|pa|mbar)\)$", re.I)
+# hPa per unit of the pressure column
+_PRESSURE_FACTORS = {"hpa": 1.0, "mbar": 1.0, "kpa": 10.0, "pa": 0.01}
 
 
 @dataclass
@@ -179,7 +187,7 @@ def is_phyphox_header(head: str) -> bool:
     """Whether the first line of `head` is a phyphox header (a time and a sensor column)."""
     first = head.split("\n", 1)[0]
     cells = [c.strip().strip('"') for c in re.split(r"[,;\t]", first)]
-    patterns = [*_VECTORS.values(), _LOCATION["lat"]]
+    patterns = [*_VECTORS.values(), _LOCATION["lat"], _PRESSURE]
     return any(_TIME.match(c) for c in cells) and any(p.match(c) for c in cells for p in patterns)
 
 
@@ -217,6 +225,24 @@ def _clock(meta_time: _Csv | None, start_epoch_s: float | None, notes: list[str]
     return shifted
 
 
+def _timed_rows(
+    csv: _Csv,
+    time_col: str,
+    required: list[np.ndarray],
+    optional: list[np.ndarray],
+    to_epoch: ToEpoch,
+    label: str,
+    notes: list[str],
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Epoch times and columns of the rows whose time and `required` values are all finite
+    (`optional` ones may be NaN), sorted, one per time stamp."""
+    t = csv.floats(time_col)
+    ok = np.isfinite(t)
+    for c in required:
+        ok &= np.isfinite(c)
+    return sort_unique(to_epoch(t[ok]), [c[ok] for c in (*required, *optional)], label, notes)
+
+
 def _streams(
     csvs: dict[str, _Csv], to_epoch: ToEpoch, notes: list[str]
 ) -> dict[str, dict[str, np.ndarray]]:
@@ -237,45 +263,60 @@ def _streams(
             time_col = _time_column_for(header, header.index(axes["x"]))
             if time_col is None:
                 continue
-            t = csv.floats(time_col)
-            xyz = np.column_stack([csv.floats(axes[a]) for a in "xyz"])
-            ok = np.isfinite(t) & np.isfinite(xyz).all(axis=1)
-            t_s, (xyz,) = sort_unique(to_epoch(t[ok]), [xyz[ok]], f"{name} {stream}", notes)
-            if t_s.size:
-                streams[stream] = vector_stream(t_s, xyz)
-        cols = {k: next((h for h in header if p.match(h)), None) for k, p in _LOCATION.items()}
-        lat_col, lon_col = cols["lat"], cols["lon"]
-        if lat_col is None or lon_col is None or "gps" in streams:
-            continue
-        time_col = _time_column_for(header, header.index(lat_col))
-        if time_col is None:
-            continue
-        t = csv.floats(time_col)
-        lat, lon = csv.floats(lat_col), csv.floats(lon_col)
-        extra = {
-            k: csv.floats(c) if c is not None else np.full(t.size, np.nan)
-            for k, c in cols.items()
-            if k not in ("lat", "lon")
-        }
-        for k in ("speed", "bearing", "accuracy"):
-            extra[k][extra[k] < 0] = np.nan
-        ok = np.isfinite(t) & np.isfinite(lat) & np.isfinite(lon)
-        keys = ("speed", "bearing", "accuracy", "altitude")
-        t_s, arrays = sort_unique(
-            to_epoch(t[ok]), [lat[ok], lon[ok], *(extra[k][ok] for k in keys)], f"{name} gps", notes
-        )
-        if t_s.size:
-            lat, lon, speed, bearing, accuracy, altitude = arrays
-            streams["gps"] = gps_stream(
-                t_s,
-                lat,
-                lon,
-                speed_mps=speed,
-                bearing_deg=bearing,
-                accuracy_m=accuracy,
-                altitude_m=altitude,
+            values = [csv.floats(axes[a]) for a in "xyz"]
+            t_s, values = _timed_rows(
+                csv, time_col, values, [], to_epoch, f"{name} {stream}", notes
             )
+            if t_s.size:
+                streams[stream] = vector_stream(t_s, np.column_stack(values))
+        if "gps" not in streams and (gps := _location(csv, name, to_epoch, notes)):
+            streams["gps"] = gps
+        if "barometer" not in streams and (baro := _pressure(csv, name, to_epoch, notes)):
+            streams["barometer"] = baro
     return streams
+
+
+def _location(csv: _Csv, name: str, to_epoch: ToEpoch, notes: list[str]) -> Stream | None:
+    """The ``gps`` stream of a CSV with latitude and longitude columns."""
+    header = list(csv.table.columns)
+    cols = {k: next((h for h in header if p.match(h)), None) for k, p in _LOCATION.items()}
+    lat_col, lon_col = cols["lat"], cols["lon"]
+    if lat_col is None or lon_col is None:
+        return None
+    time_col = _time_column_for(header, header.index(lat_col))
+    if time_col is None:
+        return None
+    n = csv.table.n_rows
+    # in the order of gps_stream's arguments
+    keys = ("speed", "bearing", "accuracy", "altitude", "vertical_accuracy")
+    extra = {k: csv.floats(c) if (c := cols[k]) is not None else np.full(n, np.nan) for k in keys}
+    for k in ("speed", "bearing", "accuracy", "vertical_accuracy"):
+        extra[k][extra[k] < 0] = np.nan
+    lat_lon = [csv.floats(lat_col), csv.floats(lon_col)]
+    optional = [extra[k] for k in keys]
+    t_s, arrays = _timed_rows(csv, time_col, lat_lon, optional, to_epoch, f"{name} gps", notes)
+    return gps_stream(t_s, *arrays) if t_s.size else None
+
+
+def _pressure(csv: _Csv, name: str, to_epoch: ToEpoch, notes: list[str]) -> Stream | None:
+    """The optional ``barometer`` stream (hPa) of a CSV with a ``Pressure (hPa)`` column; a
+    column that cannot be read leaves the trip without it (noted), never fails the import."""
+    header = list(csv.table.columns)
+    found = next(((h, m) for h in header if (m := _PRESSURE.match(h))), None)
+    if found is None:
+        return None
+    column, match = found
+    time_col = _time_column_for(header, header.index(column))
+    if time_col is None:
+        return None
+    try:
+        pressure = csv.floats(column) * _PRESSURE_FACTORS[match.group(1).lower()]
+        label = f"{name} pressure"
+        t_s, (pressure,) = _timed_rows(csv, time_col, [pressure], [], to_epoch, label, notes)
+    except LoggerFormatError as exc:
+        notes.append(left_out_note(exc, "barometer"))
+        return None
+    return {"t": t_s, "pressure": pressure} if t_s.size else None
 
 
 def _device_model(meta_device: _Csv | None) -> str | None:

@@ -58,13 +58,17 @@ def gps_stream(
     t_s: np.ndarray,
     lat_deg: np.ndarray,
     lon_deg: np.ndarray,
-    *,
     speed_mps: np.ndarray | None = None,
     bearing_deg: np.ndarray | None = None,
     accuracy_m: np.ndarray | None = None,
     altitude_m: np.ndarray | None = None,
+    vertical_accuracy_m: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """A ``gps`` stream; optional columns that hold no finite value are left out."""
+    """A ``gps`` stream; optional columns that hold no finite value are left out.
+
+    The columns' order is the contract's, so that an importer holding them in a list in that
+    order can pass them on as ``gps_stream(t_s, *columns)``.
+    """
     out: dict[str, np.ndarray] = {
         "t": np.asarray(t_s, dtype=np.float64),
         "lat": np.asarray(lat_deg, dtype=np.float64),
@@ -75,10 +79,17 @@ def gps_stream(
         ("bearing", bearing_deg),
         ("accuracy", accuracy_m),
         ("altitude", altitude_m),
+        ("vertical_accuracy", vertical_accuracy_m),
     ):
         if arr is not None and np.isfinite(arr).any():
             out[key] = np.asarray(arr, dtype=np.float64)
     return out
+
+
+def left_out_note(exc: Exception, stream: str) -> str:
+    """The note for an optional stream (the barometer) whose data could not be read: what was
+    wrong with it, and that the trip goes on without it."""
+    return f"{exc}; the optional {stream} stream is left out"
 
 
 def require_streams(streams: Mapping[str, Any], where: Mapping[str, str]) -> None:

@@ -19,6 +19,10 @@ Facts this reader relies on (checked on two real exports in ../shared/data):
   Austin drive: the heading change integrated from the rate about the up axis (the negated
   gravity) matches minus the GPS course change over 10-s windows with correlation 0.99 and
   gain 0.97.
+- ``altimeterPressure(kPa)`` is CoreMotion's CMAltimeter pressure in kPa (100.12 on the real
+  walk), stamped by ``altimeterTimestamp_sinceReboot(s)`` on the motion clock and repeated in
+  every row until the next sample (~1 Hz); converted to hPa. ``locationVerticalAccuracy(m)``
+  is CoreLocation's 1-sigma altitude accuracy (negative: altitude invalid).
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from app.importers.result import (
     choose_device_id,
     content_trip_id,
     gps_stream,
+    left_out_note,
     require_streams,
     vector_stream,
 )
@@ -137,6 +142,9 @@ def import_sensorlog(
     gps = _location(row, notes)
     if gps is not None:
         streams["gps"] = gps
+    baro = _barometer(row, notes)
+    if baro is not None:
+        streams["barometer"] = baro
     require_streams(
         streams,
         {
@@ -305,6 +313,43 @@ def _magnetometer(row: _Row, notes: list[str]) -> dict[str, np.ndarray] | None:
     return None
 
 
+# hPa per unit of the altimeter's pressure column
+_PRESSURE_UNITS = {"kPa": 10.0, "hPa": 1.0, "mbar": 1.0, "Pa": 0.01}
+
+
+def _barometer(row: _Row, notes: list[str]) -> dict[str, np.ndarray] | None:
+    """``altimeterPressure`` as the optional barometer stream in hPa; a column that cannot be
+    read leaves the trip without a barometer (noted), it never fails the import."""
+    if not row.has("altimeterPressure"):
+        return None
+    header = row.stems["altimeterPressure"]
+    unit = header[len("altimeterPressure") :].strip("()")
+    try:
+        t_s = row.uptime_epoch("altimeterTimestamp_sinceReboot")
+        if t_s is None:
+            notes.append(
+                f"barometer: {header} without altimeterTimestamp_sinceReboot on the motion "
+                "clock; no barometer stream"
+            )
+            return None
+        pressure = row.floats("altimeterPressure")
+    except LoggerFormatError as exc:
+        notes.append(left_out_note(exc, "barometer"))
+        return None
+    factor = _PRESSURE_UNITS.get(unit)
+    if factor is None:
+        factor = 1.0
+        notes.append(f"barometer: unknown unit in {header!r}; its values are passed on as they are")
+    ok = np.isfinite(t_s) & np.isfinite(pressure)
+    # each sample is repeated in the rows until the next one: repeats are not notable
+    t_s, (pressure,) = sort_unique(t_s[ok], [pressure[ok] * factor], "barometer", [])
+    if t_s.size == 0:
+        notes.append(f"barometer: no samples in {header}")
+        return None
+    notes.append(f"barometer: {t_s.size} samples of {header} in hPa")
+    return {"t": t_s, "pressure": pressure}
+
+
 def _location(row: _Row, notes: list[str]) -> dict[str, np.ndarray] | None:
     needed = ("locationTimestamp_since1970", "locationLatitude", "locationLongitude")
     if not all(row.has(n) for n in needed):
@@ -314,6 +359,7 @@ def _location(row: _Row, notes: list[str]) -> dict[str, np.ndarray] | None:
     speed, course = row.optional("locationSpeed"), row.optional("locationCourse")
     accuracy = row.optional("locationHorizontalAccuracy")
     altitude = row.optional("locationAltitude")
+    vertical = row.optional("locationVerticalAccuracy")
     ok = np.isfinite(t_s) & (t_s > 0) & np.isfinite(lat) & np.isfinite(lon)
     # CoreLocation: a negative horizontal accuracy means the coordinates are invalid
     invalid = ok & (accuracy < 0)
@@ -322,21 +368,14 @@ def _location(row: _Row, notes: list[str]) -> dict[str, np.ndarray] | None:
     ok &= ~invalid
     speed[speed < 0] = np.nan
     course[course < 0] = np.nan
+    vertical[vertical <= 0] = np.nan  # CoreLocation: negative = altitude invalid
     n_rows = int(ok.sum())
-    cols = [c[ok] for c in (lat, lon, speed, course, accuracy, altitude)]
+    # in the order of gps_stream's arguments
+    cols = [c[ok] for c in (lat, lon, speed, course, accuracy, altitude, vertical)]
     # a fix is repeated in every row until the next one arrives: repeats are not notable
     t_s, cols = sort_unique(t_s[ok], cols, "gps", [])
     if t_s.size == 0:
         return None
     notes.append(f"gps: {t_s.size} distinct fixes in {n_rows} rows")
-    lat, lon, speed, course, accuracy, altitude = cols
     notes.append("gps.altitude: locationAltitude (CoreLocation, above mean sea level)")
-    return gps_stream(
-        t_s,
-        lat,
-        lon,
-        speed_mps=speed,
-        bearing_deg=course,
-        accuracy_m=accuracy,
-        altitude_m=altitude,
-    )
+    return gps_stream(t_s, *cols)

@@ -18,7 +18,14 @@ checked against real exports in ../shared/data):
   gain 0.99 (a left-handed gyroscope would give -1). Magnetometer: uT, a physical field vector on
   both platforms (its dip below the horizon comes out at +25 deg on the Android export from Pune
   and positive on the iOS one, as the geomagnetic field requires north of the equator).
-- Location ``speed``, ``bearing``, ``horizontalAccuracy`` are invalid when negative.
+- Location ``speed``, ``bearing``, ``horizontalAccuracy`` are invalid when negative;
+  ``verticalAccuracy`` (metres, 1-sigma of ``altitude``; Android 1.28 and iOS, not Android
+  1.12) too, and Android writes 0 for a fix without one.
+- ``Barometer.csv`` (``time,seconds_elapsed,relativeAltitude,pressure``): ``pressure`` in hPa
+  (the real iOS export reads 1019.5 indoors in Baltimore, ~1 Hz); iOS adds ``relativeAltitude``,
+  CoreMotion's height change since the start, which is derived from the pressure and not
+  imported. The barometer is optional: a Barometer.csv that cannot be read leaves the trip
+  without it (and says why), it never fails the import.
 """
 
 from __future__ import annotations
@@ -47,6 +54,7 @@ from app.importers.result import (
     choose_device_id,
     content_trip_id,
     gps_stream,
+    left_out_note,
     require_streams,
     vector_stream,
 )
@@ -65,8 +73,12 @@ SENSOR_FILES = (
     "GyroscopeUncalibrated",
     "Magnetometer",
     "Location",
+    "Barometer",
     "Metadata",
 )
+# Sensors the trip can do without: a file or samples of theirs that cannot be read are left
+# out with a note, never a reason to refuse the export.
+OPTIONAL_SENSORS = frozenset({"Barometer"})
 PLATFORMS = ("android", "ios")
 # A stream whose first samples lie this far before the next one holds cached readings from an
 # earlier session (only used where there is no seconds_elapsed to tell, i.e. HTTP Push).
@@ -138,11 +150,17 @@ def _import_files(
     metadata: dict[str, str] = {}
     for fname, member in sorted(found.items()):
         stem = fname[: -len(".csv")]
-        text = decode_text(files.read(member), fname)
-        if not text.strip():
+        try:
+            text = decode_text(files.read(member), fname)
+            table = parse_csv(text, fname, notes=notes) if text.strip() else None
+        except LoggerFormatError as exc:
+            if stem not in OPTIONAL_SENSORS:
+                raise
+            notes.append(left_out_note(exc, stem.lower()))
+            continue
+        if table is None:
             notes.append(f"{fname} is empty")
             continue
-        table = parse_csv(text, fname, notes=notes)
         if stem == "Metadata":
             metadata = _metadata_row(table, notes)
         else:
@@ -297,6 +315,11 @@ def convert(
         gps = _location(loc, plat, notes, stale_by_gap)
         if gps is not None:
             streams["gps"] = gps
+    baro = data.tables.get("Barometer")
+    if baro is not None:
+        pressure = _barometer(baro, notes, stale_by_gap)
+        if pressure is not None:
+            streams["barometer"] = pressure
     require_streams(streams, missing_where)
     device_name = data.metadata.get("device name") or None
     return ImportResult(
@@ -348,25 +371,60 @@ def _times(
     return t_s, keep
 
 
-def _vector_series(
-    table: Table, name: str, notes: list[str], stale_by_gap: bool
+def _table_series(
+    table: Table, name: str, columns: tuple[str, ...], notes: list[str], stale_by_gap: bool
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    table.require("time", "x", "y", "z")
+    """(n,) epoch seconds and (n, k) values of `columns`, rows with all k values only, sorted,
+    one per time stamp; None (noted) when no row is usable."""
+    table.require("time", *columns)
     if table.n_rows == 0:
         notes.append(f"{name}: no samples")
         return None
     t_s, keep = _times(table, name, notes, stale_by_gap)
-    xyz = np.column_stack([table.floats(k) for k in ("x", "y", "z")])
-    finite = np.isfinite(xyz).all(axis=1)
+    values = np.column_stack([table.floats(k) for k in columns])
+    finite = np.isfinite(values).all(axis=1)
     if not finite[keep].all():
         notes.append(f"{name}: dropped {int((~finite[keep]).sum())} samples with empty values")
     keep &= finite
-    t_s, (xyz,) = sort_unique(t_s[keep], [xyz[keep]], name, notes)
+    t_s, (values,) = sort_unique(t_s[keep], [values[keep]], name, notes)
     if t_s.size == 0:
         notes.append(f"{name}: no usable samples")
         return None
     note_gaps(t_s, name, notes)
-    return t_s, xyz
+    return t_s, values
+
+
+def _vector_series(
+    table: Table, name: str, notes: list[str], stale_by_gap: bool
+) -> tuple[np.ndarray, np.ndarray] | None:
+    return _table_series(table, name, ("x", "y", "z"), notes, stale_by_gap)
+
+
+def _barometer(table: Table, notes: list[str], stale_by_gap: bool) -> dict[str, np.ndarray] | None:
+    """The ``barometer`` stream ``{t, pressure}`` (hPa) of Barometer.csv, or None with a note:
+    an unreadable barometer costs the trip its barometer, never the import."""
+
+    def has_values(column: str) -> bool:
+        return table.has(column) and any(c.strip() for c in table.columns[column])
+
+    if not has_values("pressure"):
+        if has_values("relativeAltitude"):
+            notes.append(
+                "Barometer: relativeAltitude without pressure; no barometer stream (a pressure "
+                "is not made up from a height change)"
+            )
+        else:
+            notes.append("Barometer: no pressure values; no barometer stream")
+        return None
+    try:
+        got = _table_series(table, "Barometer", ("pressure",), notes, stale_by_gap)
+    except LoggerFormatError as exc:
+        notes.append(left_out_note(exc, "barometer"))
+        return None
+    if got is None:
+        return None
+    t_s, values = got
+    return {"t": t_s, "pressure": np.ascontiguousarray(values[:, 0])}
 
 
 class _Vectors:
@@ -467,6 +525,7 @@ def _location(
     speed = optional("speed")
     bearing = optional("bearing")
     accuracy = optional("horizontalAccuracy")
+    vertical = optional("verticalAccuracy")
     # iOS: a negative horizontal accuracy marks the coordinates themselves as invalid
     invalid = keep & (accuracy < 0)
     # Android writes 0, 0 until the first fix
@@ -478,6 +537,7 @@ def _location(
     # negative values mark "not available" in these
     speed[speed < 0] = np.nan
     bearing[bearing < 0] = np.nan
+    vertical[vertical <= 0] = np.nan  # iOS: -1 = altitude invalid; Android: 0 = none reported
     if platform == "android" and table.has("bearingAccuracy"):
         # Android's getBearing() returns 0 when the fix has no bearing; so does its accuracy
         no_bearing = (bearing == 0) & (table.floats("bearingAccuracy") == 0)
@@ -491,21 +551,13 @@ def _location(
             notes.append("gps.altitude: above the WGS84 ellipsoid (the export has no MSL altitude)")
     keep &= np.isfinite(lat) & np.isfinite(lon)
     keep &= ~_repeated_fixes(table, keep, notes)
-    cols = [c[keep] for c in (lat, lon, speed, bearing, accuracy, altitude)]
+    # in the order of gps_stream's arguments
+    cols = [c[keep] for c in (lat, lon, speed, bearing, accuracy, altitude, vertical)]
     t_s, cols = sort_unique(t_s[keep], cols, "Location", notes)
     if t_s.size == 0:
         notes.append("Location: no usable fixes")
         return None
-    lat, lon, speed, bearing, accuracy, altitude = cols
-    return gps_stream(
-        t_s,
-        lat,
-        lon,
-        speed_mps=speed,
-        bearing_deg=bearing,
-        accuracy_m=accuracy,
-        altitude_m=altitude,
-    )
+    return gps_stream(t_s, *cols)
 
 
 def _repeated_fixes(table: Table, keep: np.ndarray, notes: list[str]) -> np.ndarray:

@@ -17,7 +17,7 @@ from typing import Any
 import orjson
 
 from app.importers.result import ImportResult, LoggerFormatError
-from app.importers.sensorlogger import SensorLoggerData, convert
+from app.importers.sensorlogger import OPTIONAL_SENSORS, SensorLoggerData, convert
 from app.importers.tables import records_to_table
 
 # push name -> the export's file stem (the reader of the files does the rest)
@@ -31,6 +31,8 @@ PUSH_SENSORS = {
     "gyroscopeuncalibrated": "GyroscopeUncalibrated",
     "magnetometer": "Magnetometer",
     "location": "Location",
+    # values {"pressure": hPa, "relativeAltitude": m}
+    "barometer": "Barometer",
 }
 
 
@@ -105,22 +107,33 @@ def assemble_sensorlogger_push(
     # per sensor: (time, canonical values) -> values; equal keys are exact duplicates
     samples: dict[str, dict[tuple[int, bytes], dict[str, Any]]] = {}
     n_used = 0
+    malformed: dict[str, int] = {}
     for copies in by_id.values():
         for payload in copies.values():
             for entry in payload:
                 stem = _sample_stem(entry)
                 if stem is None:
                     continue
-                n_used += 1
-                values = entry.get("values")
+                values, time = entry.get("values"), entry.get("time")
+                problem = None
                 if not isinstance(values, dict):
-                    raise LoggerFormatError(f"push sample of {entry.get('name')!r}: no 'values'")
-                time = entry.get("time")
-                if not isinstance(time, int) or isinstance(time, bool):
-                    raise LoggerFormatError(
-                        f"push sample of {entry.get('name')!r}: 'time' must be integer ns"
-                    )
+                    problem = "no 'values'"
+                elif not isinstance(time, int) or isinstance(time, bool):
+                    problem = "'time' must be integer ns"
+                if problem is not None:
+                    # a malformed sample of an optional sensor is skipped (and counted)
+                    if stem not in OPTIONAL_SENSORS:
+                        raise LoggerFormatError(f"push sample of {entry.get('name')!r}: {problem}")
+                    malformed[stem] = malformed.get(stem, 0) + 1
+                    continue
+                assert isinstance(values, dict) and isinstance(time, int)
+                n_used += 1
                 samples.setdefault(stem, {})[(time, _canonical(values))] = values
+    for stem, n_bad in sorted(malformed.items()):
+        notes.append(
+            f"push: skipped {n_bad} malformed {stem.lower()} samples (no 'values' object or "
+            "no integer ns 'time')"
+        )
     n_kept = sum(len(s) for s in samples.values())
     tables = {}
     digest = hashlib.sha256(next(iter(sessions)).encode("utf-8"))

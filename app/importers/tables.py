@@ -172,8 +172,9 @@ def parse_csv(
         notes.append(f"{name}: dropped {n_bad} rows whose number of cells differs from the header")
     if notes is not None and n_headers:
         notes.append(f"{name}: skipped {n_headers} repeated header rows")
-    columns = {h: list(col) for h, col in zip(header, zip(*rows, strict=True), strict=True)}
-    if not rows:
+    if rows:
+        columns = {h: list(col) for h, col in zip(header, zip(*rows, strict=True), strict=True)}
+    else:  # a header and no data (a sensor that never delivered)
         columns = {h: [] for h in header}
     return Table(name, columns, len(rows))
 
