@@ -5,6 +5,7 @@ from __future__ import annotations
 import gzip
 import zlib
 
+import numpy as np
 import pytest
 
 from app.processing.decode import (
@@ -80,3 +81,27 @@ def test_decode_upload_hashes_the_decompressed_body() -> None:
         decode_upload(raw, "application/json", "identity", TripLimits(max_decompressed_bytes=10))
     with pytest.raises(TripError):
         decode_upload(b"{}", "application/json", "identity", TripLimits())
+
+
+def test_a_barometer_survives_json_and_gzip_uploads() -> None:
+    doc = trip_doc("b")
+    t = doc["streams"]["accelerometer"]["t"][::10]
+    doc["streams"]["barometer"] = {"t": t, "pressure": 1000.0 - 0.01 * (t - t[0])}
+    doc["streams"]["gps"]["vertical_accuracy"] = np.full(doc["streams"]["gps"]["t"].size, 5.0)
+    raw = trip_bytes(doc)
+    for payload, encoding in ((raw, "identity"), (gzip.compress(raw), "gzip")):
+        trip = decode_upload(payload, "application/json", encoding, TripLimits()).trip
+        assert trip.barometer is not None and trip.notes == ()
+        np.testing.assert_allclose(
+            trip.barometer.pressure_hpa, doc["streams"]["barometer"]["pressure"]
+        )
+        np.testing.assert_array_equal(trip.gps.vertical_accuracy_m, 5.0)
+
+
+def test_a_hostile_barometer_decodes_to_a_trip_without_it() -> None:
+    doc = trip_doc("b")
+    doc["streams"]["barometer"] = {"t": [1, 2, 3], "pressure": [None, "x", {}]}
+    trip = decode_upload(trip_bytes(doc), "application/json", "identity", TripLimits()).trip
+    assert trip.barometer is None
+    (note,) = trip.notes
+    assert note.startswith("streams.barometer.pressure: must be a flat array of numbers")

@@ -397,3 +397,94 @@ def test_time_stamps_in_milliseconds_are_the_documented_repair(
     trip = decode_upload(body, "application/json", "identity", TripLimits()).trip
     assert trip.gps.t_s[0] == pytest.approx(1_700_000_000.0)
     assert any("milliseconds" in n for n in trip.notes)
+
+
+# --- 3. a hostile barometer: the trip is accepted, processed as without it, and noted --------
+
+
+def _barometer(value: Callable[[list[float]], Any]) -> Callable[[dict[str, Any]], None]:
+    def edit(doc: dict[str, Any]) -> None:
+        t = doc["streams"]["accelerometer"]["t"][::10]
+        doc["streams"]["barometer"] = value(t)
+
+    return edit
+
+
+HOSTILE_BAROMETERS: dict[str, tuple[Callable[[dict[str, Any]], None], str]] = {
+    "all zeros": (
+        _barometer(lambda t: {"t": t, "pressure": [0.0] * len(t)}),
+        "streams.barometer.pressure: 200 of 200 values are 0",
+    ),
+    "not an object": (
+        _barometer(lambda t: "1013 hPa"),
+        "streams.barometer: must be an object with t and pressure arrays, got str",
+    ),
+    "lengths differ": (
+        _barometer(lambda t: {"t": t, "pressure": [1000.0] * (len(t) - 1)}),
+        "streams.barometer.pressure: has 199 values but streams.barometer.t has 200",
+    ),
+    "nested garbage": (
+        _barometer(lambda t: {"t": [{"a": [1]}] * len(t), "pressure": [[1000.0]] * len(t)}),
+        "streams.barometer.t: must be a flat array of numbers",
+    ),
+    "time backwards": (
+        _barometer(lambda t: {"t": t[::-1], "pressure": [1000.0 + i for i in range(len(t))]}),
+        "streams.barometer.t: time goes backwards",
+    ),
+    "another clock": (
+        _barometer(lambda t: {"t": [v - 1e6 for v in t], "pressure": [1000.0] * len(t)}),
+        "all streams must share one clock",
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def processing(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LiveServer, str]]:
+    """The API with its in-process worker, so that uploads are processed."""
+    tmp: Path = tmp_path_factory.mktemp("processing")
+    url = f"sqlite:///{tmp / 'processing.db'}"
+    migrate.upgrade(url)
+    srv = start_server(make_settings(url, tmp, worker="inprocess", rate_limit_uploads_per_min=0))
+    _, token = srv.new_device("barometer")
+    yield srv, token
+    srv.stop()
+
+
+def _finished(dev: httpx.Client, trip_id: str) -> dict[str, Any]:
+    deadline = time.monotonic() + 60.0
+    while True:
+        r = dev.get(f"/v1/trips/{trip_id}")
+        assert r.status_code == 200, r.text
+        if r.json()["status"] in ("processed", "rejected"):
+            return dict(r.json())
+        assert time.monotonic() < deadline, r.text
+        time.sleep(0.1)
+
+
+@pytest.mark.parametrize("name", list(HOSTILE_BAROMETERS))
+def test_a_hostile_barometer_is_dropped_with_a_note_never_refused(
+    processing: tuple[LiveServer, str], name: str
+) -> None:
+    edit, note = HOSTILE_BAROMETERS[name]
+    srv, token = processing
+
+    def renamed(doc: dict[str, Any]) -> None:
+        edit(doc)
+        doc["trip_id"] = f"baro-{name}"
+
+    body = doc_bytes(renamed)
+    clean = doc_bytes(lambda d: d.update(trip_id=f"clean-{name}"))
+    with srv.client(token) as dev:
+        for payload, headers in ((body, JSON), (gzip.compress(body), GZIP)):
+            r = dev.post("/v1/trips", content=payload, headers=headers)
+            assert r.status_code == 202, r.text
+        assert dev.post("/v1/trips", content=clean, headers=JSON).status_code == 202
+        got = _finished(dev, f"baro-{name}")
+        without = _finished(dev, f"clean-{name}")
+    # the trip fares exactly as it does without the barometer, and says what was dropped
+    assert (got["status"], got.get("reason")) == (without["status"], without.get("reason"))
+    baro_notes = [n for n in got["summary"]["notes"] if n.startswith("streams.barometer")]
+    assert len(baro_notes) == 1 and note in baro_notes[0], got["summary"]["notes"]
+    assert baro_notes[0].endswith(
+        "the optional barometer stream is dropped (the trip is used without it)"
+    )

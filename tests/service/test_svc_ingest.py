@@ -81,7 +81,8 @@ def ios_export() -> bytes:
 @pytest.fixture(scope="module")
 def ios_messages(ios_export: bytes) -> list[dict[str, Any]]:
     return messages_from_export(
-        ios_export, ("Accelerometer", "Gravity", "Gyroscope", "Magnetometer", "Location")
+        ios_export,
+        ("Accelerometer", "Gravity", "Gyroscope", "Magnetometer", "Location", "Barometer"),
     )
 
 
@@ -146,7 +147,9 @@ def test_a_real_recording_pushed_out_of_order_and_retried_becomes_one_trip(
     (part,) = push_sessions(srv)
     assert part["status"] == "closed" and part["trip_id"] == trip_id
     assert part["n_messages"] == len(ios_messages) and part["close_reason"] is None
-    assert {"accelerometer", "gravity", "gyroscope", "location"} <= set(part["sensors"])
+    assert {"accelerometer", "gravity", "gyroscope", "location", "barometer"} <= set(
+        part["sensors"]
+    )
     # the stored raw trip is the batches themselves; decoding it gives the ordered assembly
     engine = sa.create_engine(db_url)
     with engine.connect() as conn:
@@ -165,6 +168,11 @@ def test_a_real_recording_pushed_out_of_order_and_retried_becomes_one_trip(
     assert decoded.trip_id == trip_id and decoded.device_id == device_id
     np.testing.assert_allclose(
         decoded.gyroscope.t_s, expected.trip["streams"]["gyroscope"]["t"], rtol=0, atol=1e-9
+    )
+    # the pushed barometer records {pressure, relativeAltitude} became the barometer stream
+    assert decoded.barometer is not None and len(decoded.barometer) == 84
+    np.testing.assert_array_equal(
+        decoded.barometer.pressure_hpa, expected.trip["streams"]["barometer"]["pressure"]
     )
     # a retry of a batch after the session became a trip is still a duplicate
     with srv.client(token) as c:

@@ -90,6 +90,15 @@ def test_real_ios_zip_is_converted_stored_as_json_and_idempotent(
     for name in ("accelerometer", "gyroscope", "magnetometer"):
         for key in ("t", "x", "y", "z"):
             np.testing.assert_array_equal(doc["streams"][name][key], expected["streams"][name][key])
+    # the optional streams the export has travel too: the barometer, the vertical accuracy
+    for key in ("t", "pressure"):
+        np.testing.assert_array_equal(
+            doc["streams"]["barometer"][key], expected["streams"]["barometer"][key]
+        )
+    np.testing.assert_array_equal(
+        doc["streams"]["gps"]["vertical_accuracy"],
+        expected["streams"]["gps"]["vertical_accuracy"],
+    )
     notes = doc["import"]["notes"]
     assert doc["import"]["source_format"] == "sensorlogger-zip"
     assert "accelerometer: iOS sign convention negated to Android's (+z up lying flat)" in notes
