@@ -7,12 +7,13 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from app.geodesy import LocalProjection
 from app.simulation.drive import TripPath, drive
 from app.simulation.fleet import EARTH_FIELD_UT
 from app.simulation.scenarios import DRIVERS, PHONES, VEHICLES, FleetConfig
 from app.simulation.sensors import gnss, obd, phone_imu
 from app.simulation.vehicle import MountModel, simulate_kinematics
-from app.simulation.world import CROWN_DEG, Projection
+from app.simulation.world import CROWN_DEG
 from app.trips.model import SCHEMA
 
 PERFECT_PHONE = replace(
@@ -88,7 +89,7 @@ def synthetic_doc(
     kin = simulate_kinematics(path, motion, vehicle, mm, rng)
     imu = phone_imu(kin, phone, fleet, rng, 200.0, EARTH_FIELD_UT, np.zeros(3), mount.as_matrix())
     g = gnss(kin, fleet, rng, None)
-    proj = Projection(7.0, 43.0)
+    proj = LocalProjection(7.0, 43.0)
     lon, lat = proj.to_lonlat(g.x_m, g.y_m)
     t0 = 1_700_000_000.0
     streams: dict = {

@@ -19,10 +19,11 @@ from app.estimation.plausibility import (
     signal_fingerprint,
     track_speed_mps,
 )
+from app.geodesy import EARTH_RADIUS_M
 from app.simulation.fleet import SimulatedWorld
 from app.trips import parse_trip
 
-M_PER_DEG_LAT = 6_371_000.0 * np.pi / 180.0
+M_PER_DEG_LAT = EARTH_RADIUS_M * np.pi / 180.0
 
 
 def vibrating_accelerometer(

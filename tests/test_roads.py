@@ -17,9 +17,9 @@ import pyproj
 import pytest
 from scipy.sparse.csgraph import connected_components
 
+from app.geodesy import GeodesyError, LocalProjection
 from app.roads import (
     DRIVABLE_HIGHWAYS,
-    LocalProjection,
     RoadFeature,
     RoadNetwork,
     RoadsError,
@@ -501,7 +501,7 @@ def test_local_projection_round_trip_and_scale() -> None:
     xa, ya = proj.to_xy(np.array([lon_e, lon_e]), np.array([43.73, 43.74]))
     _, _, geod_m = GEOD.inv(lon_e, 43.73, lon_e, 43.74)
     assert np.hypot(xa[1] - xa[0], ya[1] - ya[0]) / geod_m - 1 < 1e-5
-    with pytest.raises(RoadsError, match="latitude"):
+    with pytest.raises(GeodesyError, match="latitude"):
         LocalProjection(7.0, 95.0)
 
 

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-EARTH_RADIUS_M = 6_371_000.0
+from app.geodesy import TrackPlane
+
 # Fingerprint quantisation: z-scores clipped to +-4 and stored as int8 steps of 1/31.
 _FP_CLIP = 4.0
 _FP_SCALE = 31.0
@@ -124,14 +125,6 @@ class KinematicViolations:
     max_speed_mps: float
 
 
-def _positions_m(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Local equirectangular metres around the track's median latitude (ample for speeds)."""
-    lat0 = np.radians(np.nanmedian(lat_deg))
-    x = np.radians(lon_deg) * np.cos(lat0) * EARTH_RADIUS_M
-    y = np.radians(lat_deg) * EARTH_RADIUS_M
-    return x, y
-
-
 def track_speed_mps(
     t_s: np.ndarray, lat_deg: np.ndarray, lon_deg: np.ndarray, *, baseline_s: float = 2.0
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -145,7 +138,7 @@ def track_speed_mps(
     t, lat, lon = t[ok], np.asarray(lat_deg)[ok], np.asarray(lon_deg)[ok]
     if t.size < 2:
         return np.empty(0), np.empty(0)
-    x, y = _positions_m(lat, lon)
+    x, y = TrackPlane.around(lon, lat).to_xy(lon, lat)
     j = np.searchsorted(t, t + baseline_s, side="left")
     valid = j < t.size
     i = np.flatnonzero(valid)

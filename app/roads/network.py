@@ -20,9 +20,9 @@ import shapely
 from numpy.typing import ArrayLike
 from scipy import sparse
 
+from app.geodesy import GeodesyError, LocalProjection
 from app.roads.errors import RoadsError
 from app.roads.features import RoadFeature, clean_coords
-from app.roads.projection import LocalProjection
 
 # Pieces shorter than this carry no geometry (two OSM nodes at one place); they are dropped.
 MIN_SEGMENT_LENGTH_M = 1e-3
@@ -499,7 +499,10 @@ def _check_coords(coords: Any, where: str) -> np.ndarray:
 def _centre_projection(coord_arrays: Sequence[np.ndarray]) -> LocalProjection:
     lo = np.min([c.min(axis=0) for c in coord_arrays], axis=0)
     hi = np.max([c.max(axis=0) for c in coord_arrays], axis=0)
-    return LocalProjection(float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1])))
+    try:
+        return LocalProjection(float(0.5 * (lo[0] + hi[0])), float(0.5 * (lo[1] + hi[1])))
+    except GeodesyError as exc:  # e.g. every road at a pole: bad road data, not a bug
+        raise RoadsError(f"roads cannot be projected: {exc}") from None
 
 
 def _number_nodes(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

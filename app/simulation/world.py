@@ -2,9 +2,9 @@
 the terrain it runs over, the true road surface, and a 30 m DEM with realistic errors.
 
 Coordinates: a local transverse-Mercator plane (x east, y north, metres) centred on the
-scenario's origin; lon/lat via pyproj. The loop is sampled finely (`LOOP_STEP_M`) for the
-vehicle simulation and the truth; the road file carries a simplified polyline that keeps every
-junction vertex, so that segment geometry and truth agree to millimetres.
+scenario's origin (`app.geodesy.LocalProjection`). The loop is sampled finely (`LOOP_STEP_M`)
+for the vehicle simulation and the truth; the road file carries a simplified polyline that
+keeps every junction vertex, so that segment geometry and truth agree to millimetres.
 """
 
 from __future__ import annotations
@@ -18,33 +18,11 @@ import pyproj
 import shapely
 from scipy import ndimage
 
+from app.geodesy import METRES_PER_DEGREE_EQUATOR, LocalProjection
 from app.simulation.scenarios import WorldConfig
 
 LOOP_STEP_M = 0.5
 CROWN_DEG = float(np.degrees(np.arctan(0.02)))  # 2 % lane cross slope, down to the right
-
-
-class Projection:
-    """Local transverse Mercator (k=1) around an origin, metres <-> WGS84 degrees."""
-
-    def __init__(self, lon0_deg: float, lat0_deg: float) -> None:
-        self.lon0_deg = lon0_deg
-        self.lat0_deg = lat0_deg
-        crs = pyproj.CRS.from_proj4(
-            f"+proj=tmerc +lat_0={lat0_deg} +lon_0={lon0_deg} +k=1 +x_0=0 +y_0=0 "
-            "+ellps=WGS84 +units=m +no_defs"
-        )
-        self.crs = crs
-        self._fwd = pyproj.Transformer.from_crs("EPSG:4326", crs, always_xy=True)
-        self._inv = pyproj.Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
-
-    def to_xy(self, lon_deg: Any, lat_deg: Any) -> tuple[np.ndarray, np.ndarray]:
-        x, y = self._fwd.transform(np.asarray(lon_deg, float), np.asarray(lat_deg, float))
-        return np.asarray(x), np.asarray(y)
-
-    def to_lonlat(self, x_m: Any, y_m: Any) -> tuple[np.ndarray, np.ndarray]:
-        lon, lat = self._inv.transform(np.asarray(x_m, float), np.asarray(y_m, float))
-        return np.asarray(lon), np.asarray(lat)
 
 
 @dataclass
@@ -108,7 +86,7 @@ class Loop:
 @dataclass
 class World:
     config: WorldConfig
-    projection: Projection
+    projection: LocalProjection
     loop: Loop
     roads: list[Road]
     loop_road_ids: list[str]
@@ -280,7 +258,7 @@ _LOOP_CLASSES = (("secondary", 13.9), ("primary", 19.4), ("trunk", 25.0), ("seco
 
 def build_world(cfg: WorldConfig, rng: np.random.Generator) -> World:
     """Generate the world for one seed (geometry, truth surface, DEM)."""
-    proj = Projection(cfg.origin_lon_deg, cfg.origin_lat_deg)
+    proj = LocalProjection(cfg.origin_lon_deg, cfg.origin_lat_deg)
     height = cfg.loop_length_m / (2 * (1 + cfg.aspect))
     width = cfg.aspect * height
     corners = np.array([[0.0, 0.0], [0.0, height], [width, height], [width, 0.0]])
@@ -587,7 +565,7 @@ def _build_dem(
         lon = west + cols * res
         lat = north - rows * res
         gx, gy = proj.to_xy(lon.ravel(), lat.ravel())
-        cell_m = res * 111_320.0 * np.cos(np.radians(cfg.origin_lat_deg))
+        cell_m = res * METRES_PER_DEGREE_EQUATOR * np.cos(np.radians(cfg.origin_lat_deg))
         crs = "EPSG:4326"
     else:
         zone = int((cfg.origin_lon_deg + 180) // 6) + 1

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import orjson
 
+from app.geodesy import TrackPlane
 from app.trips.model import (
     GRAVITY_MPS2,
     SCHEMA,
@@ -368,9 +369,7 @@ def _fix_accelerometer_units(acc: Vector3Series, notes: list[str]) -> Vector3Ser
 
 def _gps_turn_rate(gps: GpsSeries) -> tuple[np.ndarray, np.ndarray]:
     """Course-over-ground rate (rad/s) at the midpoints of consecutive moving fixes."""
-    lat0 = np.deg2rad(np.nanmedian(gps.lat_deg))
-    x = np.deg2rad(gps.lon_deg) * np.cos(lat0) * 6371000.0
-    y = np.deg2rad(gps.lat_deg) * 6371000.0
+    x, y = TrackPlane.around(gps.lon_deg, gps.lat_deg).to_xy(gps.lon_deg, gps.lat_deg)
     dx, dy, dt = np.diff(x), np.diff(y), np.diff(gps.t_s)
     step = np.hypot(dx, dy)
     course = np.arctan2(dx, dy)
