@@ -29,8 +29,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from geo_helpers import random_walk, shared_data_dir, simulate_drive  # noqa: E402
 
-from app.estimation.params import MatchParams  # noqa: E402
 from app.matching import match_trip  # noqa: E402
+from app.matching.params import MatchParams  # noqa: E402
 from app.roads import build_network, read_roads  # noqa: E402
 
 

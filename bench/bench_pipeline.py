@@ -74,7 +74,7 @@ def main() -> int:
         t1 = time.perf_counter()
         tr = load_trip(trip_path)
         t2 = time.perf_counter()
-        cache = DemSegmentCache(dem, params.offset.dem_grade_window_m, params.anchors.bin_m)
+        cache = DemSegmentCache.for_params(dem, params)
         res = estimate_trip(tr, network, dem, params, dem_cache=cache)
         t3 = time.perf_counter()
         assert res.status == "processed", res.reason

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import shapely
 
-from app.estimation.params import MatchParams
 from app.matching import MatchingError, MatchResult, match_trip
+from app.matching.params import MatchParams
 from app.roads import RoadNetwork, build_network, read_roads, roads_from_geojson
 
 try:

@@ -73,9 +73,19 @@ def find_stationary(
 ) -> list[tuple[int, int]]:
     """Stationary periods (sample ranges) at least `min_stationary_s` long.
 
-    Stationary: accelerometer and gyroscope nearly constant over `stationary_window_s`, and,
-    when a speed is known, the vehicle slower than `stationary_speed_mps`. The statistics are
-    computed on 20 Hz blocks (block sums of x and x^2 give exact window variances).
+    Stationary: accelerometer and gyroscope nearly constant over `stationary_window_s` (std
+    below `stationary_acc_std_mps2`, `stationary_gyro_std_rps`), and, when a speed is known,
+    the vehicle slower than `stationary_speed_mps`. The statistics are computed on 20 Hz
+    blocks (block sums of x and x^2 give exact window variances).
+
+    Parameters
+    ----------
+    acc, gyro : (n, 3) phone-axis signals (m/s^2, rad/s) on a timeline of `rate_hz`.
+    speed_mps : (n,) vehicle speed, or None.
+
+    Returns
+    -------
+    list of (start, stop) sample index ranges.
     """
     n = acc.shape[0]
     blk = max(int(rate_hz // 20), 1)
@@ -98,7 +108,7 @@ def find_stationary(
         return np.sqrt(np.clip(mm - m * m, 0.0, None).sum(axis=1))
 
     still_b = (window_std(acc) < params.stationary_acc_std_mps2) & (
-        window_std(gyro) < params.stationary_gyro_rate_rps / 3.0
+        window_std(gyro) < params.stationary_gyro_std_rps
     )
     still = np.repeat(still_b, blk)
     still = np.concatenate([still, np.full(n - still.size, still_b[-1])])
@@ -110,6 +120,24 @@ def find_stationary(
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+# The calibration report's quality score (it grades the report and changes no estimate): half
+# from the reference stop's length, half from how well the forward axis explains the speed
+# derivative, discounted when there are few straight accelerations.
+_QUALITY_FULL_STOP_S = 10.0  # a reference stop this long scores fully
+_QUALITY_NO_STOP = 0.2  # the stop's half without a stop (fallback-mean)
+_QUALITY_FULL_FORWARD = 10  # times min_forward_samples for a full forward score
+
+
+def _quality(
+    ref_stop_s: float | None, forward_corr: float, n_forward: int, params: AlignmentParams
+) -> float:
+    """Calibration quality in [0, 1] (see the constants above)."""
+    q_stop = _QUALITY_NO_STOP if ref_stop_s is None else min(ref_stop_s / _QUALITY_FULL_STOP_S, 1.0)
+    full = _QUALITY_FULL_FORWARD * params.min_forward_samples
+    q_fwd = max(forward_corr, 0.0) * min(n_forward / full, 1.0) ** 0.25
+    return float(np.clip(0.5 * q_stop + 0.5 * q_fwd, 0.0, 1.0))
 
 
 def align(
@@ -138,11 +166,11 @@ def align(
     notes: list[str] = []
     if stops is None:
         stops = find_stationary(acc, gyro, speed_mps, rate_hz, params)
-    trim = int(0.3 * rate_hz)
+    trim = int(params.stop_trim_s * rate_hz)
     if stops:
-        # the reference stop: the first one of at least 5 s (the parking lot, Sec. 5.1),
-        # else the longest
-        long_enough = [s for s in stops if s[1] - s[0] >= 5 * rate_hz]
+        # the reference stop: the first one of at least reference_stop_s (the parking lot,
+        # Sec. 5.1), else the longest
+        long_enough = [s for s in stops if s[1] - s[0] >= params.reference_stop_s * rate_hz]
         ref = long_enough[0] if long_enough else max(stops, key=lambda s: s[1] - s[0])
         a, b = ref[0] + trim, max(ref[1] - trim, ref[0] + trim + 1)
         z_u = _unit(acc[a:b].mean(axis=0))
@@ -172,7 +200,7 @@ def align(
     straight = (
         (np.abs(yaw_rate) < params.straight_yaw_rate_rps)
         & (np.abs(accel_mps2) > params.min_forward_acc_mps2)
-        & (speed_mps > 1.0)
+        & (speed_mps > params.forward_min_speed_mps)
     )
     n_fwd = int(straight.sum())
     if n_fwd < params.min_forward_samples:
@@ -186,11 +214,8 @@ def align(
     y_u = _unit(y_raw - (y_raw @ z_u) * z_u)
     x_u = np.cross(y_u, z_u)
     rotation = np.vstack([x_u, y_u, z_u])
-    # quality: agreement of the forward projection with the speed derivative, stop length
     fwd_fit = float(np.corrcoef(h @ y_u, a_s)[0, 1]) if n_fwd > 2 else 0.0
-    q_stop = min(ref_s / 10.0, 1.0) if method == "stationary" else 0.2
-    q_fwd = max(fwd_fit, 0.0) * min(n_fwd / (10 * params.min_forward_samples), 1.0) ** 0.25
-    quality = float(np.clip(0.5 * q_stop + 0.5 * q_fwd, 0.0, 1.0))
+    quality = _quality(ref_s if method == "stationary" else None, fwd_fit, n_fwd, params)
     report = CalibrationReport(
         method=method,
         quality=quality,

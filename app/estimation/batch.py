@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING
 
 from app.aggregation.segment import aggregate_segment
 from app.estimation.params import EstimationParams
-from app.estimation.pipeline import DemSegmentCache, estimate_trip
+from app.estimation.passes import DemSegmentCache
+from app.estimation.pipeline import estimate_trip
 from app.estimation.products import PassProduct, SegmentEstimate, TripResult
 from app.trips import TripError, load_trip
 
@@ -34,11 +35,7 @@ def run_batch(
 ) -> BatchResult:
     """Process every trip file, then aggregate every segment that got passes."""
     out = BatchResult()
-    cache = (
-        DemSegmentCache(dem, params.offset.dem_grade_window_m, params.anchors.bin_m)
-        if dem is not None
-        else None
-    )
+    cache = DemSegmentCache.for_params(dem, params) if dem is not None else None
     for path in trip_paths:
         name = str(path)
         try:

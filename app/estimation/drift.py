@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from app.estimation.params import DriftParams
+from app.estimation.robust import mad_sigma
 
 
 def window_m(segment_length_m: float, anchor_x_m: np.ndarray, params: DriftParams) -> float:
@@ -30,8 +31,15 @@ def fit_drift(
     weights: np.ndarray | None = None,
     slope_prior_deg_per_m: float = 0.005,
     anchor_sigma_deg: float = 0.4,
+    huber_threshold_sigma: float = 1.5,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Continuous piecewise-linear least-squares fit of `diff_deg` at `x_m`.
+
+    Parameters
+    ----------
+    x_m, diff_deg : (k,) anchor positions and gyro - anchor differences (deg).
+    x0_m, x1_m : the span the drift covers; window : knot spacing (m), Eq. 7's wind_drift.
+    weights : (k,) prior weights, or None.
 
     Returns (knots_m, values_deg). With one observation the drift is that constant.
     """
@@ -65,8 +73,8 @@ def fit_drift(
         c = np.linalg.solve(M, AtW @ diff_deg)
         if it == 0:
             r = diff_deg - A @ c
-            scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-6
-            huber = np.minimum(1.0, 1.5 * scale / np.maximum(np.abs(r), 1e-12))
+            scale = mad_sigma(r) + 1e-6
+            huber = np.minimum(1.0, huber_threshold_sigma * scale / np.maximum(np.abs(r), 1e-12))
             w = w * huber
     return knots, c
 
@@ -101,7 +109,15 @@ def correct_profile(
     x1 = float(max(valid_x.max(), xa.max()))
     win = window_m(segment_length_m, xa, params)
     knots, vals = fit_drift(
-        xa, d, x0, x1, win, None, params.slope_prior_deg_per_m, params.anchor_sigma_deg
+        xa,
+        d,
+        x0,
+        x1,
+        win,
+        None,
+        params.slope_prior_deg_per_m,
+        params.anchor_sigma_deg,
+        params.huber_threshold_sigma,
     )
     drift = np.interp(profile_x_m, knots, vals)
     return profile_deg - drift

@@ -15,20 +15,31 @@ shape similarity so that bridges and overpasses do not count).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
 
 from app.estimation.params import OffsetParams
+from app.estimation.robust import TUKEY_C, mad_sigma
+from app.geodesy import TrackPlane
+
+if TYPE_CHECKING:
+    from app.elevation import Dem
+    from app.estimation.track import TrackBins
 
 
 def similarity(
-    dem_grade_deg: np.ndarray, gyro_grade_deg: np.ndarray, step_m: float, d_sim_m: float
+    dem_grade_deg: np.ndarray,
+    gyro_grade_deg: np.ndarray,
+    step_m: float,
+    d_sim_m: float,
+    min_coverage: float = 1.0 / 3.0,
 ) -> np.ndarray:
     """Shape similarity s = 1 / 2^var(P - Q) over centred windows of `d_sim_m` (Sec. 4.2).
 
-    Inputs are on one grid of `step_m`; NaN where either is unknown. var is in deg^2; s is NaN
-    where the window holds fewer than a third of its samples.
+    Inputs are (m,) on one grid of `step_m`; NaN where either is unknown. var is in deg^2; s is
+    NaN where the window holds less than `min_coverage` of its samples.
     """
     diff = dem_grade_deg - gyro_grade_deg
     ok = np.isfinite(diff)
@@ -41,7 +52,7 @@ def similarity(
         mean = m1 / cnt
         var = np.clip(m2 / cnt - mean * mean, 0.0, None)
     s = np.power(2.0, -var)
-    s[cnt < 1.0 / 3.0] = np.nan
+    s[cnt < min_coverage] = np.nan
     return s
 
 
@@ -56,14 +67,17 @@ def high_similarity_regions(
     return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True) if b - a >= min_bins]
 
 
-def paper_offset(anchor_deg: np.ndarray, dem_grade_deg: np.ndarray) -> float | None:
+def paper_offset(
+    anchor_deg: np.ndarray, dem_grade_deg: np.ndarray, min_anchors: int = 3
+) -> float | None:
     """Eq. 8, offset = mean(A - G) over the anchors of a high-similarity region.
 
     (The paper writes mean(diff(A - G)); the text defines the offset as the shift between the
-    anchors and the DEM grade, i.e. the mean of their differences.)
+    anchors and the DEM grade, i.e. the mean of their differences.) None with fewer than
+    `min_anchors` anchors where the DEM is known.
     """
     ok = np.isfinite(anchor_deg) & np.isfinite(dem_grade_deg)
-    if ok.sum() < 3:
+    if ok.sum() < min_anchors:
         return None
     return float(np.mean(anchor_deg[ok] - dem_grade_deg[ok]))
 
@@ -83,7 +97,6 @@ def elevation_offset(
     weight: np.ndarray,
     step_m: float,
     params: OffsetParams,
-    max_gap_m: float = 40.0,
     xy_m: np.ndarray | None = None,
 ) -> ElevationFit | None:
     """Fit the per-trip grade offset from the DEM's elevation along the trip.
@@ -104,7 +117,7 @@ def elevation_offset(
     """
     g = np.asarray(grade_deg, float)
     finite = np.isfinite(g)
-    if finite.sum() < 10:
+    if finite.sum() < params.min_known_bins:
         return None
     # chains: runs of known grade; short holes are bridged by interpolation
     idx = np.arange(g.size)
@@ -114,15 +127,15 @@ def elevation_offset(
     d = np.diff(np.concatenate(([0], hole.astype(np.int8), [0])))
     chain_break = np.zeros(g.size, dtype=bool)
     for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
-        if (b - a) * step_m > max_gap_m:
+        if (b - a) * step_m > params.chain_max_gap_m:
             chain_break[a:b] = True
     chain = np.cumsum(np.concatenate(([0], np.diff(chain_break.astype(np.int8)) == -1)))
     h = np.cumsum(np.sin(np.radians(filled))) * step_m
     use = ~chain_break & np.isfinite(dem_elevation_m) & (weight > 0)
-    # a point every ~10 m is plenty for an elevation fit against a 30 m DEM
-    thin = max(round(10.0 / step_m), 1)
+    # a point every ~fit_step_m is plenty for an elevation fit against a 30 m DEM
+    thin = max(round(params.fit_step_m / step_m), 1)
     use &= (np.arange(g.size) % thin) == 0
-    if use.sum() < 20:
+    if use.sum() < params.min_fit_points:
         return None
     s = distance_m[use]
     y = h[use] - dem_elevation_m[use]
@@ -137,17 +150,17 @@ def elevation_offset(
     w = w0.copy()
     beta = np.zeros(X.shape[1])
     scale = 1.0
-    for _ in range(12):
+    for _ in range(params.robust_iterations):
         sw = np.sqrt(w)
         beta, *_ = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)
         r = y - X @ beta
-        scale = max(1.4826 * float(np.median(np.abs(r[w > 0] - np.median(r[w > 0])))), 0.3)
-        u = r / (4.685 * scale)
+        scale = max(mad_sigma(r[w > 0]), params.min_residual_scale_m)
+        u = r / (TUKEY_C * scale)
         w = w0 * np.where(np.abs(u) < 1.0, (1 - u * u) ** 2, 0.0)
-        if w.sum() < 10:
+        if w.sum() < params.min_inliers:
             return None
-    inlier = w > 0.05
-    if inlier.sum() < 10:
+    inlier = w > params.inlier_weight
+    if inlier.sum() < params.min_inliers:
         return None
     slope = beta[-1] / 1000.0  # m per m
     if xy_m is not None:
@@ -158,7 +171,7 @@ def elevation_offset(
             slope = gls
     used = s[inlier]
     span = float(used.max() - used.min())
-    if span < 3 * params.min_region_m:
+    if span < params.min_fit_span_m:
         return None
     off = float(np.degrees(np.arctan(slope)))
     if abs(off) > params.max_offset_deg:
@@ -188,7 +201,7 @@ def _revisit_rows(
     idx = np.flatnonzero(grid & np.isfinite(xy_m).all(axis=1))
     n_cols = chains.size + 1
     empty = (np.zeros((0, n_cols)), np.zeros(0), np.zeros(0))
-    if idx.size < 10:
+    if idx.size < params.min_revisit_points:
         return empty
     tree = cKDTree(xy_m[idx])
     pairs = tree.query_pairs(params.revisit_radius_m, output_type="ndarray")
@@ -215,7 +228,8 @@ def _revisit_rows(
     X[:, -1] = ((distance_m[second] - s_mean) - (distance_m[first] - s_mean)) / 1000.0
     y = h[second] - h[first]
     sigma = np.maximum(
-        params.closure_sigma_m_per_sqrt_m * np.sqrt(distance_m[second] - distance_m[first]), 0.5
+        params.closure_sigma_m_per_sqrt_m * np.sqrt(distance_m[second] - distance_m[first]),
+        params.closure_min_sigma_m,
     )
     return X, y, sigma
 
@@ -232,12 +246,13 @@ def _gls_slope(
 ) -> float | None:
     """Slope of the elevation fit by generalised least squares under a spatially correlated
     DEM error: Cov = sigma^2 exp(-d^2 / 2 L^2) + white / weight. Points are thinned to about
-    one per L / 5 along the trip to keep the system small. Loop-closure rows (Xc, yc, sc),
-    independent of the DEM, are stacked under the whitened DEM rows."""
+    `gls_points_per_length` per L along the trip to keep the system small. Loop-closure rows
+    (Xc, yc, sc), independent of the DEM, are stacked under the whitened DEM rows."""
     spacing = np.hypot(*np.diff(xy, axis=0).T) if xy.shape[0] > 1 else np.ones(1)
-    step = max(round(params.dem_error_length_m / 5.0 / max(float(np.median(spacing)), 1e-3)), 1)
+    every_m = params.dem_error_length_m / params.gls_points_per_length
+    step = max(round(every_m / max(float(np.median(spacing)), 1e-3)), 1)
     sel = np.arange(0, y.size, step)
-    Xs, ys, ps, ws = X[sel], y[sel], xy[sel], np.maximum(w[sel], 0.05)
+    Xs, ys, ps, ws = X[sel], y[sel], xy[sel], np.maximum(w[sel], params.gls_min_weight)
     d2 = ((ps[:, None, :] - ps[None, :, :]) ** 2).sum(axis=-1)
     L = params.dem_error_length_m
     K = params.dem_error_sigma_m**2 * np.exp(-0.5 * d2 / (L * L))
@@ -252,7 +267,62 @@ def _gls_slope(
         Xw = np.vstack([Xw, Xc / sc[:, None]])
         yw = np.concatenate([yw, yc / sc])
     keep = np.abs(Xw).sum(axis=0) > 0
-    if not keep[-1] or yw.size < int(keep.sum()) + 5:
+    if not keep[-1] or yw.size < int(keep.sum()) + params.gls_min_redundancy:
         return None
     beta, *_ = np.linalg.lstsq(Xw[:, keep], yw, rcond=None)
     return float(beta[-1] / 1000.0)
+
+
+def trip_offset(
+    track: TrackBins,
+    lon_deg: np.ndarray,
+    lat_deg: np.ndarray,
+    dem: Dem | None,
+    params: OffsetParams,
+    notes: list[str],
+) -> tuple[float, str]:
+    """The trip's offset (deg, in its direction of travel) and the method that gave it.
+
+    Parameters
+    ----------
+    track : the trip's bins along its odometer (`app.estimation.track`), anchor grid of m bins.
+    lon_deg, lat_deg : (m,) position of every anchor-grid bin.
+    dem : None (or `method` "none"): no offset, "none".
+    notes : reasons for a fallback are appended here.
+
+    `method` "elevation" fits the trip's integrated grade against the DEM's elevation
+    (`elevation_offset`) and falls back to Eq. 8 over the trip's high-similarity regions, as
+    `method` "paper" does directly.
+    """
+    if dem is None or params.method == "none":
+        if dem is None and params.method != "none":
+            notes.append("no DEM: anchors are not offset-corrected (Sec. 4.2)")
+        return 0.0, "none"
+    from app.elevation import grade_from_elevation
+
+    x2 = track.distance_2m
+    step = track.anchor_step_m
+    elev = dem.elevation_m(lon_deg, lat_deg)
+    dem_grade = grade_from_elevation(x2, elev, params.dem_grade_window_m)
+    sim = similarity(
+        dem_grade, track.grade_deg_2m, step, params.d_sim_m, params.min_similarity_coverage
+    )
+    if params.method == "elevation":
+        sim0 = np.nan_to_num(sim)
+        weight = np.where(sim0 >= params.s_thresh, 1.0, np.maximum(params.min_weight, sim0))
+        xy = np.column_stack(TrackPlane.around(lon_deg, lat_deg).to_xy(lon_deg, lat_deg))
+        fit = elevation_offset(x2, track.grade_deg_2m, elev, weight, step, params, xy_m=xy)
+        if fit is not None:
+            return fit.offset_deg, "elevation"
+        notes.append("elevation offset fit not possible (too little usable road); using Eq. 8")
+    regions = high_similarity_regions(sim, step, params)
+    offs = [
+        paper_offset(track.anchor_deg[a:b], dem_grade[a:b], params.min_region_anchors)
+        for a, b in regions
+    ]
+    good = [(o, b - a) for o, (a, b) in zip(offs, regions, strict=True) if o is not None]
+    if not good:
+        notes.append("no high-similarity region between DEM and gyroscope: no offset correction")
+        return 0.0, "none"
+    o = float(np.average([g[0] for g in good], weights=[g[1] for g in good]))
+    return o, "paper"

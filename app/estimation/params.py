@@ -1,5 +1,10 @@
 """Every threshold of the method as a named parameter with the paper's default.
 
+A value that decides which data a step uses, or whether its result is accepted, is a field
+here with a unit in its name; the defaults are the values every figure in docs/evaluation.md
+was produced with. What stays in the modules is numerics (filter padding, epsilons, the
+grids a fast filter runs on) and textbook constants (the MAD's 1.4826, Tukey's 4.685).
+
 The numeric core receives these plain dataclasses; the CLI and the service build them from
 command-line options, a TOML/JSON config file or settings (see `app.config`).
 """
@@ -8,6 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
+
+from app.matching.params import MatchParams
 
 OffsetMethod = Literal["elevation", "paper", "none"]
 AggregationMethod = Literal["crh", "mean", "median", "gtm", "catd"]
@@ -23,6 +30,25 @@ class PreprocessParams:
     gps_speed_lowpass_cutoff_hz: float = 0.2  # GNSS Doppler speed (1 Hz), after outlier removal
     max_obd_clock_offset_s: float = 5.0  # search range for the OBD-to-phone clock offset
     max_gap_s: float = 1.0  # IMU gaps longer than this are not interpolated across
+    # a trip whose speed never exceeds this holds no driving to estimate from (rejected)
+    min_top_speed_mps: float = 2.0
+    # GNSS speed: Doppler where the fix has it, else from positions (smoothed over a few fixes);
+    # a Hampel filter replaces multipath outliers by the running median
+    min_doppler_fraction: float = 0.5  # fewer fixes with Doppler speed: noted in the result
+    position_speed_fixes: int = 3  # moving mean of the speed from positions, in fixes
+    hampel_half_window_fixes: int = 3
+    hampel_n_sigma: float = 3.0  # outlier: further than this many robust deviations
+    hampel_min_deviation_mps: float = 0.05  # floor of the robust deviation (constant speed)
+    max_gnss_speed_mps: float = 90.0  # GNSS speeds are clipped to [0, this]
+    # OBD-to-phone clock offset (Sec. 3.1.1, trace synchronisation). Coarse: OBD against GNSS
+    # acceleration; fine: OBD against the accelerometer's forward component
+    obd_clock_min_overlap_s: float = 60.0  # shorter OBD/GNSS overlap: offset assumed 0
+    obd_clock_rate_hz: float = 10.0  # grid of the coarse cross-correlation
+    obd_clock_lowpass_hz: float = 0.3  # speeds smoothed before the coarse correlation
+    obd_clock_min_correlation: float = 0.3  # a weaker correlation peak is not trusted
+    obd_clock_refine_s: float = 0.8  # the fine search (and accepted change) is +- this
+    obd_clock_refine_rate_hz: float = 50.0  # the fine correlation runs at about this rate
+    obd_clock_highpass_hz: float = 0.05  # removes the grade's share of the forward force
 
 
 @dataclass(frozen=True)
@@ -31,12 +57,15 @@ class AlignmentParams:
 
     stationary_window_s: float = 1.0
     stationary_acc_std_mps2: float = 0.06  # accelerometer std within the window
-    stationary_gyro_rate_rps: float = 0.03  # gyroscope magnitude within the window
+    stationary_gyro_std_rps: float = 0.01  # gyroscope std (norm over axes) within the window
     stationary_speed_mps: float = 0.3
     min_stationary_s: float = 1.5  # shortest stop usable for the gyro bias (z_u wants >= 5 s)
     straight_yaw_rate_rps: float = 0.04  # "straight stretch": |yaw rate| below this
     min_forward_acc_mps2: float = 0.8  # |longitudinal acceleration| used to find y_u
     min_forward_samples: int = 400
+    forward_min_speed_mps: float = 1.0  # accelerations used for y_u are faster than this
+    reference_stop_s: float = 5.0  # z_u from the first stop at least this long (else longest)
+    stop_trim_s: float = 0.3  # each stop's ends, where the car still rocks, are not averaged
 
 
 @dataclass(frozen=True)
@@ -71,6 +100,9 @@ class DriftParams:
     min_anchors: int = 2
     slope_prior_deg_per_m: float = 0.005  # prior std of the drift's slope (residual gyro bias)
     anchor_sigma_deg: float = 0.4  # typical noise of one anchor snapshot
+    huber_threshold_sigma: float = 1.5  # anchors further off (robust sigmas) are down-weighted
+    # trip-only profile: pieces between stops shorter than this join their neighbour
+    min_piece_m: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -81,9 +113,28 @@ class SuspensionParams:
     """
 
     enabled: bool = True
-    natural_frequency_hz: float = 1.25
+    natural_frequency_hz: float = 1.25  # mode of the fallback fit (no stops)
     damping_ratio: float = 0.5
     max_k_deg_per_mps2: float = 2.0
+    min_trip_s: float = 10.0  # a shorter trip is not fitted (k = 0)
+    # the event fit: windows where the car arrives at or leaves a stop, slower than
+    # event_max_speed_mps, so that the road's grade under it does not change
+    event_max_speed_mps: float = 3.5
+    event_min_stop_s: float = 1.0  # stops shorter than this give no event
+    event_min_motion_s: float = 0.8  # an arrival or departure shorter than this is no event
+    event_horizon_s: float = 10.0  # an event reaches at most this far from its stop
+    event_settle_s: float = 1.5  # an arrival window runs on into the stop by this much
+    event_departure_lead_s: float = 1.0  # a departure window starts this long before moving
+    min_events: int = 3  # fewer events: the fallback fit
+    mode_lead_s: float = 5.0  # the mode filter starts this early (it forgets its start)
+    event_fit_rate_hz: float = 50.0  # the mode is below 2 Hz: fitted at about this rate
+    frequency_grid_hz: tuple[float, ...] = (0.9, 1.1, 1.3, 1.5, 1.8)  # modes tried
+    damping_grid: tuple[float, ...] = (0.3, 0.45, 0.65)
+    # the fallback fit (no stops): pitch rate on the modelled response's rate, in a band where
+    # the speed-derived acceleration is trustworthy
+    fallback_rate_hz: float = 20.0
+    fallback_lowpass_hz: float = 4.0
+    fallback_band_hz: tuple[float, float] = (0.15, 0.8)
 
 
 @dataclass(frozen=True)
@@ -95,18 +146,34 @@ class OffsetParams:
     s_thresh: float = 0.7
     dem_grade_window_m: float = 60.0  # D of Eq. 6 (two DEM postings)
     min_region_m: float = 60.0
+    min_region_anchors: int = 3  # Eq. 8 needs this many anchors in a region
+    min_similarity_coverage: float = 1.0 / 3.0  # s is unknown where a window is emptier
     max_offset_deg: float = 8.0
     # elevation offset fit (not in the paper): the DEM's error as a correlated random field
     dem_error_sigma_m: float = 3.0
     dem_error_length_m: float = 250.0
     dem_white_sigma_m: float = 1.0
     min_weight: float = 0.4  # weight of the DEM where its shape disagrees with the gyro's
+    chain_max_gap_m: float = 40.0  # a longer hole in the grade breaks the integrated profile
+    fit_step_m: float = 10.0  # one elevation point every this many metres (30 m DEM)
+    min_known_bins: int = 10  # fewer bins of known grade: no fit
+    min_fit_points: int = 20  # fewer elevation points: no fit
+    robust_iterations: int = 12  # Tukey biweight reweightings
+    min_residual_scale_m: float = 0.3  # floor of the robust scale (the DEM's 1 m steps)
+    inlier_weight: float = 0.05  # a point keeps at least this robust weight to count
+    min_inliers: int = 10  # fewer (or less total weight): no fit
+    min_fit_span_m: float = 180.0  # the inliers must span this much road
+    gls_points_per_length: float = 5.0  # GLS points per dem_error_length_m of road
+    gls_min_weight: float = 0.05  # similarity weight floor in the GLS white noise
+    gls_min_redundancy: int = 5  # GLS rows beyond the unknowns needed for a slope
     # loop closures (not in the paper): where a trip passes a place again its elevation is
     # the same, whatever the DEM says
     revisit_radius_m: float = 8.0
     revisit_min_separation_m: float = 300.0
     revisit_step_m: float = 50.0
     closure_sigma_m_per_sqrt_m: float = 0.03  # error of the integrated grade over a distance
+    closure_min_sigma_m: float = 0.5  # floor of a loop closure's error
+    min_revisit_points: int = 10  # fewer elevation points: no loop closures
 
 
 @dataclass(frozen=True)
@@ -119,29 +186,7 @@ class AggregationParams:
     max_iterations: int = 20
     min_sources_for_weights: int = 3  # weights are estimated on bins with 3+ sources
     spread_floor_deg: float = 0.05  # per-bin spread floor (physical noise level)
-
-
-@dataclass(frozen=True)
-class MatchParams:
-    """HMM map matching (Newson & Krumm 2009)."""
-
-    gps_sigma_m: float = 5.0
-    search_radius_m: float = 35.0
-    transition_beta_m: float = 5.0
-    max_candidates: int = 8
-    min_pass_m: float = 10.0
-    min_sigma_m: float = 2.0  # a fix's reported accuracy is clipped to [min_sigma_m, max_sigma_m]
-    max_sigma_m: float = 25.0
-    max_backtrack_m: float = 5.0  # GNSS noise tolerated backwards along a segment between fixes
-    max_transition_cost: float = 20.0  # |route - odometer| beyond this many beta: impossible
-    odometer_rel_tolerance: float = 0.02  # odometer scale uncertainty, widens beta per metre
-    odometer_slope_sd: float = 0.05  # prior sd of the route-per-odometer slope around 1
-    odometer_slope_change_sd: float = 0.002  # sd of its drift over odometer_slope_change_per_m
-    odometer_slope_change_per_m: float = 2000.0
-    gnss_tau_s: float = 45.0  # correlation time of the slowly varying GNSS error
-    gnss_white_sigma_m: float = 1.5  # white part of the GNSS error (the rest is correlated)
-    max_end_overshoot_m: float = 12.0  # a fix this far beyond a segment's end is not on it
-    lane_offset_sigma_m: float = 3.0  # prior sd of driving beside the road centreline
+    min_pass_samples: int = 10  # a pass with fewer usable IMU samples gives no product
 
 
 @dataclass(frozen=True)
@@ -193,6 +238,13 @@ class EstimationParams:
                         raise ValueError(
                             f"unknown parameter {key}.{k}; known: {', '.join(sorted(sub_known))}"
                         )
+                # TOML and JSON have no tuples: grids given as lists become tuples
+                value = {
+                    k: tuple(v)
+                    if isinstance(v, list) and isinstance(getattr(current, k), tuple)
+                    else v
+                    for k, v in value.items()
+                }
                 updates[key] = replace(current, **value)
             else:
                 updates[key] = value

@@ -1,10 +1,20 @@
 """The per-trip stage: one trip in, its calibration, anchors, gyro profiles and offset out.
 
-    trip -> timeline (Sec. 3.1.1) -> speed and OBD clock offset -> stationary periods,
-    R_PC and gyro bias (3.1.2) -> pitch from gyro (Eq. 1) and accelerometer (Eq. 2-5)
-    -> dive/squat model -> anchor snapshots (4.1.1) -> map matching -> per-pass gyro
-    profiles and anchors on fixed segment grids -> offset from the DEM (4.2) -> Indiv-Prof
-    (4.1.2 against the trip's own offset-corrected anchors).
+The stage is the sequence of named steps in `PIPELINE`, each a function
+``step(state: TripState) -> TripState`` that reads what earlier steps put into the state and
+sets its own products (its docstring says which, with units, shapes and the paper's section):
+
+    resample -> measure_speed -> find_stops -> align_phone -> refine_obd_clock
+    -> vehicle_pitch -> remove_suspension -> find_anchors -> profile_track -> match_roads
+    -> locate_track -> fit_offset -> cut_passes
+
+To add a step: write ``def my_step(s: TripState) -> TripState`` here (or in its own module),
+declare the fields it sets on `TripState` (``field(init=False)``: reading one before its step
+ran is an AttributeError), put its thresholds in a parameter dataclass of
+`app.estimation.params`, and insert it into `PIPELINE` where its inputs exist. A step that
+cannot use the trip raises `TripDataError` (or `AlignmentError`) with a reason a person can
+act on; `estimate_trip` turns that into a rejected `TripResult`. Each step's run time is
+reported in `TripResult.stage_seconds` under its name.
 
 `estimate_trip` never raises for bad data: a trip that cannot be used comes back with
 status "rejected" and a reason a person can act on.
@@ -13,25 +23,26 @@ status "rejected" and a reason a person can act on.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, MutableMapping
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from app.estimation.alignment import AlignmentError, align, find_stationary
+from app.estimation.alignment import Alignment, AlignmentError, align, find_stationary
 from app.estimation.anchors import jerk, stable_mask
-from app.estimation.drift import correct_profile
-from app.estimation.grid import bin_mean, coarse_mean
-from app.estimation.offset import (
-    elevation_offset,
-    high_similarity_regions,
-    paper_offset,
-    similarity,
-)
+from app.estimation.offset import trip_offset
 from app.estimation.params import EstimationParams
-from app.estimation.pitch import accel_pitch, gyro_pitch, roll_estimate, to_vehicle_frame
+from app.estimation.passes import DemSegmentCache, paper_offsets_per_pass, pass_products
+from app.estimation.pitch import (
+    VehicleSignals,
+    accel_pitch,
+    gyro_pitch,
+    roll_estimate,
+    to_vehicle_frame,
+)
 from app.estimation.preprocess import (
+    Timeline,
     build_timeline,
     estimate_obd_offset_from_gps,
     gps_speed,
@@ -39,13 +50,25 @@ from app.estimation.preprocess import (
     speed_on_timeline,
 )
 from app.estimation.products import PassProduct, TrackProfile, TripResult
-from app.estimation.suspension import estimate_suspension
+from app.estimation.suspension import SuspensionFit, estimate_suspension
 from app.estimation.track import TrackBins, track_bins
+from app.matching import MatchResult, match_trip
 from app.trips.model import Trip
 
 if TYPE_CHECKING:
     from app.elevation import Dem
     from app.roads import RoadNetwork
+
+__all__ = [
+    "PIPELINE",
+    "DemSegmentCache",
+    "Step",
+    "TripDataError",
+    "TripSignals",
+    "TripState",
+    "estimate_trip",
+    "run_steps",
+]
 
 
 class TripDataError(ValueError):
@@ -71,40 +94,388 @@ class TripSignals:
     extras: dict[str, Any] = field(default_factory=dict)
 
 
-@dataclass
-class DemSegmentCache:
-    """DEM grade (Eq. 6) per segment on the anchor grid, computed once per segment."""
+@dataclass(eq=False, repr=False)
+class TripState:
+    """What the steps share: the inputs, then every step's products.
 
-    dem: Dem
-    window_m: float
-    step_m: float
-    grades: MutableMapping[str, np.ndarray] = field(default_factory=dict)
+    Per-sample arrays are (n,) on the uniform timeline (`timeline.t_s`); the track's arrays
+    are per bin of its anchor grid (m bins of `anchors.bin_m` along the odometer).
+    """
 
-    def grade(self, network: RoadNetwork, seg_index: int) -> np.ndarray:
-        from app.elevation import grade_from_elevation
+    trip: Trip
+    params: EstimationParams
+    network: RoadNetwork | None = None
+    dem: Dem | None = None
+    dem_cache: DemSegmentCache | None = None
+    notes: list[str] = field(default_factory=list)
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    # resample
+    timeline: Timeline = field(init=False)
+    # measure_speed (speed and acceleration updated by refine_obd_clock)
+    speed_mps: np.ndarray = field(init=False)
+    accel_mps2: np.ndarray = field(init=False)
+    speed_source: str = field(init=False)  # "obd" or "gps"
+    obd_clock_offset_s: float = field(init=False)  # added to the OBD time stamps
+    # find_stops
+    stops: list[tuple[int, int]] = field(init=False)  # stationary sample ranges
+    # align_phone
+    alignment: Alignment = field(init=False)
+    stationary: np.ndarray = field(init=False)  # (n,) bool, inside a stop
+    # vehicle_pitch (both pitches without the body's dive and squat after remove_suspension)
+    vehicle: VehicleSignals = field(init=False)
+    roll_rad: np.ndarray = field(init=False)
+    gyro_pitch_deg: np.ndarray = field(init=False)
+    acc_pitch_deg: np.ndarray = field(init=False)
+    # remove_suspension
+    suspension: SuspensionFit = field(init=False)
+    # find_anchors
+    stable: np.ndarray = field(init=False)  # (n,) bool, an anchor sample
+    odometer_m: np.ndarray = field(init=False)  # (n,) distance travelled
+    use: np.ndarray = field(init=False)  # (n,) bool, may contribute to road segments
+    # profile_track
+    track: TrackBins = field(init=False)
+    # match_roads (None without a road network)
+    match: MatchResult | None = field(init=False)
+    # locate_track
+    track_lon_deg: np.ndarray = field(init=False)  # (m,) per anchor-grid bin
+    track_lat_deg: np.ndarray = field(init=False)
+    # fit_offset
+    offset_deg: float = field(init=False)  # Sec. 4.2, in the trip's direction of travel
+    offset_method: str = field(init=False)
+    # cut_passes (empty without a road network)
+    passes: list[PassProduct] = field(init=False)
 
-        seg = network.segments[seg_index]
-        got = self.grades.get(seg.segment_id)
-        if got is None:
-            m = int(np.ceil(seg.length_m / self.step_m))
-            x = (np.arange(m) + 0.5) * self.step_m
-            lon, lat = network.lonlat_at(seg_index, np.minimum(x, seg.length_m))
-            elev = self.dem.elevation_m(lon, lat)
-            got = grade_from_elevation(x, elev, self.window_m)
-            self.grades[seg.segment_id] = got
-        return got
+    def __repr__(self) -> str:
+        return f"TripState(trip_id={self.trip.trip_id!r})"
 
 
-def _rejected(trip: Trip, reason: str, notes: list[str]) -> TripResult:
-    return TripResult(
-        trip_id=trip.trip_id,
-        device_id=trip.device_id,
-        vehicle_id=trip.vehicle_id,
-        source_id=trip.source_id,
-        status="rejected",
-        reason=reason,
-        notes=notes,
+Step = Callable[[TripState], TripState]
+
+
+def resample(s: TripState) -> TripState:
+    """Sec. 3.1.1: accelerometer and gyroscope on one uniform timeline.
+
+    Sets `timeline`: t_s (n,) s at `preprocess.rate_hz`; acc (n, 3) m/s^2 and gyro (n, 3)
+    rad/s in phone axes, low-passed at `preprocess.lowpass_cutoff_hz` (zero phase); valid (n,)
+    False inside raw-stream gaps longer than `preprocess.max_gap_s`.
+    """
+    s.timeline = build_timeline(s.trip, s.params.preprocess)
+    return s
+
+
+def measure_speed(s: TripState) -> TripState:
+    """Sec. 3.1.1: the vehicle's speed and acceleration on the timeline.
+
+    OBD-II when the trip has it and `speed_source` allows it, its clock shifted by the coarse
+    offset against GNSS speed (0 with a note when the correlation peak is below
+    `preprocess.obd_clock_min_correlation`), smoothed at `speed_lowpass_cutoff_hz`; else GNSS
+    speed smoothed at `gps_speed_lowpass_cutoff_hz`.
+
+    Sets `speed_mps` (n,), `accel_mps2` (n,) m/s^2 (its derivative), `speed_source`,
+    `obd_clock_offset_s`. Rejects a trip that never moves faster than `min_top_speed_mps`.
+    """
+    p, pp, trip, t = s.params, s.params.preprocess, s.trip, s.timeline.t_s
+    if p.speed_source == "obd" and trip.obd_speed is None:
+        raise TripDataError("speed_source=obd but the trip has no obd_speed stream")
+    g_t, g_v = gps_speed(trip.gps, pp)
+    if trip.obd_speed is not None and p.speed_source in ("auto", "obd"):
+        off, corr = estimate_obd_offset_from_gps(trip.obd_speed, g_t, g_v, pp)
+        if corr < pp.obd_clock_min_correlation:
+            s.notes.append(f"OBD clock offset uncertain (correlation {corr:.2f}); assumed 0")
+            off = 0.0
+        v = speed_on_timeline(
+            trip.obd_speed.t_s + off,
+            trip.obd_speed.speed_mps,
+            t,
+            pp.speed_lowpass_cutoff_hz,
+            pp.rate_hz,
+        )
+        s.speed_source, s.obd_clock_offset_s = "obd", off
+    else:
+        if np.isfinite(trip.gps.speed_mps).mean() < pp.min_doppler_fraction:
+            s.notes.append("GNSS speed missing: speed derived from positions")
+        v = speed_on_timeline(g_t, g_v, t, pp.gps_speed_lowpass_cutoff_hz, pp.rate_hz)
+        s.speed_source, s.obd_clock_offset_s = "gps", 0.0
+    if float(v.max(initial=0.0)) < pp.min_top_speed_mps:
+        raise TripDataError(
+            f"the vehicle never moves faster than {pp.min_top_speed_mps:g} m/s: nothing to estimate"
+        )
+    s.speed_mps = v
+    s.accel_mps2 = np.gradient(v, 1.0 / s.timeline.rate_hz)
+    return s
+
+
+def find_stops(s: TripState) -> TripState:
+    """Sec. 3.1.2: stationary periods (small accelerometer and gyroscope spread, speed below
+    `alignment.stationary_speed_mps`), at least `alignment.min_stationary_s` long.
+
+    Sets `stops`: (start, stop) sample index ranges.
+    """
+    tl = s.timeline
+    s.stops = find_stationary(tl.acc, tl.gyro, s.speed_mps, tl.rate_hz, s.params.alignment)
+    return s
+
+
+def align_phone(s: TripState) -> TripState:
+    """Sec. 3.1.2: the phone-to-vehicle rotation R_PC and the gyroscope bias at every stop.
+
+    z_u from the reference stop, y_u from all straight accelerations and brakings. Sets
+    `alignment` (rotation (3, 3), biases, calibration report) and `stationary` (n,) bool.
+    Rejects (AlignmentError) a trip without a straight acceleration.
+    """
+    tl = s.timeline
+    s.alignment = align(
+        tl.t_s, tl.acc, tl.gyro, s.speed_mps, s.accel_mps2, tl.rate_hz, s.params.alignment, s.stops
     )
+    s.stationary = s.alignment.stationary_mask(tl.t_s.size)
+    return s
+
+
+def refine_obd_clock(s: TripState) -> TripState:
+    """Sec. 3.1.1 (trace synchronisation): the fine OBD clock offset, from OBD acceleration
+    against the accelerometer's forward component (y_u), both high-passed so the grade drops
+    out; OBD-II speed only.
+
+    Accepted when the correlation peak exceeds `preprocess.obd_clock_min_correlation` and the
+    change is within `obd_clock_refine_s`: then `obd_clock_offset_s`, `speed_mps` and
+    `accel_mps2` are updated. The offset absorbs the OBD latency too.
+    """
+    obd = s.trip.obd_speed
+    if s.speed_source != "obd" or obd is None:
+        return s
+    pp, tl = s.params.preprocess, s.timeline
+    forward = tl.acc @ s.alignment.rotation[1]
+    fine, corr = refine_offset_with_accelerometer(
+        tl.t_s, forward, obd.t_s, obd.speed_mps, s.obd_clock_offset_s, tl.rate_hz, pp
+    )
+    if (
+        corr > pp.obd_clock_min_correlation
+        and abs(fine - s.obd_clock_offset_s) <= pp.obd_clock_refine_s
+    ):
+        s.obd_clock_offset_s = fine
+        s.speed_mps = speed_on_timeline(
+            obd.t_s + fine, obd.speed_mps, tl.t_s, pp.speed_lowpass_cutoff_hz, tl.rate_hz
+        )
+        s.accel_mps2 = np.gradient(s.speed_mps, 1.0 / tl.rate_hz)
+    return s
+
+
+def vehicle_pitch(s: TripState) -> TripState:
+    """Sec. 3.2: the signals in the vehicle frame and the vehicle's pitch two ways.
+
+    Specific force and bias-corrected rate rotated by R_PC (rate zeroed while stationary);
+    body roll R from a complementary filter (`pitch.roll_time_constant_s`); pitch from the
+    gyroscope, Eq. 1 with roll coupling (dP/dt = w_x cos R + w_z sin R, arbitrary level), and
+    from the accelerometer, Eq. 2-5. Sets `vehicle`, `roll_rad` (n,), `gyro_pitch_deg` (n,),
+    `acc_pitch_deg` (n,).
+    """
+    tl, al = s.timeline, s.alignment
+    s.vehicle = to_vehicle_frame(
+        tl.t_s,
+        tl.rate_hz,
+        tl.acc,
+        tl.gyro,
+        al.vehicle_gyro_bias(tl.t_s),
+        al.rotation,
+        s.speed_mps,
+        s.accel_mps2,
+        s.stationary,
+    )
+    s.roll_rad = roll_estimate(s.vehicle, s.params.pitch.roll_time_constant_s)
+    s.gyro_pitch_deg = gyro_pitch(s.vehicle, s.roll_rad)
+    s.acc_pitch_deg = accel_pitch(s.vehicle)
+    return s
+
+
+def remove_suspension(s: TripState) -> TripState:
+    """Dive and squat (ours; Sec. 4.1.1 and 4.2 name the effect): body pitch = road grade +
+    F(k a), F the suspension's damped pitch mode, fitted per trip where the car arrives at
+    and leaves its stops (`app.estimation.suspension`), and subtracted from both pitches.
+
+    Sets `suspension` (k in deg per m/s^2, mode); updates `gyro_pitch_deg`, `acc_pitch_deg`.
+    """
+    tl = s.timeline
+    s.suspension = estimate_suspension(
+        s.gyro_pitch_deg,
+        s.accel_mps2,
+        s.stationary,
+        tl.rate_hz,
+        s.params.suspension,
+        s.alignment.stops,
+        s.speed_mps,
+    )
+    if s.suspension.k_deg_per_mps2 > 0 or s.suspension.k_squat > 0:
+        body = s.suspension.pitch_deg(s.accel_mps2, tl.rate_hz)
+        s.gyro_pitch_deg = s.gyro_pitch_deg - body
+        s.acc_pitch_deg = s.acc_pitch_deg - body
+    return s
+
+
+def find_anchors(s: TripState) -> TripState:
+    """Sec. 4.1.1: the samples of stable driving whose accelerometer pitch is an anchor
+    snapshot (|a| < `anchors.acc_thresh_mps2`, |jerk| < `anchors.jerk_thresh_mps3`).
+
+    Sets `stable` (n,) bool, `odometer_m` (n,) m (integrated speed) and `use` (n,) bool: valid
+    samples, without the trip's first and last `trim_m` when there is a road network (they
+    never contribute to road segments; a trip-only profile is the user's own and keeps them).
+    """
+    p, tl, a = s.params, s.timeline, s.accel_mps2
+    j = jerk(a, tl.rate_hz, p.anchors.jerk_cutoff_hz)
+    s.stable = stable_mask(a, j, s.speed_mps, -s.vehicle.w[:, 2], p.anchors) & tl.valid
+    v = s.speed_mps
+    s.odometer_m = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / tl.rate_hz)))
+    total_m = float(s.odometer_m[-1])
+    s.use = tl.valid.copy()
+    if p.trim_m > 0 and s.network is not None:
+        s.use &= (s.odometer_m >= p.trim_m) & (s.odometer_m <= total_m - p.trim_m)
+    return s
+
+
+def profile_track(s: TripState) -> TripState:
+    """Sec. 4.1.2 along the trip's own path: gyro pitch and anchors binned on the odometer
+    (`aggregation.profile_bin_m`, `anchors.bin_m`) and drift-corrected piece by piece, the
+    pieces cut at the stops (`app.estimation.track`). Sets `track`.
+    """
+    p, odo = s.params, s.odometer_m
+    stop_odo = (
+        np.array([odo[(a + b) // 2] for a, b in s.alignment.stops])
+        if s.alignment.stops
+        else np.zeros(0)
+    )
+    s.track = track_bins(
+        s.timeline.t_s,
+        odo,
+        s.gyro_pitch_deg,
+        s.acc_pitch_deg,
+        s.stable,
+        s.use,
+        stop_odo,
+        p.drift,
+        p.aggregation.profile_bin_m,
+        p.anchors.bin_m,
+        p.anchors.min_samples_per_bin,
+    )
+    return s
+
+
+def match_roads(s: TripState) -> TripState:
+    """Map matching (the paper used Google's API): HMM on the directed segment graph, refined
+    per IMU sample by the odometer (`app.matching`). Sets `match` (per sample: segment,
+    direction, distance along it), None without a road network. Rejects a trip of which no
+    part matches.
+    """
+    if s.network is None:
+        s.match = None
+        return s
+    g = s.trip.gps
+    acc_m = g.accuracy_m if np.isfinite(g.accuracy_m).any() else None
+    s.match = match_trip(
+        s.network,
+        g.t_s,
+        g.lon_deg,
+        g.lat_deg,
+        s.timeline.t_s,
+        s.odometer_m,
+        s.params.matching,
+        fix_accuracy_m=acc_m,
+    )
+    if not s.match.passes:
+        raise TripDataError("no part of the trip matches the road network")
+    return s
+
+
+def locate_track(s: TripState) -> TripState:
+    """Position of every anchor-grid bin of the track: on the matched road where matched,
+    else interpolated between GNSS fixes. Sets `track_lon_deg`, `track_lat_deg` (m,) deg.
+    """
+    odo = s.odometer_m
+    i = np.clip(np.searchsorted(odo, s.track.distance_2m), 0, odo.size - 1)
+    t2 = s.timeline.t_s[i]
+    g = s.trip.gps
+    lon = np.interp(t2, g.t_s, g.lon_deg)
+    lat = np.interp(t2, g.t_s, g.lat_deg)
+    if s.match is not None and s.network is not None:
+        seg = s.match.segment_index[i]
+        on = seg >= 0
+        if on.any():
+            lon[on], lat[on] = s.network.lonlat_at(seg[on], s.match.distance_m[i[on]])
+    s.track_lon_deg, s.track_lat_deg = lon, lat
+    return s
+
+
+def fit_offset(s: TripState) -> TripState:
+    """Sec. 4.2: the trip's one offset from the DEM (`offset.method`: "elevation" fits the
+    integrated grade against the DEM's elevation, "paper" is Eq. 8, "none").
+
+    Sets `offset_deg` (deg, direction of travel) and `offset_method`; 0 and "none" without a
+    DEM (noted).
+    """
+    s.offset_deg, s.offset_method = trip_offset(
+        s.track, s.track_lon_deg, s.track_lat_deg, s.dem, s.params.offset, s.notes
+    )
+    return s
+
+
+def cut_passes(s: TripState) -> TripState:
+    """Sec. 4.1-4.2 per road segment: one `PassProduct` per matched traversal (gyro profile on
+    the 20 cm grid, anchors and DEM grade on the 2 m grid, similarity, Indiv-Prof against the
+    pass's own anchors corrected by the offset; with `offset.method` "paper" each pass takes
+    Eq. 8's offset of the nearest region). Sets `passes`, empty without a road network.
+    Rejects a trip whose matched passes are all too short.
+    """
+    if s.match is None or s.network is None:
+        s.passes = []
+        return s
+    cache = s.dem_cache
+    if cache is None and s.dem is not None:
+        cache = DemSegmentCache.for_params(s.dem, s.params)
+    s.passes = pass_products(
+        s.trip.trip_id,
+        s.trip.source_id,
+        s.network,
+        s.match,
+        s.timeline.t_s,
+        s.use,
+        s.stable,
+        s.gyro_pitch_deg,
+        s.acc_pitch_deg,
+        cache,
+        s.offset_deg,
+        s.params,
+    )
+    if s.offset_method == "paper" and cache is not None:
+        paper_offsets_per_pass(s.passes, s.params)
+    if not s.passes:
+        raise TripDataError("no matched pass long enough for a profile")
+    return s
+
+
+PIPELINE: tuple[Step, ...] = (
+    resample,
+    measure_speed,
+    find_stops,
+    align_phone,
+    refine_obd_clock,
+    vehicle_pitch,
+    remove_suspension,
+    find_anchors,
+    profile_track,
+    match_roads,
+    locate_track,
+    fit_offset,
+    cut_passes,
+)
+
+
+def run_steps(state: TripState, steps: Sequence[Step] = PIPELINE) -> TripState:
+    """Run `steps` in order on `state`, adding each one's run time to `state.stage_seconds`
+    under its name. A step's TripDataError or AlignmentError propagates."""
+    for step in steps:
+        start = time.perf_counter()
+        state = step(state)
+        name = getattr(step, "__name__", type(step).__name__)
+        state.stage_seconds[name] = state.stage_seconds.get(name, 0.0) + time.perf_counter() - start
+    return state
 
 
 def estimate_trip(
@@ -115,408 +486,88 @@ def estimate_trip(
     dem_cache: DemSegmentCache | None = None,
     keep_signals: bool = False,
 ) -> TripResult:
-    """Run the per-trip stage. Returns a processed or a rejected `TripResult`."""
-    params = params or EstimationParams()
-    notes = list(trip.notes)
+    """Run the per-trip stage (`PIPELINE`). Returns a processed or a rejected `TripResult`.
+
+    Parameters
+    ----------
+    network : road network to match against; None gives the trip-only profile (`track`).
+    dem : DEM for the offset (Sec. 4.2) and the passes' DEM grade; None: no offset.
+    dem_cache : DEM grades per segment shared across trips (see `DemSegmentCache.for_params`).
+    keep_signals : attach the per-sample `TripSignals` as `TripResult.signals`.
+    """
+    state = TripState(trip, params or EstimationParams(), network, dem, dem_cache, list(trip.notes))
     try:
-        result, sig = _process(trip, network, dem, params, dem_cache, notes, keep_signals)
+        run_steps(state)
     except (AlignmentError, TripDataError) as exc:
-        return _rejected(trip, str(exc), notes)
+        return TripResult(
+            trip_id=trip.trip_id,
+            device_id=trip.device_id,
+            vehicle_id=trip.vehicle_id,
+            source_id=trip.source_id,
+            status="rejected",
+            reason=str(exc),
+            notes=state.notes,
+        )
+    result = _processed(state)
     if keep_signals:
-        result.signals = sig
+        result.signals = _signals(state)
     return result
 
 
-def _speed(
-    trip: Trip, t: np.ndarray, params: EstimationParams, notes: list[str]
-) -> tuple[np.ndarray, str, float]:
-    pp = params.preprocess
-    use_obd = trip.obd_speed is not None and params.speed_source in ("auto", "obd")
-    if params.speed_source == "obd" and trip.obd_speed is None:
-        raise TripDataError("speed_source=obd but the trip has no obd_speed stream")
-    g_t, g_v = gps_speed(trip.gps)
-    if use_obd:
-        assert trip.obd_speed is not None
-        off, corr = estimate_obd_offset_from_gps(
-            trip.obd_speed, trip.gps, pp.max_obd_clock_offset_s
-        )
-        if corr < 0.3:
-            notes.append(f"OBD clock offset uncertain (correlation {corr:.2f}); assumed 0")
-            off = 0.0
-        v = speed_on_timeline(
-            trip.obd_speed.t_s + off,
-            trip.obd_speed.speed_mps,
-            t,
-            pp.speed_lowpass_cutoff_hz,
-            pp.rate_hz,
-        )
-        return v, "obd", off
-    if np.isfinite(trip.gps.speed_mps).mean() < 0.5:
-        notes.append("GNSS speed missing: speed derived from positions")
-    v = speed_on_timeline(g_t, g_v, t, pp.gps_speed_lowpass_cutoff_hz, pp.rate_hz)
-    return v, "gps", 0.0
-
-
-def _process(
-    trip: Trip,
-    network: RoadNetwork | None,
-    dem: Dem | None,
-    params: EstimationParams,
-    dem_cache: DemSegmentCache | None,
-    notes: list[str],
-    keep_signals: bool = False,
-) -> tuple[TripResult, TripSignals]:
-    stage: dict[str, float] = {}
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        stage[name] = stage.get(name, 0.0) + now - clock
-        clock = now
-
-    pp = params.preprocess
-    tl = build_timeline(trip, pp)
-    rate = tl.rate_hz
-    t = tl.t_s
-    lap("timeline")
-    v, speed_source, obd_offset = _speed(trip, t, params, notes)
-    if float(v.max(initial=0.0)) < 2.0:
-        raise TripDataError("the vehicle never moves faster than 2 m/s: nothing to estimate")
-    a = np.gradient(v, 1.0 / rate)
-    stops = find_stationary(tl.acc, tl.gyro, v, rate, params.alignment)
-    lap("speed")
-    al = align(t, tl.acc, tl.gyro, v, a, rate, params.alignment, stops)
-    lap("alignment")
-    if speed_source == "obd":
-        assert trip.obd_speed is not None
-        fwd = tl.acc @ al.rotation[1]
-        fine, corr = refine_offset_with_accelerometer(
-            t,
-            fwd,
-            trip.obd_speed.t_s,
-            trip.obd_speed.speed_mps,
-            obd_offset,
-            0.8,
-            rate,
-            pp.speed_lowpass_cutoff_hz,
-        )
-        if corr > 0.3 and abs(fine - obd_offset) <= 0.8:
-            obd_offset = fine
-            v = speed_on_timeline(
-                trip.obd_speed.t_s + obd_offset,
-                trip.obd_speed.speed_mps,
-                t,
-                pp.speed_lowpass_cutoff_hz,
-                rate,
-            )
-            a = np.gradient(v, 1.0 / rate)
-        lap("obd_offset")
-    stationary = al.stationary_mask(t.size)
-    sig = to_vehicle_frame(
-        t, rate, tl.acc, tl.gyro, al.vehicle_gyro_bias(t), al.rotation, v, a, stationary
-    )
-    roll = roll_estimate(sig, params.pitch.roll_time_constant_s)
-    theta_gyro = gyro_pitch(sig, roll)
-    theta_acc = accel_pitch(sig)
-    lap("pitch")
-    susp = estimate_suspension(theta_gyro, a, stationary, rate, params.suspension, al.stops, v)
-    if susp.k_deg_per_mps2 > 0 or susp.k_squat > 0:
-        body = susp.pitch_deg(a, rate)
-        theta_gyro = theta_gyro - body
-        theta_acc = theta_acc - body
-    lap("suspension")
-    j = jerk(a, rate, params.anchors.jerk_cutoff_hz)
-    stable = stable_mask(a, j, v, -sig.w[:, 2], params.anchors) & tl.valid
-    odometer = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / rate)))
-    total_m = float(odometer[-1])
-    use = tl.valid.copy()
-    # the trim keeps a trip's ends out of what it contributes to road segments; a trip-only
-    # profile (no map) is the user's own and keeps them
-    if params.trim_m > 0 and network is not None:
-        use &= (odometer >= params.trim_m) & (odometer <= total_m - params.trim_m)
-    stop_odo = (
-        np.array([odometer[(s0 + s1) // 2] for s0, s1 in al.stops]) if al.stops else np.zeros(0)
-    )
-    track = track_bins(
-        t,
-        odometer,
-        theta_gyro,
-        theta_acc,
-        stable,
-        use,
-        stop_odo,
-        params.drift,
-        params.aggregation.profile_bin_m,
-        params.anchors.bin_m,
-        params.anchors.min_samples_per_bin,
-    )
-    lap("anchors")
-
-    match = None
-    if network is not None:
-        from app.matching import match_trip
-
-        g = trip.gps
-        acc_m = g.accuracy_m if np.isfinite(g.accuracy_m).any() else None
-        match = match_trip(
-            network, g.t_s, g.lon_deg, g.lat_deg, t, odometer, params.matching, fix_accuracy_m=acc_m
-        )
-        lap("matching")
-        if not match.passes:
-            raise TripDataError("no part of the trip matches the road network")
-    lon2, lat2 = _track_positions(trip, track, t, odometer, match, network)
-    lap("positions")
-
-    # Sec. 4.2 offset, per trip
-    offset_deg, offset_method = _trip_offset(track, lon2, lat2, dem, params, notes)
-    lap("offset")
-    signals = TripSignals(
-        t, rate, v, a, odometer, theta_gyro, theta_acc, stable, stationary, use, lon2, lat2
-    )
-    if keep_signals:
-        signals.extras.update(
-            {
-                "roll_rad": roll,
-                "suspension": susp,
-                "alignment": al,
-                "track": track,
-                "match": match,
-                "vehicle": sig,
-                "gyro_vehicle_raw": tl.gyro @ al.rotation.T,
-            }
-        )
-
-    passes: list[PassProduct] = []
-    if match is not None and network is not None:
-        cache = dem_cache
-        if cache is None and dem is not None:
-            cache = DemSegmentCache(dem, params.offset.dem_grade_window_m, params.anchors.bin_m)
-        passes = _passes(trip, network, match, signals, cache, offset_deg, params)
-        lap("passes")
-        if offset_method == "paper" and cache is not None:
-            _paper_offsets_per_pass(passes, params)
-        if not passes:
-            raise TripDataError("no matched pass long enough for a profile")
-
-    track_profile = TrackProfile(
+def _processed(s: TripState) -> TripResult:
+    track = s.track
+    profile = TrackProfile(
         step_m=track.step_m,
         distance_m=track.distance_m,
-        grade_deg=track.with_offset(offset_deg),
-        lon_deg=np.interp(track.distance_m, track.distance_2m, lon2),
-        lat_deg=np.interp(track.distance_m, track.distance_2m, lat2),
+        grade_deg=track.with_offset(s.offset_deg),
+        lon_deg=np.interp(track.distance_m, track.distance_2m, s.track_lon_deg),
+        lat_deg=np.interp(track.distance_m, track.distance_2m, s.track_lat_deg),
         time_s=track.time_s,
     )
-    result = TripResult(
-        trip_id=trip.trip_id,
-        device_id=trip.device_id,
-        vehicle_id=trip.vehicle_id,
-        source_id=trip.source_id,
+    return TripResult(
+        trip_id=s.trip.trip_id,
+        device_id=s.trip.device_id,
+        vehicle_id=s.trip.vehicle_id,
+        source_id=s.trip.source_id,
         status="processed",
-        speed_source=speed_source,
-        offset_deg=offset_deg,
-        offset_method=offset_method,
-        suspension_k_deg_per_mps2=susp.k_deg_per_mps2,
-        suspension_k_squat_deg_per_mps2=susp.k_squat,
-        obd_clock_offset_s=obd_offset,
-        calibration=al.report,
-        passes=passes,
-        track=track_profile,
-        notes=notes,
-        stage_seconds=stage,
+        speed_source=s.speed_source,
+        offset_deg=s.offset_deg,
+        offset_method=s.offset_method,
+        suspension_k_deg_per_mps2=s.suspension.k_deg_per_mps2,
+        suspension_k_squat_deg_per_mps2=s.suspension.k_squat,
+        obd_clock_offset_s=s.obd_clock_offset_s,
+        calibration=s.alignment.report,
+        passes=s.passes,
+        track=profile,
+        notes=s.notes,
+        stage_seconds=s.stage_seconds,
     )
-    return result, signals
 
 
-def _track_positions(
-    trip: Trip,
-    track: TrackBins,
-    t: np.ndarray,
-    odometer: np.ndarray,
-    match: Any,
-    network: RoadNetwork | None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Position of every 2 m track bin: on the matched road where matched, else from GNSS."""
-    x2 = track.distance_2m
-    i = np.clip(np.searchsorted(odometer, x2), 0, odometer.size - 1)
-    t2 = t[i]
-    g = trip.gps
-    lon = np.interp(t2, g.t_s, g.lon_deg)
-    lat = np.interp(t2, g.t_s, g.lat_deg)
-    if match is not None and network is not None:
-        seg = match.segment_index[i]
-        on = seg >= 0
-        if on.any():
-            lo, la = network.lonlat_at(seg[on], match.distance_m[i[on]])
-            lon[on], lat[on] = lo, la
-    return lon, lat
-
-
-def _trip_offset(
-    track: TrackBins,
-    lon2: np.ndarray,
-    lat2: np.ndarray,
-    dem: Dem | None,
-    params: EstimationParams,
-    notes: list[str],
-) -> tuple[float, str]:
-    op = params.offset
-    if dem is None or op.method == "none":
-        if dem is None and op.method != "none":
-            notes.append("no DEM: anchors are not offset-corrected (Sec. 4.2)")
-        return 0.0, "none"
-    from app.elevation import grade_from_elevation
-
-    x2 = track.distance_2m
-    elev = dem.elevation_m(lon2, lat2)
-    dem_grade = grade_from_elevation(x2, elev, op.dem_grade_window_m)
-    sim = similarity(dem_grade, track.grade_deg_2m, track.anchor_step_m, op.d_sim_m)
-    if op.method == "elevation":
-        sim0 = np.nan_to_num(sim)
-        weight = np.where(sim0 >= op.s_thresh, 1.0, np.maximum(op.min_weight, sim0))
-        lat0 = float(np.nanmedian(lat2))
-        xy = np.column_stack(
-            [
-                np.radians(lon2 - np.nanmedian(lon2)) * np.cos(np.radians(lat0)) * 6_371_000.0,
-                np.radians(lat2 - lat0) * 6_371_000.0,
-            ]
-        )
-        fit = elevation_offset(
-            x2, track.grade_deg_2m, elev, weight, track.anchor_step_m, op, xy_m=xy
-        )
-        if fit is not None:
-            return fit.offset_deg, "elevation"
-        notes.append("elevation offset fit not possible (too little usable road); using Eq. 8")
-    regions = high_similarity_regions(sim, track.anchor_step_m, op)
-    offs = [paper_offset(track.anchor_deg[a:b], dem_grade[a:b]) for a, b in regions]
-    good = [(o, b - a) for o, (a, b) in zip(offs, regions, strict=True) if o is not None]
-    if not good:
-        notes.append("no high-similarity region between DEM and gyroscope: no offset correction")
-        return 0.0, "none"
-    o = float(np.average([g[0] for g in good], weights=[g[1] for g in good]))
-    return o, "paper"
-
-
-def _paper_offsets_per_pass(passes: list[PassProduct], params: EstimationParams) -> None:
-    """Eq. 8 with the trip's own similarity: each pass takes the offset of the nearest region
-    (in time) among all of the trip's passes."""
-    regions: list[tuple[float, float]] = []  # (time, offset)
-    for p in passes:
-        reg = high_similarity_regions(p.similarity, p.anchor_step_m, params.offset)
-        for a, b in reg:
-            o = paper_offset(p.anchor_deg[a:b], p.dem_grade_deg[a:b])
-            if o is not None:
-                regions.append((0.5 * (p.t_start_s + p.t_end_s), o))
-    if not regions:
-        return
-    times = np.array([r[0] for r in regions])
-    vals = np.array([r[1] for r in regions])
-    for p in passes:
-        tm = 0.5 * (p.t_start_s + p.t_end_s)
-        p.offset_deg = float(vals[int(np.argmin(np.abs(times - tm)))])
-        _indiv(p, params)
-
-
-def _indiv(p: PassProduct, params: EstimationParams, length_m: float | None = None) -> None:
-    """Indiv-Prof: drift-correct the pass's gyro profile against its own corrected anchors."""
-    factor = round(p.anchor_step_m / p.profile_step_m)
-    x = (p.profile_i0 + np.arange(p.gyro_deg.size) + 0.5) * p.profile_step_m
-    xa = (p.anchor_i0 + np.arange(p.anchor_deg.size) + 0.5) * p.anchor_step_m
-    g2 = coarse_mean(p.gyro_deg, p.profile_i0, factor, p.anchor_i0, p.anchor_deg.size)
-    seg_len = length_m if length_m is not None else float(x[-1] - x[0] + p.profile_step_m)
-    anchors = p.anchor_deg.astype(float) - p.direction * p.offset_deg  # offset in travel direction
-    out = correct_profile(p.gyro_deg.astype(float), x, anchors, xa, g2, seg_len, params.drift)
-    p.indiv_deg = (np.full(p.gyro_deg.size, np.nan) if out is None else out).astype(np.float32)
-
-
-def _passes(
-    trip: Trip,
-    network: RoadNetwork,
-    match: Any,
-    sig: TripSignals,
-    cache: DemSegmentCache | None,
-    offset_deg: float,
-    params: EstimationParams,
-) -> list[PassProduct]:
-    ps = params.aggregation.profile_bin_m
-    asz = params.anchors.bin_m
-    factor = round(asz / ps)
-    out: list[PassProduct] = []
-    for mp in match.passes:
-        sl = slice(mp.start, mp.stop)
-        use = sig.use[sl]
-        if use.sum() < 10:
-            continue
-        seg = network.segments[mp.segment_index]
-        d = match.distance_m[sl]
-        sign = float(mp.direction)
-        ok = use & np.isfinite(d)
-        if not ok.any():
-            continue
-        pidx = np.floor(np.clip(d, 0.0, seg.length_m - 1e-6) / ps).astype(np.int64)
-        i0 = int(pidx[ok].min())
-        n = int(pidx[ok].max()) - i0 + 1
-        if n * ps < params.matching.min_pass_m:
-            continue
-        loc = np.where(ok, pidx - i0, -1)
-        gyro, _ = bin_mean(loc, sign * sig.gyro_pitch_deg[sl], n)
-        tt = sig.t_s[sl]
-        tbin, _ = bin_mean(loc, tt - tt[0], n)
-        aidx = np.floor(np.clip(d, 0.0, seg.length_m - 1e-6) / asz).astype(np.int64)
-        j0 = i0 // factor
-        m = (i0 + n - 1) // factor - j0 + 1
-        aloc = np.where(ok & sig.stable[sl], aidx - j0, -1)
-        anchors, _ = bin_mean(
-            aloc, sign * sig.acc_pitch_deg[sl], m, params.anchors.min_samples_per_bin
-        )
-        # a pass must be drift-correctable: the gyro's level is arbitrary
-        if cache is not None:
-            dem_grade_full = cache.grade(network, mp.segment_index)
-            dem_grade = np.full(m, np.nan)
-            hi = min(j0 + m, dem_grade_full.size)
-            dem_grade[: hi - j0] = dem_grade_full[j0:hi]
-        else:
-            dem_grade = np.full(m, np.nan)
-        g2 = coarse_mean(gyro, i0, factor, j0, m)
-        pp = PassProduct(
-            trip_id=trip.trip_id,
-            source_id=trip.source_id,
-            segment_id=seg.segment_id,
-            direction=int(mp.direction),
-            profile_i0=i0,
-            gyro_deg=gyro.astype(np.float32),
-            time_s=tbin.astype(np.float32),
-            indiv_deg=np.full(n, np.nan, dtype=np.float32),
-            anchor_i0=j0,
-            anchor_deg=anchors.astype(np.float32),
-            dem_grade_deg=dem_grade.astype(np.float32),
-            similarity=np.full(m, np.nan, dtype=np.float32),
-            t_start_s=float(tt[0]),
-            t_end_s=float(tt[-1]),
-            profile_step_m=ps,
-            anchor_step_m=asz,
-            offset_deg=offset_deg,
-        )
-        # similarity of the DEM grade with the gyro grade, drift-corrected against the
-        # uncorrected anchors (var(P - Q) ignores the offset)
-        base = correct_profile(
-            gyro,
-            (i0 + np.arange(n) + 0.5) * ps,
-            anchors,
-            (j0 + np.arange(m) + 0.5) * asz,
-            g2,
-            seg.length_m,
-            params.drift,
-        )
-        if base is not None and cache is not None:
-            q = coarse_mean(base, i0, factor, j0, m)
-            pp.similarity = similarity(dem_grade, q, asz, params.offset.d_sim_m).astype(np.float32)
-        if base is not None:
-            # the drift fit is linear in the anchors and its robust weights see only residuals,
-            # so against offset-corrected anchors it is this profile shifted by the offset
-            pp.indiv_deg = (base - pp.direction * pp.offset_deg).astype(np.float32)
-        out.append(pp)
-    return out
-
-
-ProgressFn = Callable[[str], None]
+def _signals(s: TripState) -> TripSignals:
+    signals = TripSignals(
+        s.timeline.t_s,
+        s.timeline.rate_hz,
+        s.speed_mps,
+        s.accel_mps2,
+        s.odometer_m,
+        s.gyro_pitch_deg,
+        s.acc_pitch_deg,
+        s.stable,
+        s.stationary,
+        s.use,
+        s.track_lon_deg,
+        s.track_lat_deg,
+    )
+    signals.extras.update(
+        {
+            "roll_rad": s.roll_rad,
+            "suspension": s.suspension,
+            "alignment": s.alignment,
+            "track": s.track,
+            "match": s.match,
+            "vehicle": s.vehicle,
+            "gyro_vehicle_raw": s.timeline.gyro @ s.alignment.rotation.T,
+        }
+    )
+    return signals

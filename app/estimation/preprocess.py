@@ -10,6 +10,8 @@ import numpy as np
 from scipy import signal
 
 from app.estimation.params import PreprocessParams
+from app.estimation.robust import MAD_TO_SIGMA
+from app.geodesy import TrackPlane
 from app.trips.model import GpsSeries, SpeedSeries, Trip, Vector3Series
 
 
@@ -106,32 +108,40 @@ def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
     return Timeline(t, params.rate_hz, a, g, valid)
 
 
-def gps_speed(gps: GpsSeries) -> tuple[np.ndarray, np.ndarray]:
-    """GNSS speed (m/s) per fix: Doppler speed where reported, else from positions."""
+def gps_speed(gps: GpsSeries, params: PreprocessParams) -> tuple[np.ndarray, np.ndarray]:
+    """GNSS speed per fix: Doppler speed where reported, else from positions.
+
+    Returns the fix times (k,) s and speeds (k,) m/s, outliers replaced (`hampel`) and clipped
+    to [0, `max_gnss_speed_mps`].
+    """
     v = gps.speed_mps.copy()
     missing = ~np.isfinite(v)
     if missing.any():
-        lat0 = np.radians(np.nanmedian(gps.lat_deg))
-        x = np.radians(gps.lon_deg) * np.cos(lat0) * 6_371_000.0
-        y = np.radians(gps.lat_deg) * 6_371_000.0
+        x, y = TrackPlane.around(gps.lon_deg, gps.lat_deg).to_xy(gps.lon_deg, gps.lat_deg)
         step = np.hypot(np.diff(x), np.diff(y))
         dt = np.maximum(np.diff(gps.t_s), 1e-3)
         v_pos = np.concatenate(([0.0], step / dt))
-        v_pos = np.convolve(v_pos, np.ones(3) / 3, mode="same")
+        k = params.position_speed_fixes
+        v_pos = np.convolve(v_pos, np.ones(k) / k, mode="same")
         v[missing] = v_pos[missing]
-    return gps.t_s, np.clip(hampel(v), 0.0, 90.0)
+    v = hampel(
+        v, params.hampel_half_window_fixes, params.hampel_n_sigma, params.hampel_min_deviation_mps
+    )
+    return gps.t_s, np.clip(v, 0.0, params.max_gnss_speed_mps)
 
 
-def hampel(x: np.ndarray, half_window: int = 3, n_sigma: float = 3.0) -> np.ndarray:
-    """Replace samples further than n_sigma robust deviations from their running median
-    (a multipath speed outlier) by that median."""
+def hampel(
+    x: np.ndarray, half_window: int = 3, n_sigma: float = 3.0, min_deviation: float = 0.05
+) -> np.ndarray:
+    """Replace samples further than n_sigma robust deviations (at least `min_deviation`) from
+    their running median over 2 half_window + 1 samples (a multipath speed outlier) by it."""
     if x.size < 2 * half_window + 1:
         return x
     pad = np.pad(x, half_window, mode="edge")
     windows = np.lib.stride_tricks.sliding_window_view(pad, 2 * half_window + 1)
     med = np.median(windows, axis=1)
-    mad = 1.4826 * np.median(np.abs(windows - med[:, None]), axis=1)
-    bad = np.abs(x - med) > n_sigma * np.maximum(mad, 0.05)
+    mad = MAD_TO_SIGMA * np.median(np.abs(windows - med[:, None]), axis=1)
+    bad = np.abs(x - med) > n_sigma * np.maximum(mad, min_deviation)
     out = x.copy()
     out[bad] = med[bad]
     return out
@@ -168,25 +178,27 @@ def _xcorr_lag(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[int, float]:
 
 
 def estimate_obd_offset_from_gps(
-    obd: SpeedSeries, gps: GpsSeries, max_offset_s: float
+    obd: SpeedSeries, gps_t_s: np.ndarray, gps_speed_mps: np.ndarray, params: PreprocessParams
 ) -> tuple[float, float]:
     """Clock offset (s) to ADD to OBD time stamps so OBD speed lines up with GNSS speed.
 
-    Cross-correlates the two speeds' derivatives at 10 Hz (derivatives give a sharp peak;
-    speeds themselves a broad one). GNSS Doppler speed is time-stamped on the phone clock.
-    Returns (offset_s, peak correlation).
+    Cross-correlates the two speeds' derivatives at `obd_clock_rate_hz` (derivatives give a
+    sharp peak; speeds themselves a broad one) within +-`max_obd_clock_offset_s`. GNSS Doppler
+    speed (`gps_speed`, (k,) m/s at `gps_t_s`) is time-stamped on the phone clock.
+    Returns (offset_s, peak correlation); (0, 0) when the streams overlap too little.
     """
-    t_g, v_g = gps_speed(gps)
+    t_g, v_g = gps_t_s, gps_speed_mps
+    max_offset_s = params.max_obd_clock_offset_s
     lo = max(obd.t_s[0], t_g[0])
     hi = min(obd.t_s[-1], t_g[-1])
-    if hi - lo < 60.0:
+    if hi - lo < params.obd_clock_min_overlap_s:
         return 0.0, 0.0
-    rate = 10.0
+    rate = params.obd_clock_rate_hz
     t = np.arange(lo - max_offset_s, hi + max_offset_s, 1.0 / rate)
     vg = np.interp(t, t_g, v_g)
     vo = np.interp(t, obd.t_s, obd.speed_mps)
-    ag = np.gradient(lowpass(vg, 0.3, rate), 1.0 / rate)
-    ao = np.gradient(lowpass(vo, 0.3, rate), 1.0 / rate)
+    ag = np.gradient(lowpass(vg, params.obd_clock_lowpass_hz, rate), 1.0 / rate)
+    ao = np.gradient(lowpass(vo, params.obd_clock_lowpass_hz, rate), 1.0 / rate)
     lag, corr = _xcorr_lag(ag, ao, int(max_offset_s * rate))
     # ao[i + lag] ~ ag[i]: OBD events appear `lag` samples later -> subtract that time
     return -lag / rate, corr
@@ -198,21 +210,31 @@ def refine_offset_with_accelerometer(
     obd_t: np.ndarray,
     obd_v: np.ndarray,
     coarse_s: float,
-    search_s: float,
     rate_hz: float,
-    speed_cutoff_hz: float,
+    params: PreprocessParams,
 ) -> tuple[float, float]:
     """Refine the OBD clock offset by cross-correlating OBD-derived acceleration with the
-    accelerometer's forward component (both high-passed to drop the grade's contribution)."""
-    dec = max(int(rate_hz // 50), 1)
+    accelerometer's forward component (both high-passed at `obd_clock_highpass_hz` to drop the
+    grade's contribution), within +-`obd_clock_refine_s` of `coarse_s`.
+
+    Parameters
+    ----------
+    t : (n,) timeline, s; forward_acc : (n,) specific force along y_u, m/s^2.
+    obd_t, obd_v : OBD-II time stamps (s, OBD clock) and speeds (m/s).
+    coarse_s : the coarse offset (s) to refine.
+
+    Returns (offset_s, peak correlation).
+    """
+    speed_cutoff_hz = params.speed_lowpass_cutoff_hz
+    dec = max(int(rate_hz // params.obd_clock_refine_rate_hz), 1)
     tt = t[::dec]
     r = rate_hz / dec
     fwd = forward_acc[::dec]
     v = np.interp(tt, obd_t + coarse_s, obd_v)
     a_obd = np.gradient(lowpass(v, speed_cutoff_hz, r), 1.0 / r)
     f = lowpass(fwd, speed_cutoff_hz, r)
-    sos = signal.butter(2, 0.05 / (0.5 * r), btype="high", output="sos")
+    sos = signal.butter(2, params.obd_clock_highpass_hz / (0.5 * r), btype="high", output="sos")
     a_obd = signal.sosfiltfilt(sos, a_obd)
     f = signal.sosfiltfilt(sos, f)
-    lag, corr = _xcorr_lag(f, a_obd, int(search_s * r))
+    lag, corr = _xcorr_lag(f, a_obd, int(params.obd_clock_refine_s * r))
     return coarse_s - lag / r, corr

@@ -66,30 +66,33 @@ def mode_response(
 
 
 def _event_windows(
-    speed_mps: np.ndarray, stops: list[tuple[int, int]], rate_hz: float, v_max_mps: float = 3.5
+    speed_mps: np.ndarray, stops: list[tuple[int, int]], rate_hz: float, params: SuspensionParams
 ) -> list[slice]:
-    """Sample windows around arrivals at and departures from stops, while slower than v_max.
+    """Sample windows around arrivals at and departures from stops, while slower than
+    `event_max_speed_mps`.
 
     In those windows the car moves a few metres, so the road grade under it barely changes.
     """
     out: list[slice] = []
     n = speed_mps.size
-    settle = int(1.5 * rate_hz)
-    horizon = int(10 * rate_hz)
-    fast = np.flatnonzero(speed_mps >= v_max_mps)  # samples where the car is no longer slow
+    settle = int(params.event_settle_s * rate_hz)
+    horizon = int(params.event_horizon_s * rate_hz)
+    min_motion = params.event_min_motion_s * rate_hz
+    # samples where the car is no longer slow
+    fast = np.flatnonzero(speed_mps >= params.event_max_speed_mps)
     for s0, s1 in stops:
-        if s1 - s0 < 1.0 * rate_hz:
+        if s1 - s0 < params.event_min_stop_s * rate_hz:
             continue
         # arrival: back from the stop to the last fast sample (at most `horizon` back)
         k = np.searchsorted(fast, s0) - 1
         i = max(int(fast[k]) if k >= 0 else 0, s0 - horizon, 0)
-        if s0 - i > 0.8 * rate_hz:
+        if s0 - i > min_motion:
             out.append(slice(i, min(s0 + settle, n)))
         # departure: forward from the stop to the first fast sample
         k = np.searchsorted(fast, s1)
         j = min(int(fast[k]) if k < fast.size else n - 1, s1 + horizon, n - 1)
-        if j - s1 > 0.8 * rate_hz:
-            out.append(slice(max(s1 - int(1.0 * rate_hz), 0), j))
+        if j - s1 > min_motion:
+            out.append(slice(max(s1 - int(params.event_departure_lead_s * rate_hz), 0), j))
     return out
 
 
@@ -99,18 +102,20 @@ def _event_fit(
     speed_mps: np.ndarray,
     stops: list[tuple[int, int]],
     rate_hz: float,
+    params: SuspensionParams,
 ) -> SuspensionFit | None:
     """k and the mode from the body's pitch while arriving at and leaving stops.
 
     theta_gyro(t) = c_event + k F(a)(t) inside each window (per-window level removed), fitted
-    by least squares for each mode on a small grid; the best-fitting mode wins.
+    by least squares for each mode on the grid `frequency_grid_hz` x `damping_grid`; the
+    best-fitting mode wins.
     """
-    wins = _event_windows(speed_mps, stops, rate_hz)
-    if len(wins) < 3:
+    wins = _event_windows(speed_mps, stops, rate_hz, params)
+    if len(wins) < params.min_events:
         return None
     best: SuspensionFit | None = None
     best_score = -np.inf
-    lead = int(5.0 * rate_hz)  # the mode forgets its start within a few seconds
+    lead = int(params.mode_lead_s * rate_hz)
     ctx = [slice(max(w.start - lead, 0), w.stop) for w in wins]
     # every window's context as one row of a padded 2-D array (padded at the end with its last
     # value, which a causal filter never sees before the end): one filter call per mode
@@ -126,8 +131,8 @@ def _event_fit(
     ys = [pitch_deg[w] - pitch_deg[w].mean() for w in wins]
     y = np.concatenate(ys)
     yy = max(float((y * y).sum()), 1e-12)
-    for f in (0.9, 1.1, 1.3, 1.5, 1.8):
-        for z in (0.3, 0.45, 0.65):
+    for f in params.frequency_grid_hz:
+        for z in params.damping_grid:
             b, a, zi = _mode_filter(f, z, rate_hz)
             cols = []
             for part in parts:
@@ -161,35 +166,41 @@ def estimate_suspension(
 ) -> SuspensionFit:
     """Fit k (deg per m/s^2) from the gyroscope pitch and the longitudinal acceleration.
 
-    Uses the pitch while arriving at and leaving stops when the trip has at least three such
-    moments, else a
-    regression of the pitch rate on the rate of the modelled response in 0.15-0.8 Hz (where the
-    speed-derived acceleration is trustworthy).
+    Uses the pitch while arriving at and leaving stops when the trip has at least `min_events`
+    such moments, else a regression of the pitch rate on the rate of the modelled response in
+    `fallback_band_hz` (where the speed-derived acceleration is trustworthy).
+
+    Parameters
+    ----------
+    pitch_gyro_deg, accel_mps2 : (n,) gyro pitch (Eq. 1) and longitudinal acceleration.
+    stationary : (n,) bool; stops : stationary sample ranges; speed_mps : (n,) speed.
     """
     default = SuspensionFit(0.0, params.natural_frequency_hz, params.damping_ratio, 0.0)
-    if not params.enabled or pitch_gyro_deg.size < 10 * rate_hz:
+    if not params.enabled or pitch_gyro_deg.size < params.min_trip_s * rate_hz:
         return default
     if stops and speed_mps is not None:
-        # the mode is below 2 Hz and the pitch already low-passed at 4 Hz: fit at ~50 Hz
-        dec = max(round(rate_hz / 50.0), 1)
+        # the mode is below 2 Hz and the pitch already low-passed at 4 Hz: fit at a lower rate
+        dec = max(round(rate_hz / params.event_fit_rate_hz), 1)
         fit = _event_fit(
             pitch_gyro_deg[::dec],
             accel_mps2[::dec],
             speed_mps[::dec],
             [(s0 // dec, s1 // dec) for s0, s1 in stops],
             rate_hz / dec,
+            params,
         )
         if fit is not None:
             fit.k_deg_per_mps2 = float(np.clip(fit.k_deg_per_mps2, 0.0, params.max_k_deg_per_mps2))
             fit.k_squat_deg_per_mps2 = float(np.clip(fit.k_squat, 0.0, params.max_k_deg_per_mps2))
             return fit
-    dec = max(round(rate_hz / 20.0), 1)
+    dec = max(round(rate_hz / params.fallback_rate_hz), 1)
     r = rate_hz / dec
-    p = lowpass(pitch_gyro_deg, 4.0, rate_hz)[::dec]
+    p = lowpass(pitch_gyro_deg, params.fallback_lowpass_hz, rate_hz)[::dec]
     a = accel_mps2[::dec]
     moving = ~stationary[::dec]
     p_rate = np.gradient(p, 1.0 / r)
-    band = signal.butter(2, [0.15 / (0.5 * r), 0.8 / (0.5 * r)], btype="band", output="sos")
+    lo_hz, hi_hz = params.fallback_band_hz
+    band = signal.butter(2, [lo_hz / (0.5 * r), hi_hz / (0.5 * r)], btype="band", output="sos")
     y = signal.sosfiltfilt(band, p_rate)
     u = np.gradient(mode_response(a, params.natural_frequency_hz, params.damping_ratio, r), 1.0 / r)
     u = signal.sosfiltfilt(band, u)

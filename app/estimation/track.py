@@ -80,7 +80,7 @@ def track_bins(
     cuts = cuts[(cuts >= 0) & (cuts <= total)]
     merged: list[float] = [float(cuts[0])]
     for c in cuts[1:]:
-        if c - merged[-1] >= 30.0:  # pieces shorter than 30 m join their neighbour
+        if c - merged[-1] >= drift.min_piece_m:  # shorter pieces join their neighbour
             merged.append(float(c))
     if merged[-1] < total:
         merged[-1] = total

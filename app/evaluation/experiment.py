@@ -16,7 +16,8 @@ from app.elevation import Dem, grade_from_elevation, open_dem
 from app.estimation.grid import profile_points
 from app.estimation.offset import high_similarity_regions, paper_offset
 from app.estimation.params import AggregationMethod, EstimationParams
-from app.estimation.pipeline import DemSegmentCache, _indiv, estimate_trip
+from app.estimation.passes import DemSegmentCache, indiv_profile
+from app.estimation.pipeline import estimate_trip
 from app.estimation.products import PassProduct, TripResult
 from app.evaluation.baselines import DEM_BASELINE_WINDOW_M, DEM_SMOOTH_WINDOW_M, third_pitch_deg
 from app.evaluation.metrics import ErrorSample
@@ -117,7 +118,7 @@ def process_all(
     keep: bool,
     progress: Progress | None,
 ) -> Processed:
-    cache = DemSegmentCache(world.dem, params.offset.dem_grade_window_m, params.anchors.bin_m)
+    cache = DemSegmentCache.for_params(world.dem, params)
     results, signals = [], {}
     for trip in trips:
         r = estimate_trip(
@@ -314,6 +315,7 @@ def paper_offsets(
                 o = paper_offset(
                     p.direction * p.anchor_deg[lo:hi].astype(float),
                     p.direction * p.dem_grade_deg[lo:hi].astype(float),
+                    params.offset.min_region_anchors,
                 )
                 if o is not None:
                     found.append((0.5 * (p.t_start_s + p.t_end_s), o))
@@ -346,7 +348,7 @@ def with_pass_offsets(
                 if offsets is None
                 else offsets.get(r.trip_id, {}).get(p.segment_id, 0.0),
             )
-            _indiv(q, params, None)
+            indiv_profile(q, params)
             passes.append(q)
         out.append(replace(r, passes=passes))
     return out

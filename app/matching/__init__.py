@@ -4,8 +4,8 @@
 `app.matching.hmm` for the transition model.
 """
 
-from app.estimation.params import MatchParams
 from app.matching.matcher import match_trip
+from app.matching.params import MatchParams
 from app.matching.result import MatchedPass, MatchingError, MatchResult
 
 __all__ = ["MatchParams", "MatchResult", "MatchedPass", "MatchingError", "match_trip"]

@@ -20,9 +20,9 @@ import itertools
 import numpy as np
 from numpy.typing import ArrayLike
 
-from app.estimation.params import MatchParams
 from app.matching.candidates import CandidateStates, find_candidates
 from app.matching.hmm import TransitionModel, viterbi
+from app.matching.params import MatchParams
 from app.matching.refine import ChainRoute, GnssErrorModel, OdometerMap, chain_route, fit_chain
 from app.matching.result import MatchedPass, MatchingError, MatchResult
 from app.matching.routing import route_paths
