@@ -14,6 +14,10 @@ import numpy as np
 from app.estimation.params import DriftParams
 from app.estimation.robust import mad_sigma
 
+# weight of the light curvature term (per knot, relative to the data's total weight): it only
+# keeps windows without anchors well posed
+_CURVATURE_WEIGHT = 1e-3
+
 
 def window_m(segment_length_m: float, anchor_x_m: np.ndarray, params: DriftParams) -> float:
     """Eq. 7: wind_drift = max(R_L / 3, max D_anch), bounded to [min_window_m, max_window_m]."""
@@ -65,7 +69,7 @@ def fit_drift(
     D1 = np.diff(np.eye(n_k), 1, axis=0)
     D2 = np.diff(np.eye(n_k), 2, axis=0) if n_k >= 3 else np.zeros((0, n_k))
     lam1 = (anchor_sigma_deg / slope_prior_deg_per_m) ** 2 / (h * h)
-    lam2 = 1e-3 * max(float(w.sum()), 1.0) / max(n_k, 1)
+    lam2 = _CURVATURE_WEIGHT * max(float(w.sum()), 1.0) / max(n_k, 1)
     c = np.zeros(n_k)
     for it in range(2):
         AtW = A.T * w

@@ -57,6 +57,12 @@ def lowpass(
     return signal.sosfiltfilt(sos, x, axis=axis, padlen=padlen)
 
 
+def _coarse_rate_hz(cutoff_hz: float) -> float:
+    """Rate of the coarse grid a slow low-pass runs on: 20x its cut-off (what a zero-phase
+    2nd-order filter needs to be exact to well below a percent), at least 10 Hz."""
+    return max(20.0 * cutoff_hz, 10.0)
+
+
 def lowpass_slow(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
     """`lowpass` for cut-offs far below the sample rate, computed at a reduced rate.
 
@@ -64,7 +70,7 @@ def lowpass_slow(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
     filter), low-passed there and interpolated back at the block centres, so the result keeps
     zero phase; 10-100x cheaper than filtering every sample of an hour at 200 Hz.
     """
-    factor = int(rate_hz // max(20.0 * cutoff_hz, 10.0))
+    factor = int(rate_hz // _coarse_rate_hz(cutoff_hz))
     if factor < 4 or x.shape[0] < 64 * factor:
         return lowpass(x, cutoff_hz, rate_hz)
     n = x.shape[0] // factor * factor
@@ -155,7 +161,7 @@ def speed_on_timeline(
     The smoothing runs on a grid of ~20x the cut-off (a speed sampled at 1-10 Hz holds nothing
     faster), then the result is interpolated onto the timeline.
     """
-    grid_hz = max(20.0 * cutoff_hz, 10.0)
+    grid_hz = _coarse_rate_hz(cutoff_hz)
     if t.size < 64 or grid_hz >= rate_hz:
         v = np.interp(t, t_src, v_src, left=v_src[0], right=v_src[-1])
         return np.clip(lowpass(v, cutoff_hz, rate_hz), 0.0, None)

@@ -1,13 +1,17 @@
-"""The evaluation report: PNG figures, a self-contained index.html and results.json."""
+"""The evaluation report: PNG figures, a self-contained index.html and results.json.
+
+The figures are drawn here (matplotlib); the page is the Jinja2 template
+`templates/report.html`, which receives them as base64 PNGs and the tables as rows of cells.
+"""
 
 from __future__ import annotations
 
 import base64
-import html
 import io
 from pathlib import Path
 from typing import Any
 
+import jinja2
 import matplotlib
 
 matplotlib.use("Agg")
@@ -88,17 +92,24 @@ def _cdf_figure(
     return fig
 
 
-def _table(rows: list[list[Any]], head: list[str]) -> str:
-    def cell(v: Any) -> str:
-        if v is None:
-            return "—"
-        if isinstance(v, float):
-            return f"{v:.3f}"
-        return html.escape(str(v))
+def _cell(v: Any) -> str:
+    """A table cell: floats to three decimals, a dash for a missing value."""
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return str(v)
 
-    h = "".join(f"<th>{html.escape(c)}</th>" for c in head)
-    body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in r) + "</tr>" for r in rows)
-    return f"<table><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
+
+def _template() -> jinja2.Template:
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("app.evaluation", "templates"),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,  # a missing value is an error, not a blank
+        keep_trailing_newline=False,
+    )
+    env.filters["cell"] = _cell
+    return env.get_template("report.html")
 
 
 def write_report(results: dict[str, Any], out: Path) -> Path:
@@ -110,7 +121,6 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     worlds: list[dict[str, Any]] = results["worlds"]
     pooled = results["pooled"]
     first = worlds[0]
-    sections: list[str] = []
     img: dict[str, str] = {}
 
     # 1. Fig. 12: AE and GE CDFs
@@ -136,11 +146,11 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         out,
         "fig12b_ge_cdf.png",
     )
-    rows = []
+    accuracy = []
     for name, s in pooled["methods"].items():
         pa = PAPER_AE.get(name, (None, None))
         pg = PAPER_GE.get(name, (None, None))
-        rows.append(
+        accuracy.append(
             [
                 name,
                 s.get("ae50_deg"),
@@ -154,27 +164,6 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
                 s.get("coverage"),
             ]
         )
-    sections.append(
-        "<h2>1. Accuracy against the baselines (Fig. 12)</h2>"
-        "<p>Absolute error (AE) of the grade at every metre of road and the error of its change over 10 m (GE), "
-        "50th/90th percentiles over every metre of every seed, next to the paper's figures.</p>"
-        + _table(
-            rows,
-            [
-                "method",
-                "AE50",
-                "paper",
-                "AE90",
-                "paper",
-                "GE50",
-                "paper",
-                "GE90",
-                "paper",
-                "coverage",
-            ],
-        )
-        + f'<img src="data:image/png;base64,{img["fig12a"]}"><img src="data:image/png;base64,{img["fig12b"]}">'
-    )
 
     # 2. Table 1
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -222,10 +211,10 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     ax[1].legend(fontsize=7)
     ax[1].set_title("Accuracy")
     img["table1"] = _png(fig, out, "table1_thresholds.png")
-    rows = []
+    thresholds = []
     for r in first["table1"]:
         p = PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])]
-        rows.append(
+        thresholds.append(
             [
                 f"{r['acc_thresh_mps2']}, {r['jerk_thresh_mps3']}",
                 r["density_per_500m"],
@@ -236,23 +225,6 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
                 p[2],
             ]
         )
-    sections.append(
-        "<h2>2. Anchor thresholds (Table 1)</h2><p>Density counts 2 m anchor bins (the paper's unit is not stated; "
-        f"its counts are far lower). World: {html.escape(first['world'])}.</p>"
-        + _table(
-            rows,
-            [
-                "acc, jerk",
-                "density /500 m",
-                "paper",
-                "mean AE Indiv-Anch",
-                "paper",
-                "mean AE Agg-Prof-Final",
-                "paper",
-            ],
-        )
-        + f'<img src="data:image/png;base64,{img["table1"]}">'
-    )
 
     # 3. Fig. 15: offset correction
     orr = first["offset_regions"]
@@ -277,20 +249,9 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     ax[1].set_title("With and without offset correction (Fig. 15b)")
     ax[1].legend(fontsize=7)
     img["fig15"] = _png(fig, out, "fig15_offset.png")
-    rows = [
+    offsets = [
         [k, v.get("ae50_deg"), v.get("ae90_deg")] for k, v in pooled["offset_correction"].items()
     ]
-    sections.append(
-        "<h2>3. Offset correction (Fig. 15)</h2>"
-        f"<p>High-similarity regions: {orr['regions_m']:.0f} m of {orr['route_m']:.0f} m of route "
-        f"({100 * orr['regions_m'] / max(orr['route_m'], 1):.0f} %; the paper: 14 %). "
-        f"DEM AE50/AE90 in them {orr['dem_in_regions']['ae50_deg']} / {orr['dem_in_regions']['ae90_deg']} deg, "
-        f"over the whole route {orr['dem_whole_route']['ae50_deg']} / {orr['dem_whole_route']['ae90_deg']} deg. "
-        "Our default offset is the per-trip elevation fit (docs/evaluation.md); -Paper-Off rows use Eq. 8 with "
-        "the cross-trip similarity exactly as the paper describes.</p>"
-        + _table(rows, ["variant", "AE50", "AE90"])
-        + f'<img src="data:image/png;base64,{img["fig15"]}">'
-    )
 
     # 4. Fig. 17: aggregation
     fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
@@ -311,7 +272,7 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
     ax[2].set_title("More trips, better grade (Fig. 17c)")
     ax[2].legend(fontsize=8)
     img["fig17"] = _png(fig, out, "fig17_aggregation.png")
-    rows = [
+    aggregation = [
         [
             k,
             v["anchors"].get("ae50_deg"),
@@ -321,24 +282,6 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         ]
         for k, v in pooled["aggregation"].items()
     ]
-    sections.append(
-        "<h2>4. Aggregation (Fig. 17) and truth discovery beyond CRH</h2>"
-        + _table(
-            rows,
-            [
-                "method",
-                "Agg-Anch AE50",
-                "Agg-Anch AE90",
-                "Agg-Prof-Final AE50",
-                "Agg-Prof-Final AE90",
-            ],
-        )
-        + _table(
-            [[r["n_trips"], r["ae50_deg"], r["ae90_deg"], r["draws"]] for r in tv],
-            ["trips", "AE50", "AE90", "random draws"],
-        )
-        + f'<img src="data:image/png;base64,{img["fig17"]}">'
-    )
 
     # 5. Fig. 11: segment profiles
     profs = first["segment_profiles"]
@@ -368,59 +311,50 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
             ax_.legend(fontsize=7, ncol=4)
         axes[-1, 0].set_xlabel("distance along the segment (m)")
         img["fig11"] = _png(fig, out, "fig11_profiles.png")
-        sections.append(
-            "<h2>5. Profiles of individual segments (Fig. 11)</h2>"
-            f'<img src="data:image/png;base64,{img["fig11"]}">'
-        )
 
     # 6. Beyond the paper
-    extra = []
-    if "bad_source" in pooled:
-        b = pooled["bad_source"]
-        extra.append(
-            _table(
-                [
-                    [k, (b.get(k) or {}).get("ae50_deg"), (b.get(k) or {}).get("ae90_deg")]
-                    for k in ("clean_CRH", "CRH", "AVG", "GTM", "CATD")
-                ],
-                ["fleet with one loose holder", "AE50", "AE90"],
-            )
-        )
-    m = pooled["methods"]
-    extra.append(
-        f"<p>GPS speed only (no OBD-II): Agg-Prof-Final-GPS AE50/AE90 {m['Agg-Prof-Final-GPS'].get('ae50_deg')} / "
-        f"{m['Agg-Prof-Final-GPS'].get('ae90_deg')} deg; Indiv-Prof-GPS {m['Indiv-Prof-GPS'].get('ae50_deg')} / {m['Indiv-Prof-GPS'].get('ae90_deg')} deg.</p>"
-    )
-    sections.append("<h2>6. Beyond the paper: a bad source, GPS-only speed</h2>" + "".join(extra))
-
-    per_seed = _table(
+    bad = pooled.get("bad_source")
+    bad_source = (
         [
-            [
-                w["world"],
-                w["methods"]["Agg-Prof-Final"]["ae50_deg"],
-                w["methods"]["Agg-Prof-Final"]["ae90_deg"],
-                w["methods"]["Indiv-Prof"]["ae90_deg"],
-                w["methods"]["DEM"]["ae90_deg"],
-                w["methods"]["Agg-Prof-Final"]["coverage"],
-            ]
-            for w in worlds
-        ],
-        ["world", "Agg AE50", "Agg AE90", "Indiv AE90", "DEM AE90", "coverage"],
+            [k, (bad.get(k) or {}).get("ae50_deg"), (bad.get(k) or {}).get("ae90_deg")]
+            for k in ("clean_CRH", "CRH", "AVG", "GTM", "CATD")
+        ]
+        if bad is not None
+        else None
     )
+    m = pooled["methods"]
+    gps = {
+        key: {q: m[name].get(q) for q in ("ae50_deg", "ae90_deg")}
+        for key, name in (("agg", "Agg-Prof-Final-GPS"), ("indiv", "Indiv-Prof-GPS"))
+    }
+    per_seed = [
+        [
+            w["world"],
+            w["methods"]["Agg-Prof-Final"]["ae50_deg"],
+            w["methods"]["Agg-Prof-Final"]["ae90_deg"],
+            w["methods"]["Indiv-Prof"]["ae90_deg"],
+            w["methods"]["DEM"]["ae90_deg"],
+            w["methods"]["Agg-Prof-Final"]["coverage"],
+        ]
+        for w in worlds
+    ]
     head = results.get("header", {})
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>roadgrade evaluation</title>
-<style>body{{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}}
-table{{border-collapse:collapse;margin:.6em 0 1.2em}}td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}
-th{{background:#f3f3f3}}td:first-child{{text-align:left}}img{{max-width:100%;display:block;margin:.5em 0}}
-.note{{color:#555;font-size:.9em}}</style></head><body>
-<h1>roadgrade: the paper's evaluation, reproduced</h1>
-<p class="note">{html.escape(head.get("description", ""))}<br>Command: <code>{html.escape(head.get("command", ""))}</code>
- &middot; algorithm {html.escape(str(head.get("algorithm_version", "")))} &middot; {html.escape(str(head.get("generated", "")))}</p>
-<h2>Per seed</h2>{per_seed}
-<p class="note">Tables pool every metre of every seed; Table 1 and Figures 11-17 show the first seed.</p>
-{"".join(sections)}
-<p class="note">All numbers are in results.json next to this page; figures are also PNG files here.</p>
-</body></html>"""
+    page = _template().render(
+        head={
+            k: head.get(k, "") for k in ("description", "command", "algorithm_version", "generated")
+        },
+        img=img,
+        per_seed=per_seed,
+        accuracy=accuracy,
+        first_world=first["world"],
+        thresholds=thresholds,
+        regions=orr,
+        offsets=offsets,
+        aggregation=aggregation,
+        trips_vs_accuracy=[[r["n_trips"], r["ae50_deg"], r["ae90_deg"], r["draws"]] for r in tv],
+        bad_source=bad_source,
+        gps=gps,
+    )
     index = out / "index.html"
     index.write_text(page, encoding="utf-8")
     return index
