@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import shapely
 from scipy.spatial.transform import Rotation
+from synthetic import PERFECT_PHONE
 
 from app.simulation.drive import LANE_OFFSET_M, Motion, TripPath, build_trip_path, drive
 from app.simulation.fleet import _roads_geojson, _truth
@@ -272,15 +273,11 @@ def test_a_turned_phone_reads_the_vehicle_frame_signals_up_to_its_white_noise(
     # a phone whose only error is white noise (no bias, scale, cross-axis or drift): whatever
     # its mount, its readings turned into the vehicle frame are the vehicle's signals plus
     # isotropic noise of the datasheet density
+    noisy = PHONES["bmi160-class"]  # PERFECT_PHONE is this part without any error
     phone = replace(
-        PHONES["bmi160-class"],
-        acc_bias_mps2=0.0,
-        acc_scale=0.0,
-        acc_cross_axis=0.0,
-        gyro_turn_on_bias_dps=0.0,
-        gyro_scale=0.0,
-        gyro_cross_axis=0.0,
-        gyro_g_sensitivity_dps_per_g=0.0,
+        PERFECT_PHONE,
+        acc_noise_ug_rthz=noisy.acc_noise_ug_rthz,
+        gyro_noise_dps_rthz=noisy.gyro_noise_dps_rthz,
     )
     fleet = FleetConfig(gyro_drift_dps=0.0)
     sigma_acc = phone.acc_noise_ug_rthz * 1e-6 * GRAVITY_MPS2 * np.sqrt(phone.rate_hz / 2.0)

@@ -86,16 +86,7 @@ class GeoTiffDem:
         return col, row
 
     def elevation_m(self, lon_deg: ArrayLike, lat_deg: ArrayLike) -> np.ndarray:
-        """Elevation at WGS84 points, metres; NaN where void or outside the raster.
-
-        Parameters
-        ----------
-        lon_deg, lat_deg : array_like, broadcastable
-
-        Returns
-        -------
-        np.ndarray, float64, broadcast shape.
-        """
+        """Elevation at WGS84 points, metres; NaN where void or outside the raster (`Dem`)."""
         lon, lat = as_lonlat(lon_deg, lat_deg)
         if self._to_crs is None:
             x, y = lon, lat

@@ -99,16 +99,7 @@ class HgtDem:
         return col, row
 
     def elevation_m(self, lon_deg: ArrayLike, lat_deg: ArrayLike) -> np.ndarray:
-        """Elevation at WGS84 points, metres above EGM96; NaN where void or off the tile.
-
-        Parameters
-        ----------
-        lon_deg, lat_deg : array_like, broadcastable
-
-        Returns
-        -------
-        np.ndarray, float64, broadcast shape.
-        """
+        """Elevation at WGS84 points, metres above EGM96; NaN where void or off the tile (`Dem`)."""
         lon, lat = as_lonlat(lon_deg, lat_deg)
         col, row = self.pixel_coords(lon, lat)
         last = float(self.size - 1)

@@ -34,16 +34,7 @@ class DemMosaic:
         return f"DemMosaic({len(self.dems)} DEMs)"
 
     def elevation_m(self, lon_deg: ArrayLike, lat_deg: ArrayLike) -> np.ndarray:
-        """Elevation at WGS84 points, metres; NaN where no DEM has a value.
-
-        Parameters
-        ----------
-        lon_deg, lat_deg : array_like, broadcastable
-
-        Returns
-        -------
-        np.ndarray, float64, broadcast shape.
-        """
+        """Elevation at WGS84 points, metres; NaN where no DEM has a value (`Dem`)."""
         lon, lat = as_lonlat(lon_deg, lat_deg)
         flat_lon = lon.reshape(-1)
         flat_lat = lat.reshape(-1)

@@ -32,8 +32,16 @@ class Dem(Protocol):
     """Anything that gives ground elevation at WGS84 points."""
 
     def elevation_m(self, lon_deg: np.ndarray, lat_deg: np.ndarray) -> np.ndarray:
-        """Elevation in metres, float64, broadcast shape of the inputs; NaN where void or
-        outside the DEM."""
+        """Elevation at WGS84 points, metres; NaN where void or outside the DEM.
+
+        Parameters
+        ----------
+        lon_deg, lat_deg : array_like, broadcastable
+
+        Returns
+        -------
+        np.ndarray, float64, broadcast shape.
+        """
         ...
 
 

@@ -166,65 +166,48 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         )
 
     # 2. Table 1
+    rows1 = first["table1"]
+    paper1 = [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])] for r in rows1]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
-    labels = [f"{r['acc_thresh_mps2']}, {r['jerk_thresh_mps3']}" for r in first["table1"]]
-    ax[0].bar(
-        labels, [r["density_per_500m"] for r in first["table1"]], color="#1f77b4", label="ours"
-    )
-    ax[0].plot(
-        labels,
-        [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][0] for r in first["table1"]],
-        "ko",
-        label="paper",
-    )
+    labels = [f"{r['acc_thresh_mps2']}, {r['jerk_thresh_mps3']}" for r in rows1]
+    ax[0].bar(labels, [r["density_per_500m"] for r in rows1], color="#1f77b4", label="ours")
+    ax[0].plot(labels, [p[0] for p in paper1], "ko", label="paper")
     ax[0].set_ylabel("anchor bins per 500 m")
     ax[0].set_xlabel("acc_thresh (m/s²), jerk_thresh (m/s³)")
     ax[0].legend(fontsize=8)
     ax[0].set_title("Anchor density")
-    ax[1].plot(
-        labels, [r["indiv_anch_mean_ae_deg"] for r in first["table1"]], "o-", label="Indiv-Anch"
+    curves = (
+        ("indiv_anch_mean_ae_deg", 1, "o", "Indiv-Anch"),
+        ("agg_prof_final_mean_ae_deg", 2, "s", "Agg-Prof-Final"),
     )
-    ax[1].plot(
-        labels,
-        [r["agg_prof_final_mean_ae_deg"] for r in first["table1"]],
-        "s-",
-        label="Agg-Prof-Final",
-    )
-    ax[1].plot(
-        labels,
-        [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][1] for r in first["table1"]],
-        "o--",
-        color="gray",
-        mfc="none",
-        label="paper Indiv-Anch",
-    )
-    ax[1].plot(
-        labels,
-        [PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])][2] for r in first["table1"]],
-        "s--",
-        color="gray",
-        mfc="none",
-        label="paper Agg-Prof-Final",
-    )
+    for key, _, marker, name in curves:
+        ax[1].plot(labels, [r[key] for r in rows1], f"{marker}-", label=name)
+    for _, col, marker, name in curves:
+        ax[1].plot(
+            labels,
+            [p[col] for p in paper1],
+            f"{marker}--",
+            color="gray",
+            mfc="none",
+            label=f"paper {name}",
+        )
     ax[1].set_ylabel("mean AE (degrees)")
     ax[1].set_xlabel("acc_thresh (m/s²), jerk_thresh (m/s³)")
     ax[1].legend(fontsize=7)
     ax[1].set_title("Accuracy")
     img["table1"] = _png(fig, out, "table1_thresholds.png")
-    thresholds = []
-    for r in first["table1"]:
-        p = PAPER_TABLE1[(r["acc_thresh_mps2"], r["jerk_thresh_mps3"])]
-        thresholds.append(
-            [
-                f"{r['acc_thresh_mps2']}, {r['jerk_thresh_mps3']}",
-                r["density_per_500m"],
-                p[0],
-                r["indiv_anch_mean_ae_deg"],
-                p[1],
-                r["agg_prof_final_mean_ae_deg"],
-                p[2],
-            ]
-        )
+    thresholds = [
+        [
+            label,
+            r["density_per_500m"],
+            p[0],
+            r["indiv_anch_mean_ae_deg"],
+            p[1],
+            r["agg_prof_final_mean_ae_deg"],
+            p[2],
+        ]
+        for label, r, p in zip(labels, rows1, paper1, strict=True)
+    ]
 
     # 3. Fig. 15: offset correction
     orr = first["offset_regions"]

@@ -139,6 +139,11 @@ def _round(a: np.ndarray, decimals: int) -> np.ndarray:
     return np.round(np.asarray(a, float), decimals)
 
 
+def _vector_stream(t_s: np.ndarray, xyz: np.ndarray, decimals: int) -> dict[str, np.ndarray]:
+    """A three-axis stream of the trip format: time stamps to 0.1 ms, values to `decimals`."""
+    return {"t": _round(t_s, 4), **{a: _round(xyz[:, k], decimals) for k, a in enumerate("xyz")}}
+
+
 def generate(
     scenario: str | Scenario, seed: int, progress: Callable[[str], None] | None = None
 ) -> SimulatedWorld:
@@ -205,24 +210,9 @@ def generate(
         digest = hashlib.sha256(f"{sc.name}:{seed}:{k}".encode()).hexdigest()
         trip_id = f"{sc.name}-s{seed}-t{k + 1:02d}-{digest[:8]}"
         streams: dict[str, Any] = {
-            "accelerometer": {
-                "t": _round(imu.t_s + t0, 4),
-                "x": _round(imu.acc[:, 0], 4),
-                "y": _round(imu.acc[:, 1], 4),
-                "z": _round(imu.acc[:, 2], 4),
-            },
-            "gyroscope": {
-                "t": _round(imu.t_s + t0, 4),
-                "x": _round(imu.gyro[:, 0], 6),
-                "y": _round(imu.gyro[:, 1], 6),
-                "z": _round(imu.gyro[:, 2], 6),
-            },
-            "magnetometer": {
-                "t": _round(imu.mag_t_s + t0, 4),
-                "x": _round(imu.mag[:, 0], 2),
-                "y": _round(imu.mag[:, 1], 2),
-                "z": _round(imu.mag[:, 2], 2),
-            },
+            "accelerometer": _vector_stream(imu.t_s + t0, imu.acc, 4),
+            "gyroscope": _vector_stream(imu.t_s + t0, imu.gyro, 6),
+            "magnetometer": _vector_stream(imu.mag_t_s + t0, imu.mag, 2),
             "gps": {
                 "t": _round(gps.t_s + t0, 3),
                 "lat": _round(lat, 8),
