@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pyproj
 from numpy.typing import ArrayLike
 
 EARTH_RADIUS_M = 6_371_000.0  # sphere of `TrackPlane`
@@ -60,6 +59,10 @@ class LocalProjection:
             raise GeodesyError(f"projection centre longitude {lon0_deg!r} is not in [-180, 180]")
         if not (np.isfinite(lat0) and -90.0 < lat0 < 90.0):
             raise GeodesyError(f"projection centre latitude {lat0_deg!r} is not in (-90, 90)")
+        # pyproj takes a few tenths of a second to import; TrackPlane (parsing an upload, the
+        # plausibility checks) needs only numpy
+        import pyproj
+
         self.lon0_deg = lon0
         self.lat0_deg = lat0
         self.crs = pyproj.CRS.from_proj4(
