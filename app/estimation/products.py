@@ -197,6 +197,17 @@ class TripResult:
         }
 
 
+def grade_summary(grade_deg: np.ndarray) -> tuple[float | None, float | None]:
+    """(mean grade, steepest grade) in degrees of a profile (n,), NaN where unknown; (None,
+    None) without a known bin. The mean is the angle of the mean rise over run."""
+    g = np.asarray(grade_deg, dtype=float)
+    known = g[np.isfinite(g)]
+    if known.size == 0:
+        return None, None
+    mean = float(np.degrees(np.arctan(np.mean(np.tan(np.radians(known))))))
+    return mean, float(known[int(np.argmax(np.abs(known)))])
+
+
 @dataclass
 class SegmentEstimate:
     """The aggregated grade profile of one segment (Agg-Prof-Final), in geometry direction.
@@ -223,3 +234,14 @@ class SegmentEstimate:
     @property
     def coverage(self) -> float:
         return float(np.isfinite(self.grade_deg).mean()) if self.grade_deg.size else 0.0
+
+    @property
+    def mean_grade_deg(self) -> float | None:
+        """The mean rise over run where the profile is known, as an angle (deg): the mean of
+        tan(grade) over the known bins (their elevation change over their length)."""
+        return grade_summary(self.grade_deg)[0]
+
+    @property
+    def max_grade_deg(self) -> float | None:
+        """The profile's steepest known bin, signed (deg; > 0 uphill in geometry direction)."""
+        return grade_summary(self.grade_deg)[1]

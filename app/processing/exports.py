@@ -79,13 +79,12 @@ def grade_pct(grade_deg: np.ndarray | float) -> np.ndarray:
 
 def mean_grade(item: PublishedSegment) -> tuple[float | None, float | None]:
     """(degrees, percent) of the mean rise over run where the profile is known: the
-    elevation change along the known bins divided by their length."""
-    grade = item.arrays()["grade_deg"]
-    known = np.isfinite(grade)
-    if not known.any():
+    elevation change along the known bins divided by their length (stored at aggregation,
+    `SegmentEstimate.mean_grade_deg`)."""
+    deg = item.estimate.mean_grade_deg
+    if deg is None:
         return None, None
-    pct = float(np.mean(grade_pct(grade[known])))
-    return math.degrees(math.atan(pct / 100.0)), pct
+    return deg, float(grade_pct(deg))
 
 
 def osm_incline(pct: float | None) -> str | None:

@@ -230,6 +230,10 @@ class SegmentEstimateRow(Base):
     n_sources: Mapped[int] = mapped_column(Integer())
     n_devices: Mapped[int] = mapped_column(Integer(), index=True)
     coverage: Mapped[float] = mapped_column(Float())
+    # the profile's summary, stored at aggregation so that maps and lists need no array:
+    # SegmentEstimate.mean_grade_deg and .max_grade_deg (NULL without a known bin)
+    mean_grade_deg: Mapped[float | None] = mapped_column(Float(), nullable=True)
+    max_grade_deg: Mapped[float | None] = mapped_column(Float(), nullable=True)
     source_weights: Mapped[dict[str, float]] = mapped_column(JSON())
     input_digest: Mapped[str] = mapped_column(String(64))
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime())

@@ -12,7 +12,7 @@ import shapely
 from sqlalchemy import case, delete, func, select, text, update
 from sqlalchemy.orm import Session
 
-from app.estimation.products import PassProduct, SegmentEstimate
+from app.estimation.products import PassProduct, SegmentEstimate, grade_summary
 from app.store.codec import decode_f32, encode_f32
 from app.store.models import (
     PassRow,
@@ -311,6 +311,8 @@ def save_estimate(
     row.n_sources = int(est.n_sources)
     row.n_devices = int(n_devices)
     row.coverage = float(est.coverage)
+    # the summary of the profile as stored (float32), which is what readers decode
+    row.mean_grade_deg, row.max_grade_deg = grade_summary(decode_f32(row.grade_deg))
     row.source_weights = {str(k): float(v) for k, v in est.source_weights.items()}
     row.input_digest = digest
     row.updated_at = now
