@@ -1,7 +1,9 @@
 """Trip-only mode on a real drive with a ground-truth pose: comma2k19 (Toyota RAV4, San
 Francisco, 60 s). The drive has no stop, so the alignment falls back to the mean specific
-force and, with no DEM for San Francisco at hand, the profile keeps an offset (the drive's mean
-pitch); its shape is what this test bounds, and both figures are printed."""
+force and its anchors keep an offset (the drive's mean pitch, -0.86 deg); with no DEM for San
+Francisco at hand, the drive's own GNSS altitude carries the level (`app.estimation.height`).
+The test bounds the absolute error against the INS truth (issue 9's targets: AE50 <= 0.25,
+AE90 <= 0.5 deg) and the shape (the error less its median); both are printed."""
 
 from __future__ import annotations
 
@@ -30,7 +32,8 @@ def comma_trip(base: Path) -> tuple[dict, np.ndarray, np.ndarray]:
         load("processed_log/GNSS/live_gnss_ublox/value"),
     )
     can_t, can = load("processed_log/CAN/speed/t"), load("processed_log/CAN/speed/value")[:, 0]
-    # u-blox rows: lat, lon, speed m/s, UTC ms, bearing deg, accuracy m; its UTC stamp maps
+    # u-blox rows: lat, lon, speed m/s, UTC ms, altitude m, bearing deg (the course agrees
+    # with the track's: 2-3 deg, north-north-east); its UTC stamp maps
     # the logs' boot clock to the UNIX epoch
     to_epoch = float(np.median(gnss[:, 3] / 1000.0 - gnss_t))
     doc = {
@@ -52,8 +55,8 @@ def comma_trip(base: Path) -> tuple[dict, np.ndarray, np.ndarray]:
                 "lat": gnss[:, 0],
                 "lon": gnss[:, 1],
                 "speed": gnss[:, 2],
-                "bearing": gnss[:, 4],
-                "accuracy": gnss[:, 5],
+                "bearing": gnss[:, 5],
+                "altitude": gnss[:, 4],
             },
             "obd_speed": {"t": can_t + to_epoch, "speed": can},
         },
@@ -78,10 +81,12 @@ def test_trip_only_profile_on_the_comma2k19_drive() -> None:
     res = estimate_trip(parse_trip(doc), keep_signals=True)
     assert res.status == "processed", res.reason
     assert res.calibration is not None and res.calibration.method == "fallback-mean"
+    assert res.offset_method == "heights" and res.level_sources["gnss"]["share"] > 0.5
+    assert res.offset_se_deg is not None and res.offset_se_deg < 0.5
     sig = res.signals
-    track = sig.extras["track"]
-    truth = np.interp(track.time_s + sig.t_s[0], t_pose, grade_true)
-    err = track.grade_deg - truth
+    assert res.track is not None
+    truth = np.interp(res.track.time_s + sig.t_s[0], t_pose, grade_true)
+    err = res.track.grade_deg - truth
     ok = np.isfinite(err)
     assert ok.mean() > 0.9
     bias = float(np.median(err[ok]))
@@ -95,7 +100,9 @@ def test_trip_only_profile_on_the_comma2k19_drive() -> None:
     )
     assert np.percentile(shape, 50) < 0.25
     assert np.percentile(shape, 90) < 0.5
-    assert abs(bias) < 2.0
+    assert np.percentile(ae, 50) <= 0.25
+    assert np.percentile(ae, 90) <= 0.5
+    assert abs(bias) < 0.25
 
 
 def test_the_comma2k19_trip_converts_to_a_valid_trip() -> None:

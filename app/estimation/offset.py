@@ -179,28 +179,20 @@ def elevation_offset(
     return ElevationFit(off, float(inlier.sum() * step_m * thin), span, scale)
 
 
-def _revisit_rows(
-    distance_m: np.ndarray,
-    h: np.ndarray,
-    chain: np.ndarray,
-    chains: np.ndarray,
-    xy_m: np.ndarray,
-    grid: np.ndarray,
-    s_mean: float,
-    params: OffsetParams,
+def revisit_pairs(
+    distance_m: np.ndarray, xy_m: np.ndarray, grid: np.ndarray, params: OffsetParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Loop closures: where the trip passes a place again, its elevation is the same, so
-    h(s1) - h(s2) = b (s1 - s2) without any DEM. One pair per `revisit_step_m` of road, places
-    within `revisit_radius_m`, at least `revisit_min_separation_m` of driving apart.
+    """Loop closures: where the trip passes a place again, its elevation is the same. One pair
+    per `revisit_step_m` of road, places within `revisit_radius_m`, at least
+    `revisit_min_separation_m` of driving apart, among the `grid` points.
 
-    Returns rows of the design (chain intercept differences, slope per km), observations and
-    their standard deviations (the integrated grade's error grows like sqrt(distance)).
+    Returns (first, second, sigma): index pairs (first earlier on the odometer) and the error of
+    the integrated grade between them (m; it grows like sqrt(distance)).
     """
     from scipy.spatial import cKDTree
 
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
     idx = np.flatnonzero(grid & np.isfinite(xy_m).all(axis=1))
-    n_cols = chains.size + 1
-    empty = (np.zeros((0, n_cols)), np.zeros(0), np.zeros(0))
     if idx.size < params.min_revisit_points:
         return empty
     tree = cKDTree(xy_m[idx])
@@ -221,17 +213,36 @@ def _revisit_rows(
     order = np.lexsort((d, key))
     keep = order[np.concatenate(([True], np.diff(key[order]) != 0))]
     first, second = first[keep], second[keep]
-    X = np.zeros((first.size, n_cols))
-    rows = np.arange(first.size)
-    X[rows, np.searchsorted(chains, chain[second])] += 1.0
-    X[rows, np.searchsorted(chains, chain[first])] -= 1.0
-    X[:, -1] = ((distance_m[second] - s_mean) - (distance_m[first] - s_mean)) / 1000.0
-    y = h[second] - h[first]
     sigma = np.maximum(
         params.closure_sigma_m_per_sqrt_m * np.sqrt(distance_m[second] - distance_m[first]),
         params.closure_min_sigma_m,
     )
-    return X, y, sigma
+    return first, second, sigma
+
+
+def _revisit_rows(
+    distance_m: np.ndarray,
+    h: np.ndarray,
+    chain: np.ndarray,
+    chains: np.ndarray,
+    xy_m: np.ndarray,
+    grid: np.ndarray,
+    s_mean: float,
+    params: OffsetParams,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`revisit_pairs` as rows of the elevation fit: h(s1) - h(s2) = b (s1 - s2) without any
+    DEM. Returns rows of the design (chain intercept differences, slope per km), observations
+    and their standard deviations."""
+    first, second, sigma = revisit_pairs(distance_m, xy_m, grid, params)
+    n_cols = chains.size + 1
+    X = np.zeros((first.size, n_cols))
+    if first.size == 0:
+        return X, np.zeros(0), np.zeros(0)
+    rows = np.arange(first.size)
+    X[rows, np.searchsorted(chains, chain[second])] += 1.0
+    X[rows, np.searchsorted(chains, chain[first])] -= 1.0
+    X[:, -1] = ((distance_m[second] - s_mean) - (distance_m[first] - s_mean)) / 1000.0
+    return X, h[second] - h[first], sigma
 
 
 def _gls_slope(
@@ -273,6 +284,33 @@ def _gls_slope(
     return float(beta[-1] / 1000.0)
 
 
+def dem_along_track(
+    track: TrackBins, lon_deg: np.ndarray, lat_deg: np.ndarray, dem: Dem, params: OffsetParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The DEM under the track's anchor grid: (elevation m, grade deg (Eq. 6), similarity to
+    the gyro grade (Sec. 4.2)), each (m,), NaN where unknown."""
+    from app.elevation import grade_from_elevation
+
+    x2 = track.distance_2m
+    elev = dem.elevation_m(lon_deg, lat_deg)
+    dem_grade = grade_from_elevation(x2, elev, params.dem_grade_window_m)
+    sim = similarity(
+        dem_grade,
+        track.grade_deg_2m,
+        track.anchor_step_m,
+        params.d_sim_m,
+        params.min_similarity_coverage,
+    )
+    return elev, dem_grade, sim
+
+
+def dem_weight(sim: np.ndarray, params: OffsetParams) -> np.ndarray:
+    """Trust in the DEM per bin: 1 where its shape matches the gyro's (s >= s_thresh), else the
+    similarity, at least `min_weight` (bridges and overpasses count little, never nothing)."""
+    sim0 = np.nan_to_num(sim)
+    return np.where(sim0 >= params.s_thresh, 1.0, np.maximum(params.min_weight, sim0))
+
+
 def trip_offset(
     track: TrackBins,
     lon_deg: np.ndarray,
@@ -298,18 +336,11 @@ def trip_offset(
         if dem is None and params.method != "none":
             notes.append("no DEM: anchors are not offset-corrected (Sec. 4.2)")
         return 0.0, "none"
-    from app.elevation import grade_from_elevation
-
     x2 = track.distance_2m
     step = track.anchor_step_m
-    elev = dem.elevation_m(lon_deg, lat_deg)
-    dem_grade = grade_from_elevation(x2, elev, params.dem_grade_window_m)
-    sim = similarity(
-        dem_grade, track.grade_deg_2m, step, params.d_sim_m, params.min_similarity_coverage
-    )
+    elev, dem_grade, sim = dem_along_track(track, lon_deg, lat_deg, dem, params)
     if params.method == "elevation":
-        sim0 = np.nan_to_num(sim)
-        weight = np.where(sim0 >= params.s_thresh, 1.0, np.maximum(params.min_weight, sim0))
+        weight = dem_weight(sim, params)
         xy = np.column_stack(TrackPlane.around(lon_deg, lat_deg).to_xy(lon_deg, lat_deg))
         fit = elevation_offset(x2, track.grade_deg_2m, elev, weight, step, params, xy_m=xy)
         if fit is not None:

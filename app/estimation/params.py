@@ -177,6 +177,35 @@ class OffsetParams:
 
 
 @dataclass(frozen=True)
+class HeightParams:
+    """The trip's level and drift from its height sources (`app.estimation.height`; not in the
+    paper, which has the DEM only). Error-model sizes from real drives (docs/simulator.md)."""
+
+    enabled: bool = True
+    chain_max_gap_m: float = 40.0  # a longer hole in the grade breaks the integrated profile
+    drift_knot_m: float = 500.0  # knots of the remaining grade drift
+    drift_prior_deg: float = 0.15  # prior std of that drift at a knot
+    offset_prior_deg: float = 5.0  # weak prior on the offset (keeps a source-poor fit posed)
+    robust_iterations: int = 4  # Tukey reweightings of every source
+    tukey_scale: float = 1.0  # Tukey's c in units of each source's model sigma
+    # GNSS altitude: metres of error, correlated over a minute (Philly drives: 2.6 m, 35-40 s)
+    min_gnss_fixes: int = 10
+    gnss_min_spacing_s: float = 1.0
+    gnss_sigma_m: float = 3.0  # when the phone reports no vertical accuracy
+    gnss_min_sigma_m: float = 1.5
+    gnss_max_sigma_m: float = 30.0
+    gnss_tau_s: float = 40.0
+    # barometer: centimetres of noise, decimetres of wander over minutes, weather and cabin terms
+    min_barometer_samples: int = 10
+    barometer_bin_s: float = 5.0  # samples averaged into bins of this length
+    barometer_sigma_m: float = 0.3  # wander after the modelled terms
+    barometer_tau_s: float = 300.0
+    barometer_weather_prior_m_per_h: float = 7.0
+    barometer_cabin_prior_m_per_mps2: float = 0.01
+    barometer_scale_prior: float = 0.05  # air temperature against the standard atmosphere
+
+
+@dataclass(frozen=True)
 class AggregationParams:
     """Sec. 4.3: truth discovery over anchors (2 m bins) and profiles (20 cm bins)."""
 
@@ -200,6 +229,7 @@ class EstimationParams:
     drift: DriftParams = field(default_factory=DriftParams)
     suspension: SuspensionParams = field(default_factory=SuspensionParams)
     offset: OffsetParams = field(default_factory=OffsetParams)
+    height: HeightParams = field(default_factory=HeightParams)
     aggregation: AggregationParams = field(default_factory=AggregationParams)
     matching: MatchParams = field(default_factory=MatchParams)
     speed_source: Literal["auto", "obd", "gps"] = "auto"

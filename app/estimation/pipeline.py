@@ -31,7 +31,8 @@ import numpy as np
 
 from app.estimation.alignment import Alignment, AlignmentError, align, find_stationary
 from app.estimation.anchors import jerk, stable_mask
-from app.estimation.offset import trip_offset
+from app.estimation.height import LevelFit, fit_level
+from app.estimation.offset import dem_along_track, dem_weight, trip_offset
 from app.estimation.params import EstimationParams
 from app.estimation.passes import DemSegmentCache, paper_offsets_per_pass, pass_products
 from app.estimation.pitch import (
@@ -52,6 +53,7 @@ from app.estimation.preprocess import (
 from app.estimation.products import PassProduct, TrackProfile, TripResult
 from app.estimation.suspension import SuspensionFit, estimate_suspension
 from app.estimation.track import TrackBins, track_bins
+from app.geodesy import TrackPlane
 from app.matching import MatchResult, match_trip
 from app.trips.model import Trip
 
@@ -142,6 +144,7 @@ class TripState:
     # fit_offset
     offset_deg: float = field(init=False)  # Sec. 4.2, in the trip's direction of travel
     offset_method: str = field(init=False)
+    level: LevelFit | None = field(init=False)  # the joint height fit, None when not run
     # cut_passes (empty without a road network)
     passes: list[PassProduct] = field(init=False)
 
@@ -404,16 +407,58 @@ def locate_track(s: TripState) -> TripState:
 
 
 def fit_offset(s: TripState) -> TripState:
-    """Sec. 4.2: the trip's one offset from the DEM (`offset.method`: "elevation" fits the
-    integrated grade against the DEM's elevation, "paper" is Eq. 8, "none").
+    """Sec. 4.2, extended: the trip's one offset (and its profile's long-wavelength drift) from
+    every height source the trip has (`app.estimation.height`): barometer, GNSS altitude and
+    the DEM, each weighted by its error model, with loop closures. A trip whose only source is
+    the DEM keeps the paper's DEM offset (`offset.method`: "elevation" fits the integrated
+    grade against the DEM's elevation, "paper" is Eq. 8, "none").
 
-    Sets `offset_deg` (deg, direction of travel) and `offset_method`; 0 and "none" without a
-    DEM (noted).
+    Sets `offset_deg` (deg, direction of travel), `offset_method` ("heights" for the joint
+    fit) and `level` (the joint fit's report, None when it did not run); 0 and "none" without
+    any source (noted).
     """
+    notes: list[str] = []
+    p = s.params
     s.offset_deg, s.offset_method = trip_offset(
-        s.track, s.track_lon_deg, s.track_lat_deg, s.dem, s.params.offset, s.notes
+        s.track, s.track_lon_deg, s.track_lat_deg, s.dem, p.offset, notes
+    )
+    s.level = None
+    if p.height.enabled and p.offset.method == "elevation":
+        s.level = _joint_level(s)
+    if s.level is None:
+        s.notes.extend(notes)
+        return s
+    s.offset_deg, s.offset_method = s.level.offset_deg, "heights"
+    s.notes.append(
+        f"level from {s.level.carried_by}: offset {s.level.offset_deg:+.2f} "
+        f"+- {s.level.offset_se_deg:.2f} deg"
     )
     return s
+
+
+def _joint_level(s: TripState) -> LevelFit | None:
+    track, op = s.track, s.params.offset
+    lon, lat = s.track_lon_deg, s.track_lat_deg
+    xy = np.column_stack(TrackPlane.around(lon, lat).to_xy(lon, lat))
+    elev = weight = None
+    if s.dem is not None:
+        elev, _, sim = dem_along_track(track, lon, lat, s.dem, op)
+        weight = dem_weight(sim, op)
+    return fit_level(
+        track.distance_2m,
+        track.grade_deg_2m,
+        track.anchor_step_m,
+        s.timeline.t_s,
+        s.odometer_m,
+        s.speed_mps,
+        s.params.height,
+        gps=s.trip.gps,
+        barometer=s.trip.barometer,
+        dem_elevation_m=elev,
+        dem_weight=weight,
+        xy_m=xy,
+        offset_params=op,
+    )
 
 
 def cut_passes(s: TripState) -> TripState:
@@ -519,7 +564,8 @@ def _processed(s: TripState) -> TripResult:
     profile = TrackProfile(
         step_m=track.step_m,
         distance_m=track.distance_m,
-        grade_deg=track.with_offset(s.offset_deg),
+        grade_deg=track.with_offset(s.offset_deg)
+        - (0.0 if s.level is None else s.level.drift_at(track.distance_m)),
         lon_deg=np.interp(track.distance_m, track.distance_2m, s.track_lon_deg),
         lat_deg=np.interp(track.distance_m, track.distance_2m, s.track_lat_deg),
         time_s=track.time_s,
@@ -533,6 +579,10 @@ def _processed(s: TripState) -> TripResult:
         speed_source=s.speed_source,
         offset_deg=s.offset_deg,
         offset_method=s.offset_method,
+        offset_se_deg=None if s.level is None else s.level.offset_se_deg,
+        level_sources={}
+        if s.level is None
+        else {k: v.as_dict() for k, v in s.level.sources.items()},
         suspension_k_deg_per_mps2=s.suspension.k_deg_per_mps2,
         suspension_k_squat_deg_per_mps2=s.suspension.k_squat,
         obd_clock_offset_s=s.obd_clock_offset_s,

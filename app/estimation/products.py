@@ -158,6 +158,10 @@ class TripResult:
     speed_source: str = ""
     offset_deg: float = 0.0
     offset_method: str = "none"
+    # the joint height fit (offset_method "heights"): the offset's standard error (deg) and
+    # what each source carried (share of the weight, observations, residual scale, terms)
+    offset_se_deg: float | None = None
+    level_sources: dict[str, Any] = field(default_factory=dict)
     suspension_k_deg_per_mps2: float = 0.0  # dive (braking)
     suspension_k_squat_deg_per_mps2: float = 0.0  # squat (pulling away)
     obd_clock_offset_s: float = 0.0
@@ -190,6 +194,8 @@ class TripResult:
             "calibration_method": None if cal is None else cal.method,
             "offset_deg": round(self.offset_deg, 4),
             "offset_method": self.offset_method,
+            "offset_se_deg": None if self.offset_se_deg is None else round(self.offset_se_deg, 4),
+            "level_sources": self.level_sources,
             "suspension_k_deg_per_mps2": round(self.suspension_k_deg_per_mps2, 4),
             "suspension_k_squat_deg_per_mps2": round(self.suspension_k_squat_deg_per_mps2, 4),
             "obd_clock_offset_s": round(self.obd_clock_offset_s, 3),

@@ -1,0 +1,523 @@
+"""The trip's level and long-wavelength drift from every height source it has (Sec. 4.2, extended).
+
+The paper corrects the anchors' constant offset from a DEM's grade (Eq. 8). An offset in grade is
+a slope in height: a profile whose grade is off by c climbs c * s metres too much over s metres
+of road. Every height source the trip carries measures that slope, each with its own error:
+
+- the DEM: absolute heights with a spatially correlated error (SRTM: metres over hundreds of
+  metres) and gross errors on bridges and under overpasses;
+- GNSS altitude: unbiased over kilometres, metres of error correlated over a minute or two, an
+  unknown constant (ellipsoid against MSL), outliers; weighted by the reported vertical accuracy;
+- the barometer: height differences precise to a few centimetres over seconds, with an unknown
+  constant, a weather drift of metres per hour, a cabin suction term kappa v^2 at speed (air
+  rushing past the car lowers the cabin's pressure), a scale error from the air temperature.
+
+`fit_level` fits one model to all of them. With h(s) the drift-corrected gyro profile integrated
+along the odometer s (2 m grid, one free constant per chain of known grade),
+
+    height_true(s) = h(s) + beta_chain - c * C(s) - sum_j d_j * Phi_j(s)
+
+where C(s) = integral of cos(grade) (so that the offset c, in radians, enters exactly to first
+order: sin(g - c) ~ sin g - c cos g), and d_j the remaining drift of the grade at knots every
+`drift_knot_m` (hat functions phi_j, Phi_j their integrals; a N(0, drift_prior_deg) prior each).
+Each source k observes
+
+    y_k(t) = height_true(s(t)) + alpha_k + nuisance_k(t) + e_k(t),
+
+with its error e_k whitened by its own error model (a first-order Gauss-Markov process in time
+for GNSS and barometer, a Gaussian-kernel random field in space for the DEM). The nuisances of
+the barometer are weather (linear in time), cabin suction (kappa v^2) and scale (mu h); each has
+a prior from real drives (docs/simulator.md). Outliers are down-weighted by Tukey's biweight on
+each source's standardised residuals. Where the trip passes a place twice, its height is the same
+(a loop closure row, as in `app.estimation.offset`).
+
+The fit's weights all come from the error models: a trip with a DEM only is the elevation fit of
+`app.estimation.offset` (the caller uses it unchanged); with a barometer the level and drift are
+carried mostly by the barometer, with GNSS altitude mostly by its long-range trend.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from app.estimation.params import HeightParams, OffsetParams
+from app.estimation.robust import TUKEY_C, mad_sigma
+
+if TYPE_CHECKING:
+    from app.trips.model import BarometerSeries, GpsSeries
+
+# International Standard Atmosphere, troposphere: h = T0/L (1 - (p/p0)^(R L / g M))
+ISA_T0_OVER_L_M = 44330.8
+ISA_EXPONENT = 0.190263
+ISA_P0_HPA = 1013.25
+
+
+def pressure_to_height_m(pressure_hpa: np.ndarray) -> np.ndarray:
+    """Barometric height (m) of pressure (hPa) in the International Standard Atmosphere."""
+    return ISA_T0_OVER_L_M * (1.0 - np.power(np.asarray(pressure_hpa) / ISA_P0_HPA, ISA_EXPONENT))
+
+
+@dataclass
+class SourceReport:
+    """What one height source contributed to the level.
+
+    share : fraction of the offset's weight carried by this source (0..1; the sources and the
+        priors sum to 1). n : observations used (after thinning/binning). residual_m : robust
+    scale of its residuals (m). outliers : observations down-weighted to zero.
+    """
+
+    share: float
+    n: int
+    residual_m: float
+    outliers: int = 0
+    terms: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, float | int | dict[str, float]]:
+        out: dict[str, float | int | dict[str, float]] = {
+            "share": round(self.share, 3),
+            "n": self.n,
+            "residual_m": round(self.residual_m, 3),
+            "outliers": self.outliers,
+        }
+        if self.terms:
+            out["terms"] = {k: round(v, 5) for k, v in self.terms.items()}
+        return out
+
+
+@dataclass
+class LevelFit:
+    """The joint fit's result.
+
+    offset_deg : c, subtract from the profile's grade (deg, direction of travel).
+    offset_se_deg : its standard error (deg), from the whitened normal equations scaled by the
+        fit's reduced chi-square when that exceeds 1.
+    drift_x_m, drift_deg : (J,) knots and the remaining drift of the grade there (deg; subtract,
+        linear between knots).
+    sources : per source ("barometer", "gnss", "dem", "closures", "prior").
+    """
+
+    offset_deg: float
+    offset_se_deg: float
+    drift_x_m: np.ndarray
+    drift_deg: np.ndarray
+    sources: dict[str, SourceReport]
+
+    def drift_at(self, x_m: np.ndarray) -> np.ndarray:
+        """The drift (deg) at distances `x_m` (m), held constant beyond the end knots."""
+        return np.interp(x_m, self.drift_x_m, self.drift_deg)
+
+    @property
+    def carried_by(self) -> str:
+        """The sources with at least 10 % of the weight, heaviest first, joined by '+'."""
+        ranked = sorted(
+            ((r.share, k) for k, r in self.sources.items() if k != "prior"), reverse=True
+        )
+        names = [k for sh, k in ranked if sh >= 0.1]
+        return "+".join(names) if names else "prior"
+
+
+@dataclass
+class HeightProfile:
+    """The gyro profile as a height: what every source is compared with.
+
+    On the 2 m grid of the track: x_m (m,) distance, h_m (m,) integrated grade, cos_m (m,)
+    integral of cos(grade) (what the offset multiplies), chain (m,) chain index (-1 in a hole
+    too long to bridge), phi (m, J) integrals of the drift's hat functions (m).
+    """
+
+    x_m: np.ndarray
+    h_m: np.ndarray
+    cos_m: np.ndarray
+    chain: np.ndarray
+    n_chains: int
+    knots_m: np.ndarray
+    phi: np.ndarray
+
+    @classmethod
+    def from_grade(
+        cls, x_m: np.ndarray, grade_deg: np.ndarray, step_m: float, params: HeightParams
+    ) -> HeightProfile | None:
+        g = np.asarray(grade_deg, float)
+        finite = np.isfinite(g)
+        if finite.sum() < 2:
+            return None
+        idx = np.arange(g.size)
+        filled = g.copy()
+        filled[~finite] = np.interp(idx[~finite], idx[finite], g[finite])
+        # chains: long holes break the integrated profile (its constant is unknown after them)
+        broken = np.zeros(g.size, dtype=bool)
+        d = np.diff(np.concatenate(([0], (~finite).astype(np.int8), [0])))
+        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+            if (b - a) * step_m > params.chain_max_gap_m or a == 0 or b == g.size:
+                broken[a:b] = True
+        starts = np.concatenate(([True], broken[:-1])) & ~broken
+        chain = np.cumsum(starts) - 1
+        chain[broken] = -1
+        rad = np.radians(filled)
+        h = np.cumsum(np.sin(rad)) * step_m
+        cos_int = np.cumsum(np.cos(rad)) * step_m
+        total = float(x_m[-1] + 0.5 * step_m)
+        n_knots = max(int(np.ceil(total / params.drift_knot_m)), 1) + 1
+        knots = np.linspace(0.0, total, n_knots)
+        hat = np.clip(1.0 - np.abs(x_m[:, None] - knots[None, :]) / (knots[1] - knots[0]), 0, 1)
+        phi = np.cumsum(hat * np.cos(rad)[:, None], axis=0) * step_m
+        return cls(x_m, h, cos_int, chain, int(chain.max()) + 1, knots, phi)
+
+    def at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Profile columns at distances `s_m`: (ok mask, h, chain, rows of [C, Phi_0..J])."""
+        step = float(self.x_m[1] - self.x_m[0]) if self.x_m.size > 1 else 1.0
+        i = np.clip(np.round((s_m - self.x_m[0]) / step).astype(np.int64), 0, self.x_m.size - 1)
+        inside = (s_m >= self.x_m[0] - step) & (s_m <= self.x_m[-1] + step)
+        ok = inside & (self.chain[i] >= 0)
+        h = np.interp(s_m, self.x_m, self.h_m)
+        cols = np.column_stack(
+            [np.interp(s_m, self.x_m, self.cos_m)]
+            + [np.interp(s_m, self.x_m, self.phi[:, j]) for j in range(self.phi.shape[1])]
+        )
+        return ok, h, self.chain[i], cols
+
+
+@dataclass
+class _Block:
+    """One source's rows before whitening: X (k, p) design, y (k,), and how to whiten them."""
+
+    name: str
+    X: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray  # (k,) 1-sigma of each observation's error (m)
+    t_s: np.ndarray | None = None  # AR(1) whitening in time with tau_s
+    tau_s: float = 0.0
+    xy_m: np.ndarray | None = None  # random-field whitening in space
+    field_sigma_m: float = 0.0
+    field_length_m: float = 0.0
+    robust: bool = True
+    w: np.ndarray = field(default_factory=lambda: np.zeros(0))  # robust weights
+
+    def __post_init__(self) -> None:
+        if self.w.size != self.y.size:
+            self.w = np.ones(self.y.size)
+
+    def whitened(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rows whose errors are independent with unit variance (down-weighted rows inflated)."""
+        sig = self.sigma / np.sqrt(np.maximum(self.w, 1e-6))
+        if self.xy_m is not None:
+            d2 = ((self.xy_m[:, None, :] - self.xy_m[None, :, :]) ** 2).sum(axis=-1)
+            K = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
+            K[np.diag_indices_from(K)] += sig**2
+            L = np.linalg.cholesky(K)
+            return np.linalg.solve(L, self.X), np.linalg.solve(L, self.y)
+        Xs, ys = self.X / sig[:, None], self.y / sig
+        if self.t_s is None or self.tau_s <= 0 or self.y.size < 2:
+            return Xs, ys
+        # first-order Gauss-Markov error: e_i = rho e_(i-1) + sqrt(1 - rho^2) n_i (Kalman
+        # innovations of the standardised error)
+        rho = np.exp(-np.diff(self.t_s) / self.tau_s)
+        scale = 1.0 / np.sqrt(1.0 - rho**2)
+        Xw, yw = Xs.copy(), ys.copy()
+        Xw[1:] = (Xs[1:] - rho[:, None] * Xs[:-1]) * scale[:, None]
+        yw[1:] = (ys[1:] - rho * ys[:-1]) * scale
+        return Xw, yw
+
+
+class _Design:
+    """Column bookkeeping of the joint model: offset, drift knots, chains, then named terms."""
+
+    def __init__(self, profile: HeightProfile) -> None:
+        self.profile = profile
+        self.n_drift = profile.knots_m.size
+        self.names: list[str] = []
+        self.base = 1 + self.n_drift + max(profile.n_chains - 1, 0)
+
+    def term(self, name: str) -> int:
+        if name not in self.names:
+            self.names.append(name)
+        return self.base + self.names.index(name)
+
+    @property
+    def p(self) -> int:
+        return self.base + len(self.names)
+
+    def rows(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ok, h, X) for observations at distances s_m; X holds the profile's columns."""
+        ok, h, chain, cols = self.profile.at(s_m)
+        X = np.zeros((s_m.size, self.base))
+        X[:, : 1 + self.n_drift] = -np.radians(1.0) * cols  # offset and drift in degrees
+        c = chain >= 1
+        X[np.flatnonzero(c), 1 + self.n_drift + chain[c] - 1] = 1.0
+        return ok, h, X
+
+    def widen(self, X: np.ndarray) -> np.ndarray:
+        out = np.zeros((X.shape[0], self.p))
+        out[:, : X.shape[1]] = X
+        return out
+
+
+def _bin_rows(
+    t_s: np.ndarray, values: list[np.ndarray], bin_s: float
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Average samples (and their design rows) into bins of `bin_s` seconds."""
+    if bin_s <= 0:
+        return t_s, values
+    k = np.floor((t_s - t_s[0]) / bin_s).astype(np.int64)
+    _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
+    out = []
+    for v in [t_s, *values]:
+        v2 = v.reshape(v.shape[0], -1)
+        tot = np.zeros((cnt.size, v2.shape[1]))
+        np.add.at(tot, inv, v2)
+        m = tot / cnt[:, None]
+        out.append(m.reshape((cnt.size, *v.shape[1:])))
+    return out[0], out[1:]
+
+
+def fit_level(
+    x_m: np.ndarray,
+    grade_deg: np.ndarray,
+    step_m: float,
+    timeline_t_s: np.ndarray,
+    odometer_m: np.ndarray,
+    speed_mps: np.ndarray,
+    params: HeightParams,
+    gps: GpsSeries | None = None,
+    barometer: BarometerSeries | None = None,
+    dem_elevation_m: np.ndarray | None = None,
+    dem_weight: np.ndarray | None = None,
+    xy_m: np.ndarray | None = None,
+    offset_params: OffsetParams | None = None,
+) -> LevelFit | None:
+    """Joint level (offset) and drift fit of a trip's profile against its height sources.
+
+    Parameters
+    ----------
+    x_m, grade_deg : (m,) the track's 2 m grid (odometer, m) and its drift-corrected grade
+        (deg, NaN holes), no offset applied.
+    timeline_t_s, odometer_m, speed_mps : (n,) the trip's uniform timeline, the distance
+        travelled at each sample (m) and the speed (m/s): they place timed observations on s.
+    gps : GNSS fixes; their `altitude_m` (and `vertical_accuracy_m`) are used where finite.
+    barometer : pressure (hPa).
+    dem_elevation_m, dem_weight : (m,) the DEM's elevation on the grid and the trust in it
+        (0..1, e.g. the shape similarity); None without a DEM.
+    xy_m : (m, 2) grid positions in a metric plane: the DEM's spatial error field and loop
+        closures need them.
+
+    Returns None when no source constrains the level (then the caller keeps its fallback).
+    """
+    profile = HeightProfile.from_grade(x_m, grade_deg, step_m, params)
+    if profile is None or timeline_t_s.size < 2:
+        return None
+    design = _Design(profile)
+    blocks: list[_Block] = []
+    t0, t1 = float(timeline_t_s[0]), float(timeline_t_s[-1])
+
+    def on_s(t: np.ndarray) -> np.ndarray:
+        return np.interp(t, timeline_t_s, odometer_m)
+
+    if gps is not None:
+        b = _gnss_block(gps, on_s, t0, t1, design, params)
+        if b is not None:
+            blocks.append(b)
+    if barometer is not None:
+        b = _barometer_block(barometer, on_s, timeline_t_s, speed_mps, design, params)
+        if b is not None:
+            blocks.append(b)
+    if not blocks:
+        return None  # DEM-only trips keep the elevation fit of app.estimation.offset
+    if dem_elevation_m is not None and dem_weight is not None:
+        b = _dem_block(x_m, dem_elevation_m, dem_weight, xy_m, design, params, offset_params)
+        if b is not None:
+            blocks.append(b)
+    if xy_m is not None and offset_params is not None:
+        b = _closure_block(x_m, xy_m, design, offset_params)
+        if b is not None:
+            blocks.append(b)
+    # every block was built with the columns known when it was made: widen to the final p
+    for b in blocks:
+        b.X = design.widen(b.X)
+    prior = _prior_rows(design, params)
+    beta = np.zeros(design.p)
+    for it in range(params.robust_iterations + 1):
+        rows = [b.whitened() for b in blocks]
+        X = np.vstack([r[0] for r in rows] + [prior[0]])
+        y = np.concatenate([r[1] for r in rows] + [prior[1]])
+        beta, *_ = np.linalg.lstsq(X, y, rcond=None)
+        if it == params.robust_iterations:
+            break
+        for b in blocks:
+            if b.robust:
+                u = (b.y - b.X @ beta) / (TUKEY_C * np.maximum(b.sigma, 1e-6) * params.tukey_scale)
+                b.w = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
+    N = X.T @ X
+    try:
+        cov = np.linalg.inv(N)
+    except np.linalg.LinAlgError:
+        return None
+    dof = max(y.size - design.p, 1)
+    chi2 = float(((y - X @ beta) ** 2).sum()) / dof
+    a = cov[:, 0]
+    var_c = float(a @ N @ a)
+    sources: dict[str, SourceReport] = {}
+    for b, (Xw, _) in zip(blocks, rows, strict=True):
+        share = float(np.sum((Xw @ a) ** 2)) / max(var_c, 1e-300)
+        r = b.y - b.X @ beta
+        terms = {
+            n: float(beta[design.base + i])
+            for i, n in enumerate(design.names)
+            if n[:4] == b.name[:4]
+        }
+        rep = SourceReport(
+            share, int(b.y.size), mad_sigma(r) if r.size else 0.0, int((b.w == 0).sum()), terms
+        )
+        sources[b.name] = rep
+    sources["prior"] = SourceReport(float(np.sum((prior[0] @ a) ** 2)) / max(var_c, 1e-300), 0, 0.0)
+    se = float(np.sqrt(max(cov[0, 0], 0.0) * max(chi2, 1.0)))
+    return LevelFit(
+        float(beta[0]),
+        se,
+        profile.knots_m,
+        beta[1 : 1 + design.n_drift].copy(),
+        sources,
+    )
+
+
+def _gnss_block(
+    gps: GpsSeries,
+    on_s: object,
+    t0: float,
+    t1: float,
+    design: _Design,
+    params: HeightParams,
+) -> _Block | None:
+    alt = gps.altitude_m
+    keep = np.isfinite(alt) & (gps.t_s >= t0) & (gps.t_s <= t1)
+    if keep.sum() < params.min_gnss_fixes:
+        return None
+    t = gps.t_s[keep]
+    # thin to one fix per gnss_min_spacing_s (10 Hz receivers: the error is correlated anyway)
+    sel = np.concatenate(([True], np.diff(np.floor((t - t[0]) / params.gnss_min_spacing_s)) > 0))
+    t, alt_k = t[sel], alt[keep][sel]
+    va = gps.vertical_accuracy_m[keep][sel]
+    sigma = np.where(np.isfinite(va) & (va > 0), va, params.gnss_sigma_m)
+    sigma = np.clip(sigma, params.gnss_min_sigma_m, params.gnss_max_sigma_m)
+    s = on_s(t)  # type: ignore[operator]
+    ok, h, X = design.rows(s)
+    if ok.sum() < params.min_gnss_fixes:
+        return None
+    col = design.term("gnss_constant")
+    X = design.widen(X[ok])
+    X[:, col] = 1.0
+    return _Block("gnss", X, alt_k[ok] - h[ok], sigma[ok], t_s=t[ok], tau_s=params.gnss_tau_s)
+
+
+def _barometer_block(
+    baro: BarometerSeries,
+    on_s: object,
+    timeline_t_s: np.ndarray,
+    speed_mps: np.ndarray,
+    design: _Design,
+    params: HeightParams,
+) -> _Block | None:
+    t = baro.t_s
+    inside = (t >= timeline_t_s[0]) & (t <= timeline_t_s[-1])
+    if inside.sum() < params.min_barometer_samples:
+        return None
+    t = t[inside]
+    height = pressure_to_height_m(baro.pressure_hpa[inside])
+    s = on_s(t)  # type: ignore[operator]
+    ok, h, X = design.rows(s)
+    if ok.sum() < params.min_barometer_samples:
+        return None
+    t, height, h, X = t[ok], height[ok], h[ok], X[ok]
+    v = np.interp(t, timeline_t_s, speed_mps)
+    t_mid = 0.5 * (float(t[0]) + float(t[-1]))
+    terms = {
+        "baro_constant": np.ones(t.size),
+        "baro_weather_m_per_h": (t - t_mid) / 3600.0,
+        "baro_cabin_m_per_mps2": v * v,
+        "baro_scale": h - h.mean(),
+    }
+    cols = [design.term(name) for name in terms]
+    X = design.widen(X)
+    for col, values in zip(cols, terms.values(), strict=True):
+        X[:, col] = values
+    y = height - h
+    tb, (yb, Xb) = _bin_rows(t, [y, X], params.barometer_bin_s)
+    if yb.size < 3:
+        return None
+    sigma = np.full(yb.size, params.barometer_sigma_m)
+    return _Block("barometer", Xb, yb, sigma, t_s=tb, tau_s=params.barometer_tau_s)
+
+
+def _dem_block(
+    x_m: np.ndarray,
+    elevation_m: np.ndarray,
+    weight: np.ndarray,
+    xy_m: np.ndarray | None,
+    design: _Design,
+    params: HeightParams,
+    offset_params: OffsetParams | None,
+) -> _Block | None:
+    op = offset_params or OffsetParams()
+    every = max(round(op.dem_error_length_m / op.gls_points_per_length / (x_m[1] - x_m[0])), 1)
+    idx = np.arange(0, x_m.size, every)
+    idx = idx[np.isfinite(elevation_m[idx]) & (weight[idx] > 0)]
+    if idx.size < op.min_fit_points // 4:
+        return None
+    ok, h, X = design.rows(x_m[idx])
+    idx, h, X = idx[ok], h[ok], X[ok]
+    if idx.size < 3:
+        return None
+    col = design.term("dem_constant")
+    X = design.widen(X)
+    X[:, col] = 1.0
+    sigma = op.dem_white_sigma_m / np.sqrt(np.maximum(weight[idx], op.gls_min_weight))
+    return _Block(
+        "dem",
+        X,
+        elevation_m[idx] - h,
+        sigma,
+        xy_m=None if xy_m is None else xy_m[idx],
+        field_sigma_m=op.dem_error_sigma_m,
+        field_length_m=op.dem_error_length_m,
+    )
+
+
+def _closure_block(
+    x_m: np.ndarray, xy_m: np.ndarray, design: _Design, op: OffsetParams
+) -> _Block | None:
+    from app.estimation.offset import revisit_pairs
+
+    first, second, sigma = revisit_pairs(x_m, xy_m, np.ones(x_m.size, dtype=bool), op)
+    if first.size == 0:
+        return None
+    ok1, h1, X1 = design.rows(x_m[first])
+    ok2, h2, X2 = design.rows(x_m[second])
+    ok = ok1 & ok2
+    if not ok.any():
+        return None
+    # height_true(s2) - height_true(s1) = 0
+    return _Block("closures", design.widen(X2[ok] - X1[ok]), (h1 - h2)[ok], sigma[ok])
+
+
+def _prior_rows(design: _Design, params: HeightParams) -> tuple[np.ndarray, np.ndarray]:
+    rows: list[np.ndarray] = []
+
+    def add(col: int, sigma: float) -> None:
+        r = np.zeros(design.p)
+        r[col] = 1.0 / sigma
+        rows.append(r)
+
+    add(0, params.offset_prior_deg)
+    for j in range(design.n_drift):
+        add(1 + j, params.drift_prior_deg)
+    priors = {
+        "baro_weather_m_per_h": params.barometer_weather_prior_m_per_h,
+        "baro_cabin_m_per_mps2": params.barometer_cabin_prior_m_per_mps2,
+        "baro_scale": params.barometer_scale_prior,
+    }
+    for name, sigma in priors.items():
+        if name in design.names:
+            add(design.base + design.names.index(name), sigma)
+    return np.vstack(rows), np.zeros(len(rows))
