@@ -19,7 +19,8 @@ along the odometer s (2 m grid, one free constant per chain of known grade),
 
 where C(s) = integral of cos(grade) (so that the offset c, in radians, enters exactly to first
 order: sin(g - c) ~ sin g - c cos g), and d_j the remaining drift of the grade at knots every
-`drift_knot_m` (hat functions phi_j, Phi_j their integrals; a N(0, drift_prior_deg) prior each).
+`drift_knot_m` (hat functions phi_j, Phi_j their integrals; a N(0, drift_prior_deg) prior each,
+and no mean: the offset is the mean).
 Each source k observes
 
     y_k(t) = height_true(s(t)) + alpha_k + nuisance_k(t) + e_k(t),
@@ -27,8 +28,8 @@ Each source k observes
 with its error e_k whitened by its own error model (a first-order Gauss-Markov process in time
 for GNSS and barometer, a Gaussian-kernel random field in space for the DEM). The nuisances of
 the barometer are weather (linear in time), cabin suction (kappa v^2) and scale (mu h); each has
-a prior from real drives (docs/simulator.md). Outliers are down-weighted by Tukey's biweight on
-each source's standardised residuals. Where the trip passes a place twice, its height is the same
+a prior from real drives (docs/simulator.md). Observations further than `outlier_sigma` of their
+whole error from the fit are outliers and left out, and the fit repeated. Where the trip passes a place twice, its height is the same
 (a loop closure row, as in `app.estimation.offset`).
 
 The fit's weights all come from the error models: a trip with a DEM only is the elevation fit of
@@ -44,7 +45,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from app.estimation.params import HeightParams, OffsetParams
-from app.estimation.robust import TUKEY_C, mad_sigma
+from app.estimation.robust import mad_sigma
 
 if TYPE_CHECKING:
     from app.trips.model import BarometerSeries, GpsSeries
@@ -201,25 +202,37 @@ class _Block:
             self.w = np.ones(self.y.size)
 
     def whitened(self) -> tuple[np.ndarray, np.ndarray]:
-        """Rows whose errors are independent with unit variance (down-weighted rows inflated)."""
-        sig = self.sigma / np.sqrt(np.maximum(self.w, 1e-6))
+        """Rows whose errors are independent with unit variance; outliers (w == 0) left out.
+
+        Outliers are dropped rather than down-weighted: a softly down-weighted row would break
+        the error model the whitening rests on (the next innovation of a Gauss-Markov error
+        would carry the whole error at the weight of an innovation).
+        """
+        keep = self.w > 0
+        X, y, sig = self.X[keep], self.y[keep], self.sigma[keep]
         if self.xy_m is not None:
-            d2 = ((self.xy_m[:, None, :] - self.xy_m[None, :, :]) ** 2).sum(axis=-1)
+            xy = self.xy_m[keep]
+            d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1)
             K = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
             K[np.diag_indices_from(K)] += sig**2
             L = np.linalg.cholesky(K)
-            return np.linalg.solve(L, self.X), np.linalg.solve(L, self.y)
-        Xs, ys = self.X / sig[:, None], self.y / sig
-        if self.t_s is None or self.tau_s <= 0 or self.y.size < 2:
+            return np.linalg.solve(L, X), np.linalg.solve(L, y)
+        Xs, ys = X / sig[:, None], y / sig
+        if self.t_s is None or self.tau_s <= 0 or y.size < 2:
             return Xs, ys
         # first-order Gauss-Markov error: e_i = rho e_(i-1) + sqrt(1 - rho^2) n_i (Kalman
         # innovations of the standardised error)
-        rho = np.exp(-np.diff(self.t_s) / self.tau_s)
+        rho = np.exp(-np.diff(self.t_s[keep]) / self.tau_s)
         scale = 1.0 / np.sqrt(1.0 - rho**2)
         Xw, yw = Xs.copy(), ys.copy()
         Xw[1:] = (Xs[1:] - rho[:, None] * Xs[:-1]) * scale[:, None]
         yw[1:] = (ys[1:] - rho * ys[:-1]) * scale
         return Xw, yw
+
+    @property
+    def total_sigma_m(self) -> np.ndarray:
+        """Each observation's whole error (m): its own and the correlated field's."""
+        return np.sqrt(self.sigma**2 + self.field_sigma_m**2)
 
 
 class _Design:
@@ -347,8 +360,8 @@ def fit_level(
             break
         for b in blocks:
             if b.robust:
-                u = (b.y - b.X @ beta) / (TUKEY_C * np.maximum(b.sigma, 1e-6) * params.tukey_scale)
-                b.w = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
+                r = b.y - b.X @ beta
+                b.w = (np.abs(r) < params.outlier_sigma * b.total_sigma_m).astype(float)
     N = X.T @ X
     try:
         cov = np.linalg.inv(N)
@@ -512,6 +525,12 @@ def _prior_rows(design: _Design, params: HeightParams) -> tuple[np.ndarray, np.n
     add(0, params.offset_prior_deg)
     for j in range(design.n_drift):
         add(1 + j, params.drift_prior_deg)
+    # the drift has no mean (the offset is the mean): without this the two would trade freely
+    # against a precise source and the offset's standard error would only echo the prior
+    if design.n_drift > 1:
+        r = np.zeros(design.p)
+        r[1 : 1 + design.n_drift] = 1.0 / (design.n_drift * 1e-4)
+        rows.append(r)
     priors = {
         "baro_weather_m_per_h": params.barometer_weather_prior_m_per_h,
         "baro_cabin_m_per_mps2": params.barometer_cabin_prior_m_per_mps2,

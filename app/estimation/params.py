@@ -103,6 +103,25 @@ class DriftParams:
     huber_threshold_sigma: float = 1.5  # anchors further off (robust sigmas) are down-weighted
     # trip-only profile: pieces between stops shorter than this join their neighbour
     min_piece_m: float = 30.0
+    # ...and no bin the data does not support (not in the paper): none farther than this from
+    # the piece's first or last anchor (a drift extrapolated from nothing)
+    max_extrapolation_m: float = 150.0
+
+
+@dataclass(frozen=True)
+class EndsParams:
+    """Where a trip's data can carry a profile (not in the paper). A trip starts and ends with
+    the phone being put into and taken out of its holder and the car creeping out of and into a
+    parking space: the gyroscope integrates angle the road never had there."""
+
+    end_min_speed_mps: float = 2.0  # before the car first reaches this and after it last does
+    # the phone turned by more than handling_angle_deg in pitch and roll within handling_window_s
+    # is being handled: a car body pitches and rolls a few degrees, and a jolt (a pothole, a
+    # kerb) swings back within the window
+    handling_angle_deg: float = 15.0
+    handling_window_s: float = 1.0
+    handling_margin_s: float = 2.0  # samples this close to handling are left out as well
+    min_supported_m: float = 50.0  # a shorter supported stretch: the trip is rejected
 
 
 @dataclass(frozen=True)
@@ -186,8 +205,8 @@ class HeightParams:
     drift_knot_m: float = 500.0  # knots of the remaining grade drift
     drift_prior_deg: float = 0.15  # prior std of that drift at a knot
     offset_prior_deg: float = 5.0  # weak prior on the offset (keeps a source-poor fit posed)
-    robust_iterations: int = 4  # Tukey reweightings of every source
-    tukey_scale: float = 1.0  # Tukey's c in units of each source's model sigma
+    robust_iterations: int = 4  # rounds of outlier rejection
+    outlier_sigma: float = 4.0  # an observation this many sigmas of its error off is an outlier
     # GNSS altitude: metres of error, correlated over a minute (Philly drives: 2.6 m, 35-40 s)
     min_gnss_fixes: int = 10
     gnss_min_spacing_s: float = 1.0
@@ -230,6 +249,7 @@ class EstimationParams:
     suspension: SuspensionParams = field(default_factory=SuspensionParams)
     offset: OffsetParams = field(default_factory=OffsetParams)
     height: HeightParams = field(default_factory=HeightParams)
+    ends: EndsParams = field(default_factory=EndsParams)
     aggregation: AggregationParams = field(default_factory=AggregationParams)
     matching: MatchParams = field(default_factory=MatchParams)
     speed_source: Literal["auto", "obd", "gps"] = "auto"

@@ -52,7 +52,7 @@ from app.estimation.preprocess import (
 )
 from app.estimation.products import PassProduct, TrackProfile, TripResult
 from app.estimation.suspension import SuspensionFit, estimate_suspension
-from app.estimation.track import TrackBins, track_bins
+from app.estimation.track import TrackBins, supported_span, track_bins
 from app.geodesy import TrackPlane
 from app.matching import MatchResult, match_trip
 from app.trips.model import Trip
@@ -319,8 +319,11 @@ def find_anchors(s: TripState) -> TripState:
     snapshot (|a| < `anchors.acc_thresh_mps2`, |jerk| < `anchors.jerk_thresh_mps3`).
 
     Sets `stable` (n,) bool, `odometer_m` (n,) m (integrated speed) and `use` (n,) bool: valid
-    samples, without the trip's first and last `trim_m` when there is a road network (they
-    never contribute to road segments; a trip-only profile is the user's own and keeps them).
+    samples the data supports (`track.supported_span`: not while the phone is handled, nor
+    while the car creeps at the start and end), without the trip's first and last `trim_m`
+    when there is a road network (they never contribute to road segments; a trip-only profile
+    is the user's own and keeps them). Rejects a trip whose supported stretch is shorter than
+    `ends.min_supported_m`.
     """
     p, tl, a = s.params, s.timeline, s.accel_mps2
     j = jerk(a, tl.rate_hz, p.anchors.jerk_cutoff_hz)
@@ -329,6 +332,19 @@ def find_anchors(s: TripState) -> TripState:
     s.odometer_m = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / tl.rate_hz)))
     total_m = float(s.odometer_m[-1])
     s.use = tl.valid.copy()
+    i0, i1, handled = supported_span(s.speed_mps, s.vehicle.w[:, :2], tl.rate_hz, p.ends)
+    if handled:
+        s.notes.append(
+            f"the phone was handled {handled} time(s): the profile covers the "
+            f"{s.odometer_m[max(i1 - 1, i0)] - s.odometer_m[i0]:.0f} m between"
+        )
+    if s.odometer_m[max(i1 - 1, i0)] - s.odometer_m[i0] < p.ends.min_supported_m:
+        raise TripDataError(
+            "the phone was moved in the vehicle all along (or the car never drove steadily): "
+            f"no {p.ends.min_supported_m:g} m of road the data supports"
+        )
+    s.use[:i0] = False
+    s.use[i1:] = False
     if p.trim_m > 0 and s.network is not None:
         s.use &= (s.odometer_m >= p.trim_m) & (s.odometer_m <= total_m - p.trim_m)
     return s

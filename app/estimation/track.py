@@ -14,7 +14,7 @@ import numpy as np
 
 from app.estimation.drift import correct_profile
 from app.estimation.grid import bin_mean, coarse_mean
-from app.estimation.params import DriftParams
+from app.estimation.params import DriftParams, EndsParams
 
 
 @dataclass
@@ -46,6 +46,46 @@ class TrackBins:
 
     def with_offset(self, offset_deg: float) -> np.ndarray:
         return self.grade_deg - offset_deg
+
+
+def supported_span(
+    speed_mps: np.ndarray, pitch_roll_rate_rps: np.ndarray, rate_hz: float, params: EndsParams
+) -> tuple[int, int, int]:
+    """The samples [i0, i1) of the trip that can carry a profile, and how many times the phone
+    was handled (turned by more than `handling_angle_deg` in pitch and roll within
+    `handling_window_s`: no car body does that, and a jolt swings back within the window).
+
+    speed_mps : (n,) vehicle speed; pitch_roll_rate_rps : (n, 2) the pitch and roll rates
+    (rad/s) in the vehicle frame. The span is the longest stretch by distance between handling
+    events (with `handling_margin_s` either side), without the creeping start and end (slower
+    than `end_min_speed_mps`).
+    """
+    win = max(round(params.handling_window_s * rate_hz), 1)
+    angle = np.cumsum(pitch_roll_rate_rps, axis=0) / rate_hz
+    turned = np.zeros(speed_mps.size)
+    if angle.shape[0] > win:
+        d = angle[win:] - angle[:-win]
+        turned[win:] = np.degrees(np.hypot(d[:, 0], d[:, 1]))
+    handled = turned > params.handling_angle_deg
+    margin = round(params.handling_margin_s * rate_hz) + win
+    grown = handled
+    if handled.any():
+        # a window's angle is stamped at its end: grow back over the window and the margin
+        kernel = np.ones(2 * margin + 1)
+        grown = np.convolve(handled.astype(float), kernel, mode="same") > 0
+    events = int(np.count_nonzero(np.diff(np.concatenate(([0], handled.astype(np.int8)))) == 1))
+    free = ~grown
+    d = np.diff(np.concatenate(([0], free.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    if starts.size == 0:
+        return 0, 0, events
+    dist = np.array([float(np.sum(speed_mps[a:b])) for a, b in zip(starts, ends, strict=True)])
+    k = int(np.argmax(dist))
+    a, b = int(starts[k]), int(ends[k])
+    moving = np.flatnonzero(speed_mps[a:b] >= params.end_min_speed_mps)
+    if moving.size == 0:
+        return a, a, events
+    return a + int(moving[0]), a + int(moving[-1]) + 1, events
 
 
 def track_bins(
@@ -93,6 +133,10 @@ def track_bins(
         sela = (xa >= lo) & (xa < hi)
         out = correct_profile(g_bins[sel], x[sel], a_bins[sela], xa[sela], g2[sela], hi - lo, drift)
         if out is not None:
-            grade[sel] = out
+            anchored = xa[sela][np.isfinite(a_bins[sela]) & np.isfinite(g2[sela])]
+            far = (x[sel] < anchored.min() - drift.max_extrapolation_m) | (
+                x[sel] > anchored.max() + drift.max_extrapolation_m
+            )
+            grade[sel] = np.where(far, np.nan, out)
     grade2 = coarse_mean(grade, 0, factor, 0, m)
     return TrackBins(step_m, anchor_step_m, g_bins, t_bins, grade, a_bins, g2, grade2, t2, pieces)
