@@ -29,8 +29,8 @@ with its error e_k whitened by its own error model (a first-order Gauss-Markov p
 for GNSS and barometer, a Gaussian-kernel random field in space for the DEM). The nuisances of
 the barometer are weather (linear in time), cabin suction (kappa v^2) and scale (mu h); each has
 a prior from real drives (docs/simulator.md). Observations further than `outlier_sigma` of their
-whole error from the fit are outliers and left out, and the fit repeated. Where the trip passes a place twice, its height is the same
-(a loop closure row, as in `app.estimation.offset`).
+whole error from the fit are outliers and left out, and the fit repeated. Where the trip passes
+a place twice, its height is the same (a loop closure row, as in `app.estimation.offset`).
 
 The fit's weights all come from the error models: a trip with a DEM only is the elevation fit of
 `app.estimation.offset` (the caller uses it unchanged); with a barometer the level and drift are
