@@ -46,6 +46,7 @@ def test_report_files_exist(report: Path) -> None:
         "fig15_offset.png",
         "fig17_aggregation.png",
         "fig11_profiles.png",
+        "levels_heights.png",
     ):
         p = report / name
         assert p.exists() and p.stat().st_size > 1000, name
@@ -88,3 +89,25 @@ def test_the_paper_ordering_holds_on_the_small_world(report: Path) -> None:
     m = orjson.loads((report / "results.json").read_bytes())["pooled"]["methods"]
     assert m["Agg-Prof-Final"]["ae90_deg"] < m["Indiv-Prof"]["ae90_deg"] < m["DEM"]["ae90_deg"]
     assert m["Indiv-Prof"]["ae90_deg"] < m["3RD"]["ae90_deg"]
+
+
+def test_the_level_variants_are_reported_with_and_without_each_height_source(report: Path) -> None:
+    res = orjson.loads((report / "results.json").read_bytes())
+    page = (report / "index.html").read_text()
+    from app.evaluation.experiment import LEVEL_VARIANTS
+
+    levels = res["pooled"]["levels"]
+    assert list(levels) == [v.name for v in LEVEL_VARIANTS]
+    for name, v in levels.items():
+        row = re.search(rf"<tr><td>{re.escape(name)}</td>(.*?)</tr>", page)
+        assert row, name
+        cells = re.findall(r"<td>([^<]*)</td>", row.group(1))
+        assert cells[1] == f"{v['Indiv-Prof']['ae90_deg']:.3f}"
+    world = res["worlds"][0]["levels"]["variants"]
+    # the default fits the level jointly; the paper's variant keeps the DEM offset
+    assert "heights" in world["all sources (default)"]["offset_methods"]
+    assert "heights" not in world["DEM only (paper's sources)"]["offset_methods"]
+    assert set(world["no source (no offset)"]["offset_methods"]) == {"none"}
+    # the level matters: without any source the single trips are worse than with the DEM
+    no_src = levels["no source (no offset)"]["Indiv-Prof"]["ae90_deg"]
+    assert no_src > levels["all sources (default)"]["Indiv-Prof"]["ae90_deg"]

@@ -117,12 +117,20 @@ def process_all(
     params: EstimationParams,
     keep: bool,
     progress: Progress | None,
+    with_dem: bool = True,
 ) -> Processed:
+    """Run the per-trip stage on `trips`. with_dem=False hides the DEM from the offset (the
+    passes keep the DEM grade of their segments for diagnostics)."""
     cache = DemSegmentCache.for_params(world.dem, params)
     results, signals = [], {}
     for trip in trips:
         r = estimate_trip(
-            trip, world.network, world.dem, params, dem_cache=cache, keep_signals=keep
+            trip,
+            world.network,
+            world.dem if with_dem else None,
+            params,
+            dem_cache=cache,
+            keep_signals=keep,
         )
         if keep and r.signals is not None:
             signals[r.trip_id] = r.signals
@@ -407,6 +415,68 @@ def cdf(e: ErrorSample, which: str = "ae", n: int = 200) -> dict[str, list[float
     return {"x": np.round(np.quantile(x, q), 4).tolist(), "p": np.round(q, 4).tolist()}
 
 
+@dataclass(frozen=True)
+class LevelVariant:
+    """Which height sources a trip's level may use (issue 9: with and without each)."""
+
+    name: str
+    dem: bool
+    barometer: bool
+    gnss_altitude: bool
+    joint: bool = True  # False: the paper's DEM-only offset
+
+
+LEVEL_VARIANTS: tuple[LevelVariant, ...] = (
+    LevelVariant("all sources (default)", True, True, True),
+    LevelVariant("DEM only (paper's sources)", True, False, False, joint=False),
+    LevelVariant("DEM + barometer", True, True, False),
+    LevelVariant("no DEM: barometer + GNSS", False, True, True),
+    LevelVariant("no DEM: barometer only", False, True, False),
+    LevelVariant("no DEM: GNSS altitude only", False, False, True),
+    LevelVariant("no source (no offset)", False, False, False),
+)
+
+
+def _with_sources(trip: Trip, barometer: bool, gnss_altitude: bool) -> Trip:
+    gps = trip.gps
+    if not gnss_altitude:
+        gps = replace(gps, altitude_m=np.full(gps.t_s.size, np.nan))
+    return replace(trip, gps=gps, barometer=trip.barometer if barometer else None)
+
+
+def level_variants(
+    world: World, params: EstimationParams, default: Sequence[TripResult], step: Progress
+) -> dict[str, Any]:
+    """Indiv-Prof and Agg-Prof-Final for every `LEVEL_VARIANTS` entry, and which sources
+    carried the level (offset_method counts, mean share per source)."""
+    out: dict[str, Any] = {
+        "barometer_trips": sum(t.barometer is not None for t in world.trips),
+        "trips": len(world.trips),
+        "variants": {},
+    }
+    for v in LEVEL_VARIANTS:
+        if v.dem and v.barometer and v.gnss_altitude and v.joint:
+            ok = list(default)
+        else:
+            prm = replace(params, height=replace(params.height, enabled=v.joint))
+            trips = [_with_sources(t, v.barometer, v.gnss_altitude) for t in world.trips]
+            run = process_all(world, trips, prm, keep=False, progress=step, with_dem=v.dem)
+            ok = [r for r in run.results if r.status == "processed"]
+        methods: dict[str, int] = {}
+        shares: dict[str, list[float]] = {}
+        for r in ok:
+            methods[r.offset_method] = methods.get(r.offset_method, 0) + 1
+            for name, rep in r.level_sources.items():
+                shares.setdefault(name, []).append(float(rep["share"]))
+        out["variants"][v.name] = {
+            "Indiv-Prof": summary(indiv_errors(world, ok)),
+            "Agg-Prof-Final": summary(aggregate_errors(world, ok, params).profile),
+            "offset_methods": methods,
+            "mean_share": {k: round(float(np.mean(x)), 3) for k, x in sorted(shares.items())},
+        }
+    return out
+
+
 def evaluate_world(
     world: World, params: EstimationParams, progress: Progress | None = None, seed: int = 0
 ) -> dict[str, Any]:
@@ -583,6 +653,9 @@ def evaluate_world(
             "clean_CRH": summary(agg.profile),
             "loose_trip": loose,
         }
+    # issue 9: the level with and without each height source
+    res["levels"] = level_variants(world, params, ok, step)
+    step("level variants")
     # Fig. 11: individual segment profiles (the bridge, the underpass, the longest segment)
     res["segment_profiles"] = _segment_profiles(world, agg, dem_grades, third_by_seg)
     res["n_trips"] = n_trips
@@ -695,6 +768,13 @@ def combine(per_world: list[dict[str, Any]]) -> dict[str, Any]:
         }
         for k in per_world[0]["aggregation"]
     }
+    if all("levels" in w for w in per_world):
+        out["levels"] = {
+            name: {
+                k: pool(["levels", "variants", name, k]) for k in ("Indiv-Prof", "Agg-Prof-Final")
+            }
+            for name in per_world[0]["levels"]["variants"]
+        }
     if all("bad_source" in w for w in per_world):
         out["bad_source"] = {
             k: pool(["bad_source", k]) for k in ("CRH", "AVG", "GTM", "CATD", "clean_CRH")

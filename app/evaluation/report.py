@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 import orjson
 
 # The paper's figures (Gupta et al., Sec. 5), degrees.
@@ -305,6 +306,30 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         if bad is not None
         else None
     )
+    # 7. The level's height sources (issue 9)
+    levels = None
+    if pooled.get("levels"):
+        levels = [
+            [
+                name,
+                (v["Indiv-Prof"] or {}).get("ae50_deg"),
+                (v["Indiv-Prof"] or {}).get("ae90_deg"),
+                (v["Agg-Prof-Final"] or {}).get("ae50_deg"),
+                (v["Agg-Prof-Final"] or {}).get("ae90_deg"),
+            ]
+            for name, v in pooled["levels"].items()
+        ]
+        fig, ax = plt.subplots(figsize=(9, 0.45 * len(levels) + 1.2))
+        names = [r[0] for r in levels]
+        pos = np.arange(len(names))
+        ax.barh(pos - 0.2, [r[2] or 0.0 for r in levels], 0.4, label="Indiv-Prof AE90")
+        ax.barh(pos + 0.2, [r[4] or 0.0 for r in levels], 0.4, label="Agg-Prof-Final AE90")
+        ax.set_yticks(pos, names, fontsize=8)
+        ax.invert_yaxis()
+        ax.set_xlabel("AE90 (degrees)")
+        ax.set_title("The level from each height source")
+        ax.legend(fontsize=8)
+        img["levels"] = _png(fig, out, "levels_heights.png")
     m = pooled["methods"]
     gps = {
         key: {q: m[name].get(q) for q in ("ae50_deg", "ae90_deg")}
@@ -337,6 +362,9 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         trips_vs_accuracy=[[r["n_trips"], r["ae50_deg"], r["ae90_deg"], r["draws"]] for r in tv],
         bad_source=bad_source,
         gps=gps,
+        levels=levels,
+        barometer_trips=sum(w.get("levels", {}).get("barometer_trips", 0) for w in worlds),
+        n_trips_total=sum(w.get("levels", {}).get("trips", 0) for w in worlds),
     )
     index = out / "index.html"
     index.write_text(page, encoding="utf-8")
