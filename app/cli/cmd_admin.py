@@ -71,11 +71,10 @@ def reprocess_cmd(
 
     Example: ROADGRADE_REDIS_URL=redis://localhost:6379/0 roadgrade admin reprocess --all
     """
-    from app.processing.jobs import PROCESS_TRIP
+    from app.processing.context import ProcessingContext
     from app.processing.queue import CeleryTaskQueue
+    from app.processing.trip_manager import TripManager
     from app.settings import Settings
-    from app.store import Database, utcnow
-    from app.store import trips as store_trips
 
     settings = Settings()
     if not settings.worker.redis_url:
@@ -83,16 +82,15 @@ def reprocess_cmd(
             "ROADGRADE_REDIS_URL is not set; on the embedded default use "
             "POST /v1/admin/trips/{id}/reprocess"
         )
-    db = Database(settings.store.resolved_database_url)
-    try:
-        with db.unit_of_work() as session:
-            ids = store_trips.trip_ids(session) if all_trips else list(trip_ids or [])
-            now = utcnow()
-            ids = [i for i in ids if store_trips.requeue(session, i, now, reset_attempts=True)]
-    finally:
-        db.dispose()
+    ctx = ProcessingContext.from_settings(settings)
     queue = CeleryTaskQueue.from_settings(settings.worker)
-    for trip_id in ids:
-        queue.send(PROCESS_TRIP, trip_id=trip_id, force=True)
-    queue.stop()
-    typer.echo(f"{len(ids)} trips queued")
+    try:
+        done = TripManager(ctx).reprocess(queue, trip_ids or [], all_trips=all_trips)
+    finally:
+        queue.stop()
+        ctx.close()
+    typer.echo(f"{len(done.queued)} trips queued")
+    if done.processing:
+        typer.echo(f"{len(done.processing)} trips being processed now, left to their run")
+    if done.missing:
+        typer.echo(f"no such trips: {', '.join(done.missing)}", err=True)

@@ -6,7 +6,8 @@ was produced with. What stays in the modules is numerics (filter padding, epsilo
 grids a fast filter runs on) and textbook constants (the MAD's 1.4826, Tukey's 4.685).
 
 The numeric core receives these plain dataclasses; the CLI and the service build them from
-command-line options, a TOML/JSON config file or settings (see `app.config`).
+command-line options, a TOML/JSON config file or settings (see
+`app.estimation.config.load_params`).
 """
 
 from __future__ import annotations

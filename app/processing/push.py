@@ -41,11 +41,12 @@ from app.processing.decode import (
     gzip_bytes,
 )
 from app.processing.jobs import PROCESS_TRIP, Sender, send_quietly
+from app.processing.trip_manager import TripManager
 from app.settings import Settings
-from app.store import Database, TripStatus, utcnow
+from app.store import Database, utcnow
 from app.store import push as store_push
 from app.store import trips as store_trips
-from app.store.models import PushSessionRow, PushSessionStatus, TripRow
+from app.store.models import PushSessionRow, PushSessionStatus
 
 log = logging.getLogger(__name__)
 
@@ -311,24 +312,17 @@ def finalise_part(ctx: ProcessingContext, part_id: int, now: datetime | None = N
             return None
         if exists:
             return None
-        store_trips.add(
+        TripManager.enqueue_new(
             session,
-            TripRow(
-                trip_id=trip_id,
-                device_id=device_id,
-                reported_device_id=(reported or device_id)[:MAX_REPORTED_ID_CHARS],
-                vehicle_id=None,
-                content_type=PUSH_MEDIA_TYPE,
-                raw_gzip=raw.raw_gzip,
-                raw_sha256=raw.sha256,
-                raw_size_bytes=raw.size_bytes,
-                status=TripStatus.QUEUED,
-                reason=None,
-                summary=None,
-                attempts=0,
-                created_at=done,
-                updated_at=done,
-            ),
+            trip_id=trip_id,
+            device_id=device_id,
+            reported_device_id=(reported or device_id)[:MAX_REPORTED_ID_CHARS],
+            vehicle_id=None,
+            content_type=PUSH_MEDIA_TYPE,
+            raw_gzip=raw.raw_gzip,
+            raw_sha256=raw.sha256,
+            raw_size_bytes=raw.size_bytes,
+            now=done,
         )
     return trip_id
 

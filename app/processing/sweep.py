@@ -14,8 +14,8 @@ from datetime import timedelta
 
 from app.processing.context import ProcessingContext
 from app.processing.jobs import AGGREGATE_SEGMENTS, PROCESS_TRIP, Sender
+from app.processing.trip_manager import TripManager
 from app.store import jobs as store_jobs
-from app.store import trips as store_trips
 from app.store import utcnow
 
 log = logging.getLogger(__name__)
@@ -38,8 +38,7 @@ def sweep(
     age = ctx.config.sweep_age_s if queued_age_s is None else queued_age_s
     queued_before = now - timedelta(seconds=age)
     with ctx.db.unit_of_work() as session:
-        trip_ids = store_trips.stale_trip_ids(session, now, queued_before, limit)
-        store_trips.touch_queued(session, trip_ids, now)
+        trip_ids = TripManager.requeue_expired(session, now, queued_before, limit)
         job_ids = store_jobs.stale_job_ids(session, now, queued_before)
         store_jobs.touch(session, job_ids, now)
     # Enqueue only after the commit that made the rows queued again.

@@ -1,12 +1,20 @@
 """The owner of a stored trip's life: its lease, its attempts and its state transitions.
 
-    queued --claim--> processing --finish--> processed | rejected
-                          |
-                          +--fail--> queued again (attempt counted) | rejected (too many)
+    new --enqueue_new--> queued --claim--> processing --finish--> processed | rejected
+                           ^                   |
+                           |                   +--fail--> queued again (attempt counted)
+                           |                   |          | rejected (too many)
+                           +--requeue_expired--+ (the lease ran out: the worker died)
+
+    any state --reprocess--> queued (attempts reset; a live lease is left to its run)
 
 Only this module moves a trip between states, as pygeoapi's job manager owns the states of its
 jobs: the per-trip work (app.processing.trips) loads through `claim`, computes with no
-transaction open, and hands what it found to `finish` or, when it raised, to `fail`.
+transaction open, and hands what it found to `finish` or, when it raised, to `fail`. A new
+trip enters through `enqueue_new` (app.processing.uploads, app.processing.push), the sweeper
+requeues through `requeue_expired` (app.processing.sweep), the operator (API and CLI) through
+`reprocess`. `enqueue_new` and `requeue_expired` run in their caller's transaction, which
+commits (the store never does); the caller sends the messages after that commit.
 
 A trip is claimed with a lease (one conditional UPDATE) so that two workers never process it at
 the same time; a worker killed mid-task leaves an expired lease the sweeper requeues. Results
@@ -19,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import uuid
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Literal
@@ -29,11 +38,13 @@ from sqlalchemy.orm import Session
 from app.estimation.products import PassProduct
 from app.processing import plausibility
 from app.processing.context import ProcessingContext
+from app.processing.jobs import PROCESS_TRIP, Sender, send_quietly
 from app.store import TripStatus, utcnow
 from app.store import fingerprints as store_fingerprints
 from app.store import retention as store_retention
 from app.store import segments as store_segments
 from app.store import trips as store_trips
+from app.store.models import TripRow
 from app.version import ALGORITHM_VERSION
 
 log = logging.getLogger(__name__)
@@ -97,6 +108,19 @@ class TripVerdict:
         return self.fields.status == TripStatus.PROCESSED
 
 
+@dataclass(frozen=True)
+class Reprocessed:
+    """What an operator's reprocess did to each trip asked for."""
+
+    queued: list[str]  # queued again, attempts reset
+    processing: list[str]  # under a live lease, left to its run (sent all the same)
+    missing: list[str]  # no such trip
+
+    @property
+    def sent(self) -> list[str]:
+        return self.queued + self.processing
+
+
 def _reject_reason_after(attempts: int) -> str:
     return (
         f"processing failed {attempts} times (an internal error or an interrupted worker); "
@@ -105,10 +129,87 @@ def _reject_reason_after(attempts: int) -> str:
 
 
 class TripManager:
-    """Claims, finishes and fails trips in their own short transactions."""
+    """Claims, finishes, fails and reprocesses trips in their own short transactions; enqueues
+    new trips and requeues expired ones in the caller's (static: no context needed)."""
 
     def __init__(self, ctx: ProcessingContext) -> None:
         self.ctx = ctx
+
+    @staticmethod
+    def enqueue_new(
+        session: Session,
+        *,
+        trip_id: str,
+        device_id: str,
+        reported_device_id: str,
+        vehicle_id: str | None,
+        content_type: str,
+        raw_gzip: bytes,
+        raw_sha256: str,
+        raw_size_bytes: int,
+        now: datetime,
+    ) -> None:
+        """(new) -> queued: insert the trip with no attempts, in the caller's transaction (a
+        duplicate trip_id raises IntegrityError at the flush). Send PROCESS_TRIP after the
+        commit; a lost message is the sweeper's (`requeue_expired`)."""
+        store_trips.add(
+            session,
+            TripRow(
+                trip_id=trip_id,
+                device_id=device_id,
+                reported_device_id=reported_device_id,
+                vehicle_id=vehicle_id,
+                content_type=content_type,
+                raw_gzip=raw_gzip,
+                raw_sha256=raw_sha256,
+                raw_size_bytes=raw_size_bytes,
+                status=TripStatus.QUEUED,
+                reason=None,
+                summary=None,
+                attempts=0,
+                created_at=now,
+                updated_at=now,
+            ),
+        )
+
+    @staticmethod
+    def requeue_expired(
+        session: Session, now: datetime, queued_before: datetime, limit: int
+    ) -> list[str]:
+        """processing with an expired lease (the worker died) -> queued, and trips queued
+        since before `queued_before` (their message was lost) queued afresh, in the caller's
+        transaction; the attempt a dead worker used stays counted. Returns the trips to send
+        again after the commit (at most `limit`, the longest untouched first)."""
+        trip_ids = store_trips.stale_trip_ids(session, now, queued_before, limit)
+        store_trips.touch_queued(session, trip_ids, now)
+        return trip_ids
+
+    def reprocess(
+        self, queue: Sender, trip_ids: Iterable[str] = (), *, all_trips: bool = False
+    ) -> Reprocessed:
+        """Any state -> queued with the attempts reset (an operator's request, e.g. after an
+        algorithm or road network change), committed, then a forced PROCESS_TRIP sent for each
+        trip (`all_trips`: every stored trip). A trip under a live lease is left to its run;
+        its message is sent too and runs it again if it arrives after that run ended (else it
+        finds the lease and does nothing). A trip that does not exist is only reported. A
+        message that cannot be sent is logged: the trip stays queued and the sweeper sends it."""
+        now = utcnow()
+        queued: list[str] = []
+        processing: list[str] = []
+        missing: list[str] = []
+        with self.ctx.db.unit_of_work() as session:
+            ids = store_trips.trip_ids(session) if all_trips else list(trip_ids)
+            for trip_id in ids:
+                if store_trips.requeue(session, trip_id, now, reset_attempts=True):
+                    queued.append(trip_id)
+                elif store_trips.get(session, trip_id) is None:
+                    missing.append(trip_id)
+                else:
+                    processing.append(trip_id)
+        done = Reprocessed(queued, processing, missing)
+        for trip_id in done.sent:
+            send_quietly(queue, PROCESS_TRIP, trip_id=trip_id, force=True)
+        return done
 
     def claim(self, trip_id: str, *, force: bool = False) -> Lease | TripOutcome:
         """queued -> processing: the lease and the raw body, or why there is nothing to do

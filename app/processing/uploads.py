@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from sqlalchemy.exc import IntegrityError
 
 from app.processing.decode import DecodedUpload
+from app.processing.trip_manager import TripManager
 from app.store import Database, TripStatus, utcnow
 from app.store import trips as store_trips
 from app.store.models import TripRow
@@ -41,24 +42,17 @@ def accept_trip(db: Database, device_id: str, upload: DecodedUpload, raw_gzip: b
             row = store_trips.get(session, trip.trip_id)
             if row is not None:
                 return _existing(row, device_id, upload.sha256)
-            store_trips.add(
+            TripManager.enqueue_new(
                 session,
-                TripRow(
-                    trip_id=trip.trip_id,
-                    device_id=device_id,
-                    reported_device_id=trip.device_id,
-                    vehicle_id=trip.vehicle_id,
-                    content_type=upload.media_type,
-                    raw_gzip=raw_gzip,
-                    raw_sha256=upload.sha256,
-                    raw_size_bytes=len(upload.body),
-                    status=TripStatus.QUEUED,
-                    reason=None,
-                    summary=None,
-                    attempts=0,
-                    created_at=now,
-                    updated_at=now,
-                ),
+                trip_id=trip.trip_id,
+                device_id=device_id,
+                reported_device_id=trip.device_id,
+                vehicle_id=trip.vehicle_id,
+                content_type=upload.media_type,
+                raw_gzip=raw_gzip,
+                raw_sha256=upload.sha256,
+                raw_size_bytes=len(upload.body),
+                now=now,
             )
     except IntegrityError:
         # A concurrent upload of the same trip_id won the insert: answer as a re-upload.

@@ -509,20 +509,18 @@ def _drop_spikes(
 
 def _distance_covered_m(gps: GpsSeries, t0: float, t1: float) -> float:
     """How far the vehicle got between t0 and t1 by its GNSS track: the integrated speed (0
-    where the fixes have none) or the farthest fix from the first (great circle), whichever is
-    larger; position jitter at a standstill adds little to either."""
+    where the fixes have none) or the farthest fix from the first (on the `TrackPlane` around
+    the first fix), whichever is larger; position jitter at a standstill adds little to
+    either."""
     i, j = np.searchsorted(gps.t_s, [t0, t1])
     t = np.concatenate(([t0], gps.t_s[i:j], [t1]))
     v = np.interp(t, gps.t_s, np.nan_to_num(gps.speed_mps))
     travelled = float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)))
     if j - i < 2:
         return travelled
-    lat, lon = np.radians(gps.lat_deg[i:j]), np.radians(gps.lon_deg[i:j])
-    hav = (
-        np.sin(0.5 * (lat - lat[0])) ** 2
-        + np.cos(lat) * np.cos(lat[0]) * np.sin(0.5 * (lon - lon[0])) ** 2
-    )
-    farthest = float(2.0 * 6_371_000.0 * np.arcsin(np.sqrt(np.clip(hav, 0.0, 1.0))).max())
+    lon, lat = gps.lon_deg[i:j], gps.lat_deg[i:j]
+    x, y = TrackPlane(float(lon[0]), float(lat[0])).to_xy(lon, lat)
+    farthest = float(np.hypot(x, y).max())
     return max(travelled, farthest)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 from collections.abc import Callable
+from typing import Any
 
 import orjson
 import pytest
@@ -142,6 +143,56 @@ def test_reprocess(server: LiveServer) -> None:
         r = op.post("/v1/admin/trips/rp/reprocess")
         assert r.status_code == 202 and r.json() == {"trip_id": "rp", "status": "queued"}
         assert op.post("/v1/admin/trips/none/reprocess").status_code == 404
+
+
+def test_reprocess_by_api_and_cli_is_one_trip_manager_call(
+    server: LiveServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`POST /v1/admin/trips/{id}/reprocess` and `roadgrade admin reprocess` map their
+    arguments to the same `TripManager.reprocess` (the one place a trip is requeued)."""
+    from typer.testing import CliRunner
+
+    from app.cli import _register
+    from app.cli import app as cli_app
+    from app.processing import queue as processing_queue
+    from app.processing.jobs import PROCESS_TRIP
+    from app.processing.trip_manager import TripManager
+
+    calls: list[tuple[list[str], bool]] = []
+    real = TripManager.reprocess
+
+    def spy(self: TripManager, queue: Any, trip_ids: Any = (), *, all_trips: bool = False) -> Any:
+        ids = list(trip_ids)
+        calls.append((ids, all_trips))
+        return real(self, queue, ids, all_trips=all_trips)
+
+    sent: list[tuple[str, dict[str, Any]]] = []
+
+    class Recorder:
+        def send(self, name: str, **kwargs: Any) -> None:
+            sent.append((name, kwargs))
+
+        def stop(self) -> None:
+            pass
+
+    monkeypatch.setattr(TripManager, "reprocess", spy)
+    monkeypatch.setattr(
+        processing_queue.CeleryTaskQueue, "from_settings", classmethod(lambda cls, s: Recorder())
+    )
+    _, token = server.new_device()
+    with server.client(token) as dev:
+        dev.post("/v1/trips", content=trip_bytes(trip_doc("rp2")), headers=JSON)
+    with server.operator as op:
+        r = op.post("/v1/admin/trips/rp2/reprocess")
+        assert r.status_code == 202 and r.json() == {"trip_id": "rp2", "status": "queued"}
+    monkeypatch.setenv("ROADGRADE_DATABASE_URL", server.settings.store.resolved_database_url)
+    monkeypatch.setenv("ROADGRADE_REDIS_URL", "redis://127.0.0.1:1/0")  # never connected
+    _register()
+    result = CliRunner().invoke(cli_app, ["admin", "reprocess", "rp2", "nope"])
+    assert result.exit_code == 0, result.output
+    assert "1 trips queued" in result.output and "nope" in result.output
+    assert calls == [(["rp2"], False), (["rp2", "nope"], False)]
+    assert sent == [(PROCESS_TRIP, {"trip_id": "rp2", "force": True})]
 
 
 def test_openapi_docs_and_health(server: LiveServer) -> None:

@@ -10,7 +10,14 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict
 
 from app.api.body import read_body_capped
-from app.api.deps import DatabaseDep, OperatorDep, QueueDep, SessionDep, SettingsDep
+from app.api.deps import (
+    ContextDep,
+    DatabaseDep,
+    OperatorDep,
+    QueueDep,
+    SessionDep,
+    SettingsDep,
+)
 from app.api.errors import NotFoundError
 from app.api.responses import FastJSONResponse
 from app.api.schemas import (
@@ -25,8 +32,8 @@ from app.api.schemas import (
 )
 from app.processing.aggregation import request_job
 from app.processing.decode import content_encoding_of, gunzip_capped
-from app.processing.jobs import PROCESS_TRIP, send_quietly
 from app.processing.roads import ROAD_MEDIA_TYPES, import_roads, road_media_type
+from app.processing.trip_manager import TripManager
 from app.store import TripStatus, utcnow
 from app.store import devices as store_devices
 from app.store import jobs as store_jobs
@@ -134,17 +141,14 @@ def get_aggregation(job_id: str, _: OperatorDep, session: SessionDep) -> Aggrega
     responses={404: {"description": "Unknown trip"}},
 )
 def reprocess_trip(
-    trip_id: str, _: OperatorDep, session: SessionDep, queue: QueueDep
+    trip_id: str, _: OperatorDep, ctx: ContextDep, queue: QueueDep
 ) -> ReprocessAccepted:
     """Run the per-trip stage again (e.g. after an algorithm or road network change)."""
-    row = store_trips.get(session, trip_id)
-    if row is None:
+    done = TripManager(ctx).reprocess(queue, [trip_id])
+    if done.missing:
         raise NotFoundError(f"no trip {trip_id!r}")
-    requeued = store_trips.requeue(session, trip_id, utcnow(), reset_attempts=True)
-    session.commit()
-    send_quietly(queue, PROCESS_TRIP, trip_id=trip_id, force=True)
     return ReprocessAccepted(
-        trip_id=trip_id, status=TripStatus.QUEUED if requeued else TripStatus.PROCESSING
+        trip_id=trip_id, status=TripStatus.QUEUED if done.queued else TripStatus.PROCESSING
     )
 
 
