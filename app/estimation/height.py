@@ -349,7 +349,10 @@ def fit_level(
     # every block was built with the columns known when it was made: widen to the final p
     for b in blocks:
         b.X = design.widen(b.X)
-    prior = _prior_rows(design, params)
+    # the drift needs a source precise over hundreds of metres: the barometer. GNSS altitude and
+    # the DEM (metres of error) would only trade it against the offset
+    has_barometer = any(b.name == "barometer" for b in blocks)
+    prior = _prior_rows(design, params, params.drift_prior_deg if has_barometer else 1e-4)
     beta = np.zeros(design.p)
     for it in range(params.robust_iterations + 1):
         rows = [b.whitened() for b in blocks]
@@ -514,7 +517,9 @@ def _closure_block(
     return _Block("closures", design.widen(X2[ok] - X1[ok]), (h1 - h2)[ok], sigma[ok])
 
 
-def _prior_rows(design: _Design, params: HeightParams) -> tuple[np.ndarray, np.ndarray]:
+def _prior_rows(
+    design: _Design, params: HeightParams, drift_prior_deg: float
+) -> tuple[np.ndarray, np.ndarray]:
     rows: list[np.ndarray] = []
 
     def add(col: int, sigma: float) -> None:
@@ -524,7 +529,7 @@ def _prior_rows(design: _Design, params: HeightParams) -> tuple[np.ndarray, np.n
 
     add(0, params.offset_prior_deg)
     for j in range(design.n_drift):
-        add(1 + j, params.drift_prior_deg)
+        add(1 + j, drift_prior_deg)
     # the drift has no mean (the offset is the mean): without this the two would trade freely
     # against a precise source and the offset's standard error would only echo the prior
     if design.n_drift > 1:
