@@ -13,6 +13,13 @@ import orjson
 from scipy.spatial.transform import Rotation
 
 from app.simulation.drive import build_trip_path, drive
+from app.simulation.heights import (
+    BarometerModel,
+    GnssAltitudeModel,
+    barometer,
+    draw_barometer_phone,
+    gnss_altitude,
+)
 from app.simulation.scenarios import (
     AGGRESSIVE_DRIVERS,
     DRIVERS,
@@ -29,6 +36,11 @@ from app.trips.model import SCHEMA
 from app.trips.write import trip_to_bytes
 
 SIM_RATE_HZ = 200.0
+BAROMETER = BarometerModel()
+GNSS_ALTITUDE = GnssAltitudeModel()
+# the height sources draw from their own generators, seeded by (seed or trip seed, this), so
+# that adding them left every other stream of a seed bit-identical
+_HEIGHTS_STREAM = 31
 # Earth's field near Buffalo NY (NOAA WMM 2019): declination -11 deg, inclination 68.5 deg, 52 uT
 _DECL, _INCL, _F = np.radians(-11.0), np.radians(68.5), 52.0
 EARTH_FIELD_UT = _F * np.array(
@@ -173,6 +185,11 @@ def generate(
             fleet.n_trips, size=min(fleet.loose_mount_trips, fleet.n_trips), replace=False
         ).tolist()
     )
+    # which phones have a barometer, and what each one's is like
+    heights_rng = np.random.default_rng(np.random.SeedSequence([seed, _HEIGHTS_STREAM]))
+    n_baro = min(round(fleet.barometer_fraction * n_veh), n_veh)
+    baro_devices = set(heights_rng.choice(n_veh, size=n_baro, replace=False).tolist())
+    baro_phones = [draw_barometer_phone(BAROMETER, heights_rng) for _ in range(n_veh)]
     sim = SimulatedWorld(sc, seed, world, geo, truth)
     underpass_xy = None
     if world.loop.underpass_m is not None:
@@ -205,6 +222,12 @@ def generate(
             mount.rotation.as_matrix(),
         )
         gps = gnss(kin, fleet, trip_rng, underpass_xy)
+        trip_heights_rng = np.random.default_rng(
+            np.random.SeedSequence([trip_seed, _HEIGHTS_STREAM])
+        )
+        alt = gnss_altitude(
+            kin, gps.t_s, gps.latency_s, GNSS_ALTITUDE, trip_heights_rng, underpass_xy
+        )
         lon, lat = world.projection.to_lonlat(gps.x_m, gps.y_m)
         t0 = fleet.trip_start_epoch_s + k * 3 * 3600.0 + float(trip_rng.uniform(0, 1800))
         digest = hashlib.sha256(f"{sc.name}:{seed}:{k}".encode()).hexdigest()
@@ -222,9 +245,17 @@ def generate(
                     None if not np.isfinite(b) else round(float(b), 1) for b in gps.bearing_deg
                 ],
                 "accuracy": _round(gps.accuracy_m, 1),
-                "altitude": _round(gps.altitude_m, 1),
+                "altitude": _round(alt.altitude_m, 2),
+                "vertical_accuracy": _round(alt.vertical_accuracy_m, 1),
             },
         }
+        baro = None
+        if veh_i in baro_devices:
+            baro = barometer(kin, BAROMETER, baro_phones[veh_i], trip_heights_rng, SIM_RATE_HZ)
+            streams["barometer"] = {
+                "t": _round(baro.t_s + t0, 4),
+                "pressure": _round(baro.pressure_hpa, 4),
+            }
         meta: dict[str, Any] = {
             "trip_id": trip_id,
             "vehicle": vehicle.name,
@@ -242,6 +273,8 @@ def generate(
             "duration_s": float(motion.t_s[-1]),
             "distance_m": float(motion.s_m[-1]),
             "t0_epoch_s": t0,
+            "gnss_altitude": alt.truth,
+            "barometer": None if baro is None else baro.truth,
         }
         if fleet.with_obd:
             ob = obd(kin, vehicle, fleet, trip_rng)
@@ -263,6 +296,7 @@ def generate(
             "speed_mps": kin.v_mps,
             "accel_mps2": kin.a_long_mps2,
             "road_grade_deg": np.interp(kin.s_m, path.s_m, grade_path),
+            "z_m": kin.z_m,
             "body_pitch_deg": kin.body_pitch_deg,
             "body_roll_deg": kin.body_roll_deg,
             "loop_s_m": np.interp(kin.s_m, path.s_m, path.loop_s_m),

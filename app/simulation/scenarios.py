@@ -157,6 +157,9 @@ class FleetConfig:
     obd_clock_offset_s: float = 1.5  # max |offset| of the OBD time stamps from the phone clock
     trip_start_epoch_s: float = 1_557_000_000.0  # May 2019, as the paper's data collection
     laps: int = 1  # laps of the loop per trip
+    # share of the phones (devices) with a barometer: most phones have one (issue 9); its
+    # error model and the GNSS altitude's are in app/simulation/heights.py
+    barometer_fraction: float = 0.75
 
 
 @dataclass(frozen=True)
@@ -173,6 +176,14 @@ _PAPER = Scenario(
     "with 3 phone models, OBD-II speed.",
 )
 
+_HARD_WORLD = WorldConfig(
+    terrain_relief_m=45.0,
+    max_grade_deg=8.0,
+    dem_crs="utm",
+    canopy_fraction=0.16,
+    dem_void_fraction=0.002,
+)
+
 SCENARIOS: dict[str, Scenario] = {
     "paper": _PAPER,
     "gps": replace(
@@ -184,13 +195,7 @@ SCENARIOS: dict[str, Scenario] = {
     "hard": Scenario(
         "hard",
         "Steeper hills, aggressive drivers, one phone in a loose holder, DEM in UTM with voids.",
-        world=WorldConfig(
-            terrain_relief_m=45.0,
-            max_grade_deg=8.0,
-            dem_crs="utm",
-            canopy_fraction=0.16,
-            dem_void_fraction=0.002,
-        ),
+        world=_HARD_WORLD,
         fleet=FleetConfig(aggressive=True, loose_mount_trips=1, lot_slope_deg=2.2),
     ),
     "small": Scenario(
@@ -203,6 +208,19 @@ SCENARIOS: dict[str, Scenario] = {
         "hour",
         "The paper's world, one trip of five laps (over an hour of driving): the benchmark.",
         fleet=FleetConfig(n_trips=1, n_vehicles=1, laps=5, reverse_fraction=0.0),
+    ),
+    "crowd": Scenario(
+        "crowd",
+        "What a crowd gives: steep hills (relief 45 m, grades to 8 deg), no OBD-II, barometers "
+        "in 80 % of the phones, 20 trips by 10 phones, one loose holder, DEM in UTM.",
+        world=_HARD_WORLD,
+        fleet=FleetConfig(
+            n_trips=20,
+            n_vehicles=10,
+            with_obd=False,
+            loose_mount_trips=1,
+            barometer_fraction=0.8,
+        ),
     ),
     "demo": Scenario(
         "demo",

@@ -131,7 +131,8 @@ class GnssStream:
     speed_mps: np.ndarray
     bearing_deg: np.ndarray
     accuracy_m: np.ndarray
-    altitude_m: np.ndarray
+    altitude_m: np.ndarray  # the legacy altitude error (fleet.generate replaces it: heights.py)
+    latency_s: float = 0.0  # fix time minus the time of the position it reports
 
 
 def gnss(
@@ -178,6 +179,7 @@ def gnss(
         bearing[keep],
         accuracy[keep],
         alt[keep],
+        latency,
     )
 
 
