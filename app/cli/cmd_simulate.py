@@ -14,7 +14,9 @@ from app.cli.progress import progress_bar
 @app.command("simulate")
 def simulate_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output folder.")],
-    scenario: Annotated[str, typer.Option(help="paper | gps | hard | small | demo")] = "paper",
+    scenario: Annotated[
+        str, typer.Option(help="paper | gps | hard | crowd | small | demo")
+    ] = "paper",
     seed: Annotated[int, typer.Option(help="Random seed (worlds and fleets differ per seed).")] = 1,
 ) -> None:
     """Simulate a road world and a fleet of phone trips on it.
