@@ -17,6 +17,14 @@ from app.simulation.world import CROWN_DEG, LOOP_STEP_M, World
 
 LANE_OFFSET_M = 1.75  # cars drive in the right lane, not on the centre line
 
+# per-sample situation codes of a trip (`TripPath.situation`, the trip's series["situation"])
+SITUATION_NORMAL = 0
+SITUATION_LOT_LOOP = 1  # a tight loop at low speed in the parking lot
+SITUATION_RAMP = 2  # a short steep driveway/garage ramp with a reversal
+SITUATION_HILL_BOTTOM_TURN = 3  # a tight turn (radius < 40 m) after coming down a hill
+TIGHT_TURN_RADIUS_M = 40.0
+HILL_DESCENT_M = 1.5  # came down at least this much over the 50 m before
+
 
 @dataclass
 class TripPath:
@@ -38,6 +46,95 @@ class TripPath:
     stops: list[tuple[float, float]]  # (path distance, dwell seconds)
     lot_grade_deg: float
     lot_cross_deg: float
+    situation: np.ndarray | None = None  # (n,) int8 SITUATION_* codes
+    situations: dict[str, float] | None = None  # design values of the situations
+
+
+def _grade_profile(
+    s_m: np.ndarray, legs: list[tuple[float, float, float]], smooth_m: float
+) -> np.ndarray:
+    """Elevation (m, 0 at s_m[0]) of a road whose grade is `tan` over each leg (start, end,
+    tan grade), 0 elsewhere; the grade's steps rounded over `smooth_m` (vertical curves)."""
+    g = np.zeros(s_m.size)
+    for a, b, tan_g in legs:
+        g[(s_m >= a) & (s_m < b)] += tan_g
+    g = ndimage.gaussian_filter1d(g, smooth_m / LOOP_STEP_M, mode="nearest")
+    return np.concatenate(([0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(s_m))))
+
+
+def _lot_prefix(
+    p0: np.ndarray,
+    h0: np.ndarray,
+    z0: float,
+    lot_grade_deg: float,
+    lot_cross_deg: float,
+    fleet: FleetConfig,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
+    """The lot before the access road: loops on the lot's plane, then a straight ramp.
+
+    Ends just before `p0` (the access road's start, heading `h0`, elevation `z0`). Returns xy
+    (m, 2) , z (m,), roll (deg, m,), speed limit (m/s, m,), situation codes (m,) and the
+    design values.
+    """
+    step = LOOP_STEP_M
+    right0 = np.array([h0[1], -h0[0]])
+    # the lot is a plane through the access road's start with the spot's grade and cross slope
+    grad = np.tan(np.radians(lot_grade_deg)) * h0 - np.tan(np.radians(lot_cross_deg)) * right0
+    design: dict[str, float] = {}
+    ramp_len = 0.0
+    legs: list[tuple[float, float, float]] = []
+    if fleet.ramps:
+        leg = float(rng.uniform(*fleet.ramp_length_m))
+        sign = float(rng.choice([-1.0, 1.0]))
+        tan_r = sign * np.tan(np.radians(rng.uniform(*fleet.ramp_grade_deg)))
+        margin, top = 5.0, 3.0
+        legs = [(margin, margin + leg, tan_r), (margin + leg + top, margin + 2 * leg + top, -tan_r)]
+        ramp_len = 2 * margin + 2 * leg + top
+        g_lot = float(grad @ h0)  # the legs are steeper or gentler by the lot's own grade
+        design.update(
+            ramp_grade_deg=float(np.degrees(np.arctan(tan_r))),
+            ramp_first_leg_grade_deg=float(np.degrees(np.arctan(tan_r + g_lot))),
+            ramp_second_leg_grade_deg=float(np.degrees(np.arctan(-tan_r + g_lot))),
+            ramp_leg_m=leg,
+            ramp_start_m=margin,
+            ramp_top_m=top,
+        )
+    u = np.arange(0.0, ramp_len, step)  # the straight, ending a step before p0
+    start = p0 - h0 * ramp_len
+    xy_r = start + u[:, None] * h0
+    z_r = z0 - (ramp_len - u) * float(grad @ h0)
+    if legs:
+        z_r = z_r + _grade_profile(u, legs, 1.0)
+    sit_r = np.where(u > 0.0, SITUATION_RAMP, SITUATION_NORMAL).astype(np.int8) if legs else u * 0
+    n_loops = max(int(fleet.lot_loops), 0)
+    if n_loops:
+        radius = float(rng.uniform(*fleet.lot_loop_radius_m))
+        turn = float(rng.choice([-1.0, 1.0]))  # +1: to the right (clockwise)
+        centre = start + turn * radius * right0
+        n = round(2 * np.pi * radius * n_loops / step)
+        phi = np.arange(n) / n * 2 * np.pi * n_loops
+        # clockwise seen from above for a right turn: rotate (start - centre) by -turn * phi
+        r0 = start - centre
+        c, s_ = np.cos(-turn * phi), np.sin(-turn * phi)
+        xy_c = centre + np.column_stack([c * r0[0] - s_ * r0[1], s_ * r0[0] + c * r0[1]])
+        z_start = z_r[0] if u.size else z0
+        z_c = z_start + (xy_c - start) @ grad
+        design.update(lot_loop_radius_m=radius, lot_loop_turn=turn, lot_loops=float(n_loops))
+    else:
+        xy_c = np.zeros((0, 2))
+        z_c = np.zeros(0)
+    xy = np.vstack([xy_c, xy_r])
+    z = np.concatenate([z_c, z_r])
+    hd = np.gradient(xy, axis=0) if xy.shape[0] > 1 else np.tile(h0, (xy.shape[0], 1))
+    hd = hd / np.maximum(np.hypot(hd[:, 0], hd[:, 1]), 1e-9)[:, None]
+    right = np.column_stack([hd[:, 1], -hd[:, 0]])
+    roll = np.degrees(-np.arctan(right @ grad))
+    limit = np.concatenate(
+        [np.full(xy_c.shape[0], fleet.lot_loop_speed_mps), np.full(u.size, fleet.ramp_speed_mps)]
+    )
+    sit = np.concatenate([np.full(xy_c.shape[0], SITUATION_LOT_LOOP), sit_r]).astype(np.int8)
+    return xy, z, roll, limit, sit, design
 
 
 def _hermite(z0: float, g0: float, z1: float, g1: float, s: np.ndarray) -> np.ndarray:
@@ -82,6 +179,16 @@ def build_trip_path(
     z_out = _hermite(
         float(lap_z[-1]), g_loop1, world.lot_z_m, -np.tan(np.radians(end_grade)), s_acc
     )
+    design: dict[str, float] = {}
+    if fleet.hill_bottom_turn:
+        # the access road comes down a hill into the turn onto the loop (and climbs it back)
+        tan_h = np.tan(np.radians(rng.uniform(*fleet.hill_grade_deg)))
+        end = float(s_acc[-1])
+        hill = _grade_profile(s_acc, [(end - 55.0, end - 8.0, -tan_h)], 3.0)
+        hill = hill - hill[-1]
+        z_in = z_in + hill
+        z_out = z_out + hill[::-1]
+        design["hill_grade_deg"] = float(np.degrees(np.arctan(tan_h)))
     xy = np.vstack([acc_xy, lap_xy[1:], acc_xy[::-1][1:]])
     z = np.concatenate([z_in, lap_z[1:], z_out[1:]])
     loop_s = np.concatenate([np.full(n_acc, np.nan), lap_loop_s[1:], np.full(n_acc - 1, np.nan)])
@@ -93,8 +200,26 @@ def build_trip_path(
     # on superelevated curves the lane's tilt into the curve replaces the crown
     lap_roll = np.where(np.abs(lap_super) > 0, np.degrees(np.arctan(lap_super)), CROWN_DEG)
     roll = np.concatenate([roll_in, lap_roll[1:], roll_out])
+    n_pre = 0
+    situation = np.zeros(xy.shape[0], dtype=np.int8)
+    if fleet.lot_loops > 0 or fleet.ramps:
+        h0 = (acc_xy[1] - acc_xy[0]) / np.hypot(*(acc_xy[1] - acc_xy[0]))
+        pxy, pz, proll, plimit, psit, pdesign = _lot_prefix(
+            acc_xy[0], h0, float(z[0]), lot_grade, lot_cross, fleet, rng
+        )
+        design.update(pdesign)
+        n_pre = pxy.shape[0]
+        xy = np.vstack([pxy, xy])
+        z = np.concatenate([pz, z])
+        loop_s = np.concatenate([np.full(n_pre, np.nan), loop_s])
+        limit = np.concatenate([plimit, limit])
+        situation = np.concatenate([psit, situation])
+        # the lot's own cross slope: the roll is not smoothed across it as the crown is
+        roll_pre = proll
     # superelevation runs off over tens of metres, never as a step
     roll = ndimage.gaussian_filter1d(roll, 12.0 / step, mode="nearest")
+    if n_pre:
+        roll = np.concatenate([roll_pre, roll])
     s = np.arange(xy.shape[0]) * step
     # the car cuts sharp corners a little: smooth the driven line, then derive heading/curvature
     xs = ndimage.gaussian_filter1d(xy[:, 0], 3.0 / step, mode="nearest")
@@ -107,7 +232,7 @@ def build_trip_path(
 
     # stops: junctions (in the order the lap meets them), congestion, the parking at the end
     stops: list[tuple[float, float]] = []
-    s_join = (n_acc - 1) * step
+    s_join = (n_pre + n_acc - 1) * step
     stops.append((s_join - 1.0, float(rng.uniform(1.0, 4.0))))  # yield before entering the loop
     lap_len = loop.length_m
     for lap in range(laps):
@@ -128,6 +253,10 @@ def build_trip_path(
     stops.append((s_lap_end - 6.0, float(rng.uniform(1.0, 3.0))))  # turn back into the access road
     stops.append((float(s[-1]) - 1.0, 1e9))  # park
     stops.sort()
+    # a tight turn after coming down a hill: where a misaligned mount couples roll into pitch
+    z_before = np.interp(s - 50.0, s, z)
+    hill_bottom = (np.abs(curv) > 1.0 / TIGHT_TURN_RADIUS_M) & (z_before - z >= HILL_DESCENT_M)
+    situation[(situation == SITUATION_NORMAL) & hill_bottom] = SITUATION_HILL_BOTTOM_TURN
     return TripPath(
         s_m=s,
         xy_m=xy_drive,
@@ -141,6 +270,8 @@ def build_trip_path(
         stops=stops,
         lot_grade_deg=lot_grade,
         lot_cross_deg=lot_cross,
+        situation=situation,
+        situations=design,
     )
 
 

@@ -210,7 +210,15 @@ def generate(
         mount = _mount(
             np.random.default_rng(trip_seed + 1), base_mounts[veh_i], loose, float(motion.t_s[-1])
         )
-        kin = simulate_kinematics(path, motion, vehicle, mount, trip_rng, SIM_RATE_HZ)
+        kin = simulate_kinematics(
+            path,
+            motion,
+            vehicle,
+            mount,
+            trip_rng,
+            SIM_RATE_HZ,
+            pitch_base_excitation=fleet.pitch_base_excitation,
+        )
         imu = phone_imu(
             kin,
             phone,
@@ -275,6 +283,7 @@ def generate(
             "t0_epoch_s": t0,
             "gnss_altitude": alt.truth,
             "barometer": None if baro is None else baro.truth,
+            "situations": path.situations or {},
         }
         if fleet.with_obd:
             ob = obd(kin, vehicle, fleet, trip_rng)
@@ -290,6 +299,9 @@ def generate(
             "streams": streams,
         }
         grade_path = np.degrees(np.arctan(np.gradient(path.z_m, path.s_m)))
+        assert path.situation is not None
+        path_i = np.clip(np.round(kin.s_m / LOOP_STEP_M).astype(int), 0, path.s_m.size - 1)
+        situation = path.situation[path_i]
         series = {
             "t_s": kin.t_s + t0,
             "s_m": kin.s_m,
@@ -300,6 +312,9 @@ def generate(
             "body_pitch_deg": kin.body_pitch_deg,
             "body_roll_deg": kin.body_roll_deg,
             "loop_s_m": np.interp(kin.s_m, path.s_m, path.loop_s_m),
+            "road_pitch_deg": kin.road_pitch_deg,
+            "yaw_rate_dps": np.degrees(np.gradient(kin.heading_rad, kin.t_s)),
+            "situation": situation,
         }
         sim.trips.append(SimulatedTrip(doc, meta, series))
     sim.truth.meta["trips"] = [t.meta for t in sim.trips]

@@ -160,6 +160,19 @@ class FleetConfig:
     # share of the phones (devices) with a barometer: most phones have one (issue 9); its
     # error model and the GNSS altitude's are in app/simulation/heights.py
     barometer_fraction: float = 0.75
+    # situations where real drives show error (issue 9 item 5; off in the paper's scenarios):
+    lot_loops: int = 0  # tight loops in the parking lot before leaving
+    lot_loop_radius_m: tuple[float, float] = (15.0, 25.0)
+    lot_loop_speed_mps: float = 4.0
+    ramps: bool = False  # a short steep driveway/garage ramp with a reversal, leaving the lot
+    ramp_length_m: tuple[float, float] = (10.0, 30.0)  # each of its up and down legs
+    ramp_grade_deg: tuple[float, float] = (6.0, 12.0)
+    ramp_speed_mps: float = 3.5
+    hill_bottom_turn: bool = False  # the access road comes down a hill into the tight turn
+    hill_grade_deg: tuple[float, float] = (5.0, 8.0)
+    # body pitch follows the road's pitch through the suspension's pitch mode (base
+    # excitation) instead of exactly: the body lags the road on short ramps
+    pitch_base_excitation: bool = False
 
 
 @dataclass(frozen=True)
@@ -220,6 +233,26 @@ SCENARIOS: dict[str, Scenario] = {
             with_obd=False,
             loose_mount_trips=1,
             barometer_fraction=0.8,
+        ),
+    ),
+    "situations": Scenario(
+        "situations",
+        "Where real drives show error: a tight loop in the lot, a short steep ramp with a "
+        "reversal, a tight turn at the bottom of a hill, body pitch excited by the road; on a "
+        "small steep world, no OBD-II, barometers in 80 % of the phones.",
+        world=replace(
+            _HARD_WORLD, loop_length_m=2500.0, n_side_roads=4, junction_spacing_m=(300.0, 700.0)
+        ),
+        fleet=FleetConfig(
+            n_trips=4,
+            n_vehicles=2,
+            stationary_s=(20.0, 25.0),
+            with_obd=False,
+            barometer_fraction=0.8,
+            lot_loops=1,
+            ramps=True,
+            hill_bottom_turn=True,
+            pitch_base_excitation=True,
         ),
     ),
     "demo": Scenario(

@@ -59,6 +59,17 @@ def second_order(x: np.ndarray, freq_hz: float, damping: float, rate_hz: float) 
     return signal.lfilter(b, a, x)
 
 
+def base_excitation(x: np.ndarray, freq_hz: float, damping: float, rate_hz: float) -> np.ndarray:
+    """Response of a mass on a spring and damper to a moved base: (2 z w s + w^2) / (s^2 +
+    2 z w s + w^2), started at rest on x[0]. The body on its suspension follows the road's
+    pitch so: late and with an overshoot when the road's pitch changes within a period."""
+    w = 2 * np.pi * freq_hz
+    b, a = signal.bilinear([2 * damping * w, w * w], [1.0, 2 * damping * w, w * w], fs=rate_hz)
+    zi = signal.lfilter_zi(b, a) * x[0]
+    y, _ = signal.lfilter(b, a, x, zi=zi)
+    return np.asarray(y)
+
+
 def _band_noise(
     rng: np.random.Generator, n: int, lo_hz: float, hi_hz: float, rms: float, rate_hz: float
 ) -> np.ndarray:
@@ -107,7 +118,13 @@ def simulate_kinematics(
     mount: MountModel,
     rng: np.random.Generator,
     rate_hz: float = 200.0,
+    pitch_base_excitation: bool = False,
 ) -> Kinematics:
+    """The car's and the phone's motion at `rate_hz` along `path` at the speeds of `motion`.
+
+    With `pitch_base_excitation` the body follows the road's pitch under its wheelbase
+    through its pitch mode (`base_excitation`) instead of exactly.
+    """
     t, s, v, a = motion.t_s, motion.s_m, motion.v_mps, motion.a_mps2
     n = t.size
     ps = path.s_m
@@ -137,7 +154,12 @@ def simulate_kinematics(
     )
     pitch_rough = np.radians(_band_noise(rng, n, 0.8, 4.0, 0.04, rate_hz)) * speed_scale
     roll_rough = np.radians(_band_noise(rng, n, 0.8, 5.0, 0.05, rate_hz)) * speed_scale
-    pitch = road_pitch + pitch_susp + pitch_rough
+    body_road_pitch = road_pitch
+    if pitch_base_excitation:
+        body_road_pitch = base_excitation(
+            road_pitch, vehicle.pitch_freq_hz, vehicle.pitch_damping, rate_hz
+        )
+    pitch = body_road_pitch + pitch_susp + pitch_rough
     roll = road_roll + roll_susp + roll_rough
     r_wb = _axes(heading, pitch, roll)
 
