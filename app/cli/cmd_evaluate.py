@@ -19,7 +19,10 @@ from app.cli.progress import progress_bar
 def evaluate_cmd(
     out: Annotated[Path, typer.Option("--out", help="Report folder.")],
     scenario: Annotated[
-        str, typer.Option(help="Simulated scenario: paper | gps | hard | crowd | small | demo.")
+        str,
+        typer.Option(
+            help="Simulated scenario: paper | gps | hard | crowd | situations | small | demo."
+        ),
     ] = "paper",
     seeds: Annotated[
         str, typer.Option(help="Comma-separated seeds (report on seeds not used for tuning).")

@@ -15,7 +15,7 @@ from app.cli.progress import progress_bar
 def simulate_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output folder.")],
     scenario: Annotated[
-        str, typer.Option(help="paper | gps | hard | crowd | small | demo")
+        str, typer.Option(help="paper | gps | hard | crowd | situations | small | demo")
     ] = "paper",
     seed: Annotated[int, typer.Option(help="Random seed (worlds and fleets differ per seed).")] = 1,
 ) -> None:
