@@ -252,3 +252,27 @@ def test_barometer_fraction_decides_per_phone(small_world) -> None:
     for t in sim.trips:
         by_device.setdefault(t.doc["device_id"], set()).add("barometer" in t.doc["streams"])
     assert all(len(v) == 1 for v in by_device.values())  # a phone has one or it has none
+
+
+def test_the_height_sources_leave_every_other_stream_untouched(small_world) -> None:
+    from app.simulation import generate, get_scenario
+
+    sc = get_scenario("small")
+    none = generate(replace(sc, fleet=replace(sc.fleet, barometer_fraction=0.0)), 1)
+    for a, b in zip(small_world.trips, none.trips, strict=True):
+        assert "barometer" not in b.doc["streams"]
+        for name in ("accelerometer", "gyroscope", "magnetometer", "obd_speed"):
+            for k, v in a.doc["streams"][name].items():
+                np.testing.assert_array_equal(v, b.doc["streams"][name][k], err_msg=name)
+        for k in ("t", "lat", "lon", "speed", "bearing", "accuracy", "altitude"):
+            assert list(a.doc["streams"]["gps"][k]) == list(b.doc["streams"]["gps"][k]), k
+
+
+def test_the_crowd_scenario_is_what_a_crowd_gives() -> None:
+    from app.simulation import get_scenario
+
+    sc = get_scenario("crowd")
+    w, f = sc.world, sc.fleet
+    assert (w.terrain_relief_m, w.max_grade_deg, w.dem_crs) == (45.0, 8.0, "utm")
+    assert (f.n_trips, f.n_vehicles, f.with_obd, f.loose_mount_trips) == (20, 10, False, 1)
+    assert f.barometer_fraction == 0.8
