@@ -106,7 +106,7 @@ def test_the_level_variants_are_reported_with_and_without_each_height_source(rep
     world = res["worlds"][0]["levels"]["variants"]
     # the default fits the level jointly; the paper's variant keeps the DEM offset
     assert "heights" in world["all sources (default)"]["offset_methods"]
-    assert "heights" not in world["DEM only (paper's sources)"]["offset_methods"]
+    assert "heights" not in world["DEM only (as the paper)"]["offset_methods"]
     assert set(world["no source (no offset)"]["offset_methods"]) == {"none"}
     # the level matters: without any source the single trips are worse than with the DEM
     no_src = levels["no source (no offset)"]["Indiv-Prof"]["ae90_deg"]

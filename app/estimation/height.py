@@ -545,3 +545,74 @@ def _prior_rows(
         if name in design.names:
             add(design.base + design.names.index(name), sigma)
     return np.vstack(rows), np.zeros(len(rows))
+
+
+def pass_level_deg(
+    grade_deg: np.ndarray,
+    time_s: np.ndarray,
+    step_m: float,
+    barometer_t_s: np.ndarray,
+    barometer_height_m: np.ndarray,
+    params: HeightParams,
+) -> tuple[float, float] | None:
+    """One pass's own level from the barometer: the height it climbs against the height its
+    grade integrates to.
+
+    grade_deg, time_s : (n,) the pass's offset-corrected grade in its direction of travel (deg)
+        and the time of each bin (s, trip clock), on a grid of `step_m`; NaN where unknown.
+    barometer_t_s, barometer_height_m : the barometric height (m) with the trip fit's weather,
+        cabin and scale terms removed.
+
+    Model: b(t) - h(s(t)) = alpha - delta * s(t) + e, e the barometer's Gauss-Markov error;
+    delta ~ N(0, pass_prior_deg). Returns (delta deg, its standard error) or None when the pass
+    has too few barometer samples.
+    """
+    ok = np.isfinite(grade_deg) & np.isfinite(time_s)
+    if ok.sum() < 10:
+        return None
+    order = np.argsort(time_s[ok])
+    g = grade_deg[ok][order]
+    t = time_s[ok][order]
+    s = np.arange(g.size) * step_m
+    h = np.cumsum(np.sin(np.radians(g))) * step_m
+    inside = (barometer_t_s >= t[0]) & (barometer_t_s <= t[-1])
+    tb = barometer_t_s[inside]
+    if tb.size < params.pass_min_barometer_samples:
+        return None
+    sb = np.interp(tb, t, s)
+    if float(sb[-1] - sb[0]) < params.pass_min_length_m:
+        return None
+    y = barometer_height_m[inside] - np.interp(tb, t, h)
+    X = np.column_stack([np.ones(tb.size), -np.radians(1.0) * sb])
+    block = _Block(
+        "barometer",
+        X,
+        y,
+        np.full(tb.size, params.pass_barometer_sigma_m),
+        t_s=tb,
+        tau_s=params.pass_barometer_tau_s,
+    )
+    Xw, yw = block.whitened()
+    Xp = np.vstack([Xw, [0.0, 1.0 / params.pass_prior_deg]])
+    yp = np.concatenate([yw, [0.0]])
+    beta, *_ = np.linalg.lstsq(Xp, yp, rcond=None)
+    cov = np.linalg.inv(Xp.T @ Xp)
+    return float(beta[1]), float(np.sqrt(cov[1, 1]))
+
+
+def corrected_barometer_height(
+    barometer: BarometerSeries,
+    timeline_t_s: np.ndarray,
+    speed_mps: np.ndarray,
+    fit: LevelFit,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The barometric height (m) at its own times without the trip fit's weather and cabin
+    terms (the constant and scale do not change a short pass's slope)."""
+    t = barometer.t_s
+    h = pressure_to_height_m(barometer.pressure_hpa)
+    terms = fit.sources["barometer"].terms if "barometer" in fit.sources else {}
+    v = np.interp(t, timeline_t_s, speed_mps)
+    t_mid = 0.5 * (float(t[0]) + float(t[-1]))
+    h = h - terms.get("baro_weather_m_per_h", 0.0) * (t - t_mid) / 3600.0
+    h = h - terms.get("baro_cabin_m_per_mps2", 0.0) * v * v
+    return t, h

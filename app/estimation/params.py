@@ -223,6 +223,12 @@ class HeightParams:
     barometer_weather_prior_m_per_h: float = 7.0
     barometer_cabin_prior_m_per_mps2: float = 0.01
     barometer_scale_prior: float = 0.05  # air temperature against the standard atmosphere
+    # each pass's own level from the barometer (its anchors leave it off by a few tenths)
+    pass_prior_deg: float = 0.3
+    pass_min_barometer_samples: int = 5
+    pass_min_length_m: float = 60.0
+    pass_barometer_sigma_m: float = 0.15  # over a pass: noise and a little wander
+    pass_barometer_tau_s: float = 60.0
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ sets its own products (its docstring says which, with units, shapes and the pape
 
     resample -> measure_speed -> find_stops -> align_phone -> refine_obd_clock
     -> vehicle_pitch -> remove_suspension -> find_anchors -> profile_track -> match_roads
-    -> locate_track -> fit_offset -> cut_passes
+    -> locate_track -> fit_offset -> cut_passes -> level_passes
 
 To add a step: write ``def my_step(s: TripState) -> TripState`` here (or in its own module),
 declare the fields it sets on `TripState` (``field(init=False)``: reading one before its step
@@ -31,7 +31,12 @@ import numpy as np
 
 from app.estimation.alignment import Alignment, AlignmentError, align, find_stationary
 from app.estimation.anchors import jerk, stable_mask
-from app.estimation.height import LevelFit, fit_level
+from app.estimation.height import (
+    LevelFit,
+    corrected_barometer_height,
+    fit_level,
+    pass_level_deg,
+)
 from app.estimation.offset import dem_along_track, dem_weight, trip_offset
 from app.estimation.params import EstimationParams
 from app.estimation.passes import DemSegmentCache, paper_offsets_per_pass, pass_products
@@ -511,6 +516,33 @@ def cut_passes(s: TripState) -> TripState:
     return s
 
 
+def level_passes(s: TripState) -> TripState:
+    """Each pass's own level from the barometer (not in the paper): a pass's profile is
+    drift-corrected against its own anchors, which leave its level off by a few tenths of a
+    degree; the barometer measures the height the pass climbs to centimetres
+    (`height.pass_level_deg`, the trip fit's weather and cabin terms removed first).
+
+    Updates each pass's `offset_deg` (+ its level, direction of travel) and `indiv_deg`; no-op
+    without a barometer or the joint level fit.
+    """
+    baro = s.trip.barometer
+    if s.level is None or baro is None or "barometer" not in s.level.sources or not s.passes:
+        return s
+    hp = s.params.height
+    tb, hb = corrected_barometer_height(baro, s.timeline.t_s, s.speed_mps, s.level)
+    for p in s.passes:
+        travel = p.direction * p.indiv_deg.astype(float)
+        fit = pass_level_deg(
+            travel, p.time_s.astype(float) + p.t_start_s, p.profile_step_m, tb, hb, hp
+        )
+        if fit is None:
+            continue
+        delta = fit[0]
+        p.offset_deg += delta
+        p.indiv_deg = (p.indiv_deg - p.direction * delta).astype(np.float32)
+    return s
+
+
 PIPELINE: tuple[Step, ...] = (
     resample,
     measure_speed,
@@ -525,6 +557,7 @@ PIPELINE: tuple[Step, ...] = (
     locate_track,
     fit_offset,
     cut_passes,
+    level_passes,
 )
 
 

@@ -428,7 +428,7 @@ class LevelVariant:
 
 LEVEL_VARIANTS: tuple[LevelVariant, ...] = (
     LevelVariant("all sources (default)", True, True, True),
-    LevelVariant("DEM only (paper's sources)", True, False, False, joint=False),
+    LevelVariant("DEM only (as the paper)", True, False, False, joint=False),
     LevelVariant("DEM + barometer", True, True, False),
     LevelVariant("no DEM: barometer + GNSS", False, True, True),
     LevelVariant("no DEM: barometer only", False, True, False),
