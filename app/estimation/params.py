@@ -224,6 +224,7 @@ class HeightParams:
     barometer_cabin_prior_m_per_mps2: float = 0.01
     barometer_scale_prior: float = 0.05  # air temperature against the standard atmosphere
     # each pass's own level from the barometer (its anchors leave it off by a few tenths)
+    pass_levels: bool = True
     pass_prior_deg: float = 0.3
     pass_min_barometer_samples: int = 5
     pass_min_length_m: float = 60.0

@@ -526,7 +526,13 @@ def level_passes(s: TripState) -> TripState:
     without a barometer or the joint level fit.
     """
     baro = s.trip.barometer
-    if s.level is None or baro is None or "barometer" not in s.level.sources or not s.passes:
+    if (
+        not s.params.height.pass_levels
+        or s.level is None
+        or baro is None
+        or "barometer" not in s.level.sources
+        or not s.passes
+    ):
         return s
     hp = s.params.height
     tb, hb = corrected_barometer_height(baro, s.timeline.t_s, s.speed_mps, s.level)
