@@ -12,7 +12,7 @@ from fastapi import Depends, FastAPI
 from app.api import errors
 from app.api.deps import document_dependency_responses, limit_public
 from app.api.ratelimit import RateLimiter
-from app.api.routers import admin, exports, health, ingest, map, segments, trips
+from app.api.routers import admin, exports, health, ingest, map, ogc, segments, trips
 from app.processing.context import ProcessingContext
 from app.processing.queue import CeleryTaskQueue, InProcessWorker, NullQueue, TaskQueue
 from app.settings import Settings
@@ -24,6 +24,8 @@ Road grade from crowd-sourced smartphone traces.
 
 * Devices upload trips (`POST /v1/trips`, device token) and read their status.
 * Anyone reads the published grade profiles (`/v1/segments`, `/v1/grade`).
+* GIS clients read the same as OGC API - Features (`/ogc/`), web maps as vector tiles
+  (`/v1/tiles.json`, `/v1/style.json`).
 * Operators register devices, import road networks and start aggregations (`/v1/admin/...`).
 
 Authenticate with `Authorization: Bearer <token>`.
@@ -90,6 +92,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(ingest.router)
     app.include_router(ingest.admin_router)
     app.include_router(exports.router, dependencies=[Depends(limit_public)], responses=RATE_LIMITED)
+    app.include_router(ogc.router, dependencies=[Depends(limit_public)], responses=RATE_LIMITED)
     app.include_router(map.router, dependencies=[Depends(limit_public)])
     document_dependency_responses(app.routes)
     return app

@@ -29,7 +29,14 @@ from app.settings import Settings
 from app.store import Database, migrate
 from app.store.models import Base
 
-from .helpers import CeleryWorker, PrivateRedis, free_port
+from .helpers import (
+    CeleryWorker,
+    PrivateRedis,
+    free_port,
+    grade_of,
+    grid_roads,
+    publish_constant_grades,
+)
 
 OPERATOR_TOKEN = "op-test-token-0123456789abcdef"
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -264,6 +271,28 @@ def server_factory(tmp_path: Path) -> Iterator[Callable[..., LiveServer]]:
 def server(server_factory: Callable[..., LiveServer], sqlite_url: str) -> LiveServer:
     """The API on the embedded SQLite database, enqueuing nothing (no worker)."""
     return server_factory(sqlite_url)
+
+
+GridWorld = tuple[LiveServer, dict[str, float | None], str]
+"""(server, segment id -> constant grade in degrees or None, the one unpublished segment)."""
+
+
+@pytest.fixture
+def grid_world(server_factory: Callable[..., LiveServer], db_url: str) -> GridWorld:
+    """A 4 x 4 street grid (k = 3) with a constant grade per segment (`grade_of`): segment 0
+    unpublished (2 devices), segment 1 without any grade."""
+    from app.store import segments as store_segments
+
+    srv = server_factory(db_url, min_devices=3)
+    srv.import_roads(grid_roads(4))
+    db = Database(db_url)
+    with db.unit_of_work() as s:
+        ids = store_segments.all_ids(s)
+    db.dispose()
+    grades: dict[str, float | None] = {seg_id: grade_of(k) for k, seg_id in enumerate(ids)}
+    grades[ids[1]] = None
+    publish_constant_grades(db_url, grades, hidden={ids[0]})
+    return srv, grades, ids[0]
 
 
 # --- simulated world ------------------------------------------------------------------------

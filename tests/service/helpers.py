@@ -133,6 +133,48 @@ def metre_estimate(
     )
 
 
+def grade_of(k: int) -> float:
+    """The constant grade (degrees) given to the k-th segment of a grid: -2.75 .. +3.25."""
+    return float((k % 7) - 3) * 1.0 + 0.25
+
+
+def constant_estimate(segment_id: str, length_m: float, grade_deg: float) -> SegmentEstimate:
+    """A metre-binned estimate of one constant grade (spread 0.3 deg, 5 trips, 4 devices)."""
+    n = int(np.ceil(length_m))
+    return metre_estimate(
+        segment_id,
+        length_m,
+        np.full(n, grade_deg),
+        np.full(max(n // 2, 1), grade_deg),
+        spread_deg=0.3,
+        n_obs=4,
+        counts=(5, 4, 4),
+        source_weights={"a": 0.5, "b": 0.5},
+    )
+
+
+def publish_constant_grades(db_url: str, grades: dict[str, float | None], hidden: set[str]) -> None:
+    """Write a `constant_estimate` for each segment (None: no known bin) with 4 devices;
+    `hidden` ones get 2 devices (below a k of 3)."""
+    from app.store import segments as store_segments
+
+    db = Database(db_url)
+    with db.unit_of_work() as s:
+        for seg_id, grade in grades.items():
+            seg = store_segments.get(s, seg_id)
+            assert seg is not None
+            est = constant_estimate(seg_id, seg.length_m, np.nan if grade is None else grade)
+            store_segments.save_estimate(
+                s,
+                est,
+                n_devices=2 if seg_id in hidden else 4,
+                version="v",
+                digest="d",
+                now=utcnow(),
+            )
+    db.dispose()
+
+
 def world_bbox(world: World) -> str:
     coords = np.concatenate(
         [

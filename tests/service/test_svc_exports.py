@@ -17,12 +17,8 @@ import numpy as np
 import pytest
 import shapely
 
-from app.estimation.products import SegmentEstimate
-from app.store import Database, utcnow
-from app.store import segments as store_segments
-
-from .conftest import LiveServer
-from .helpers import grid_roads, metre_estimate
+from .conftest import GridWorld, LiveServer
+from .helpers import publish_constant_grades
 
 FEATURE_PROPERTIES = {
     "segment_id",
@@ -42,70 +38,14 @@ FEATURE_PROPERTIES = {
 MVT_PROPERTIES = {"segment_id", "grade_deg", "grade_pct", "n_trips", "n_devices", "length_m"}
 
 
-def grade_of(k: int) -> float:
-    """The constant grade (degrees) given to the k-th segment: -3 .. +3."""
-    return float((k % 7) - 3) * 1.0 + 0.25
-
-
-def constant_estimate(segment_id: str, length_m: float, grade_deg: float) -> SegmentEstimate:
-    n = int(np.ceil(length_m))
-    anchors = np.full(max(n // 2, 1), grade_deg)
-    return metre_estimate(
-        segment_id,
-        length_m,
-        np.full(n, grade_deg),
-        anchors,
-        spread_deg=0.3,
-        n_obs=4,
-        counts=(5, 4, 4),
-        source_weights={"a": 0.5, "b": 0.5},
-    )
-
-
-def publish(db_url: str, grades: dict[str, float | None], hidden: set[str]) -> None:
-    """Write an estimate for each segment (None: no known bin); `hidden` get 2 devices."""
-    db = Database(db_url)
-    with db.unit_of_work() as s:
-        for seg_id, grade in grades.items():
-            seg = store_segments.get(s, seg_id)
-            assert seg is not None
-            est = constant_estimate(seg_id, seg.length_m, np.nan if grade is None else grade)
-            store_segments.save_estimate(
-                s,
-                est,
-                n_devices=2 if seg_id in hidden else 4,
-                version="v",
-                digest="d",
-                now=utcnow(),
-            )
-    db.dispose()
-
-
-@pytest.fixture
-def world(
-    server_factory: Callable[..., LiveServer], db_url: str
-) -> tuple[LiveServer, dict[str, float | None], str]:
-    """A 4 x 4 street grid; segment 0 unpublished (2 devices), segment 1 without any grade."""
-    srv = server_factory(db_url, min_devices=3)
-    srv.import_roads(grid_roads(4))
-    db = Database(db_url)
-    with db.unit_of_work() as s:
-        ids = store_segments.all_ids(s)
-    db.dispose()
-    grades: dict[str, float | None] = {seg_id: grade_of(k) for k, seg_id in enumerate(ids)}
-    grades[ids[1]] = None
-    publish(db_url, grades, hidden={ids[0]})
-    return srv, grades, ids[0]
-
-
 def expected_incline(grade_deg: float) -> str:
     return f"{round(100 * math.tan(math.radians(grade_deg)), 1):g}%"
 
 
 def test_geojson_export_streams_every_published_segment_with_its_profile(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, grades, hidden = world
+    srv, grades, hidden = grid_world
     with srv.client() as c:
         r = c.get("/v1/segments.geojson")
     assert r.status_code == 200
@@ -136,9 +76,9 @@ def test_geojson_export_streams_every_published_segment_with_its_profile(
 
 
 def test_geojson_export_filters_by_bbox_and_leaves_profiles_out_on_request(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, grades, hidden = world
+    srv, grades, hidden = grid_world
     # the grid's southmost street (lat 43.700) and the vertical streets' first pieces
     box = (7.3995, 43.6995, 7.4035, 43.7004)
     with srv.client() as c:
@@ -162,9 +102,9 @@ def test_geojson_export_filters_by_bbox_and_leaves_profiles_out_on_request(
 
 
 def test_csv_export_has_one_row_per_profile_point(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, grades, hidden = world
+    srv, grades, hidden = grid_world
     with srv.client() as c:
         r = c.get("/v1/segments.csv")
         lengths = {
@@ -225,7 +165,7 @@ def test_osm_tags_give_the_incline_in_the_ways_direction(
             headers={"Content-Type": "application/osm+xml"},
         )
         assert r.status_code == 201, r.text
-    publish(db_url, {"w4242:0": 3.0}, hidden=set())
+    publish_constant_grades(db_url, {"w4242:0": 3.0}, hidden=set())
     with srv.client() as c:
         feat = c.get("/v1/segments/w4242:0").json()
         # the segment keeps the way's node order, so "forward" is the way's direction
@@ -239,10 +179,10 @@ def test_osm_tags_give_the_incline_in_the_ways_direction(
         assert osm["tags"] == {"incline": "5.2%", "source:incline": "roadgrade"}
         assert osm["mean_grade_deg"] == pytest.approx(3.0, abs=1e-3)
         assert c.get("/v1/segments/w4242:9/osm").status_code == 404
-    publish(db_url, {"w4242:0": -3.0}, hidden=set())
+    publish_constant_grades(db_url, {"w4242:0": -3.0}, hidden=set())
     with srv.client() as c:
         assert c.get("/v1/segments/w4242:0/osm").json()["tags"]["incline"] == "-5.2%"
-    publish(db_url, {"w4242:0": 3.0}, hidden={"w4242:0"})
+    publish_constant_grades(db_url, {"w4242:0": 3.0}, hidden={"w4242:0"})
     with srv.client() as c:
         assert c.get("/v1/segments/w4242:0/osm").status_code == 404  # not published
 
@@ -255,9 +195,9 @@ def lonlat_to_tile(lon: float, lat: float, z: int) -> tuple[float, float]:
 
 
 def test_vector_tile_holds_the_published_segments_where_they_are(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, grades, hidden = world
+    srv, grades, hidden = grid_world
     z = 14
     fx, fy = lonlat_to_tile(7.4015, 43.7015, z)
     x, y = int(fx), int(fy)
@@ -301,9 +241,9 @@ def test_vector_tile_holds_the_published_segments_where_they_are(
 
 
 def test_vector_tile_elsewhere_is_empty_and_impossible_tiles_are_400(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, _, _ = world
+    srv, _, _ = grid_world
     with srv.client() as c:
         r = c.get("/v1/tiles/14/0/0.mvt")
         assert r.status_code == 200 and r.content == b""
