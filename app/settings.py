@@ -333,6 +333,28 @@ class PlausibilitySettings(_Group):
         )
 
 
+class MapSettings(_Group):
+    """What the web map draws under the grades (``ROADGRADE_MAP_*``)."""
+
+    model_config = SettingsConfigDict(env_prefix=f"{ENV_PREFIX}MAP_")
+
+    basemap_style_url: str | None = Field(
+        default=None,
+        description="URL of a MapLibre style drawn under the grades (streets, labels). Unset, "
+        "the default: offline, the road network from the service's own tiles is the basemap. "
+        "The map page's Content-Security-Policy then also allows that URL's origin.",
+    )
+
+    _unset_empty = field_validator("basemap_style_url", mode="before")(_empty_is_unset)
+
+    @field_validator("basemap_style_url")
+    @classmethod
+    def _http_url(cls, value: str | None) -> str | None:
+        if value is not None and not value.startswith(("http://", "https://")):
+            raise ValueError("ROADGRADE_MAP_BASEMAP_STYLE_URL must be an http(s) URL")
+        return value
+
+
 class Settings(BaseModel):
     """All settings of the API, the workers and the operator CLI, one group per concern.
 
@@ -354,6 +376,7 @@ class Settings(BaseModel):
     push: PushSettings = Field(default_factory=PushSettings)
     estimation: EstimationSettings = Field(default_factory=EstimationSettings)
     plausibility: PlausibilitySettings = Field(default_factory=PlausibilitySettings)
+    map: MapSettings = Field(default_factory=MapSettings)
 
     @classmethod
     def _group_types(cls) -> dict[str, type[_Group]]:

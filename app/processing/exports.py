@@ -26,7 +26,6 @@ from app.store.segments import BBox, PublishedSegment
 
 WORLD = BBox(-180.0, -90.0, 180.0, 90.0)
 EXPORT_PAGE = 500
-TILE_PAGE = 5000
 CSV_COLUMNS = ("segment_id", "distance_m", "grade_deg", "grade_pct", "spread_deg", "n_trips")
 
 Page = tuple[list[PublishedSegment], str | None]
@@ -229,32 +228,7 @@ def osm_tags(item: PublishedSegment) -> dict[str, Any]:
 # --- vector tiles ----------------------------------------------------------------------------
 
 
-def _tile_feature(item: PublishedSegment) -> store_tiles.TileFeature:
-    deg, pct = mean_grade(item)
-    return store_tiles.TileFeature(
-        item.segment.geom,
-        {
-            "segment_id": item.segment.segment_id,
-            "n_trips": item.estimate.n_trips,
-            "n_devices": item.estimate.n_devices,
-            "length_m": round(item.segment.length_m, 1),
-            # mean grade in the geometry's direction; absent from the tile when unknown
-            "grade_deg": _rounded(deg, 3),
-            "grade_pct": _rounded(pct, 2),
-        },
-    )
-
-
 def vector_tile(session: Session, z: int, x: int, y: int, *, min_devices: int) -> bytes:
-    """The published segments of tile z/x/y as a Mapbox vector tile (layer ``segments``);
+    """Tile z/x/y as a Mapbox vector tile (layers ``roads`` and ``segments``, app.store.tiles);
     `InvalidTileError` for a tile outside the pyramid."""
-    tile = store_tiles.tile_of(z, x, y)
-    box = store_tiles.tile_bbox(tile)
-
-    def read(after: str | None) -> Page:
-        return store_segments.published_in_bbox(
-            session, box, min_devices=min_devices, after=after, limit=TILE_PAGE
-        )
-
-    features = [_tile_feature(item) for page in _pages(read) for item in page]
-    return store_tiles.encode_tile(session, features, tile)
+    return store_tiles.render_tile(session, store_tiles.tile_of(z, x, y), min_devices=min_devices)

@@ -1,14 +1,17 @@
-"""Mapbox vector tiles of published segments, in the XYZ scheme of Web Mercator.
+"""Mapbox vector tiles of the road network and its published segments, XYZ Web Mercator.
 
 Tile geometry comes from morecantile's ``WebMercatorQuad`` (the OGC tile matrix set of XYZ
-tiles). On PostgreSQL, PostGIS projects, clips and encodes (ST_AsMVTGeom / ST_AsMVT: the SQL
-lives here); on SQLite, `mapbox_vector_tile` does, with the same projection, clipping to the
-tile plus its buffer and rounding to tile units, so that both answer the same tile.
+tiles). On PostgreSQL one statement per tile selects, projects, simplifies, clips and encodes
+(ST_AsMVTGeom / ST_AsMVT over the stored mean grade: the SQL lives here); on SQLite,
+`mapbox_vector_tile` does, with the same projection, simplification, clipping to the tile plus
+its buffer and rounding to tile units, so that both answer the same tile. A zoom level's
+`TileBudget` caps the features and sets the simplification.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -17,17 +20,56 @@ import morecantile
 import numpy as np
 import pyproj
 import shapely
-from sqlalchemy import text
+from sqlalchemy import select, text
 from sqlalchemy.orm import Session
 
+from app.store.models import SegmentEstimateRow, SegmentRow
 from app.store.segments import BBox
 
 TMS = morecantile.tms.get("WebMercatorQuad")
-LAYER = "segments"
+LAYER = "segments"  # the published segments, with their grade summary
+ROADS_LAYER = "roads"  # every segment of the road network, geometry only: the offline basemap
 EXTENT = 4096
 BUFFER = 64  # tile units drawn beyond the edge, so that lines join across tiles
-# The layer's attributes, in the order of the PostGIS statement's columns.
-PROPERTIES = ("segment_id", "n_trips", "n_devices", "length_m", "grade_deg", "grade_pct")
+MAX_ZOOM = 22  # deepest tile served (TileJSON maxzoom); clients overzoom beyond
+# The published layer's attributes, in the order of the PostGIS statement's columns.
+PROPERTIES = (
+    "segment_id",
+    "n_trips",
+    "n_devices",
+    "length_m",
+    "grade_deg",
+    "grade_pct",
+    "max_grade_deg",
+)
+
+
+@dataclass(frozen=True)
+class TileBudget:
+    """What one tile of a zoom level may hold: at most `max_features` lines per layer (the
+    longest first), each simplified with a tolerance of `simplify_units` tile units (of
+    `EXTENT` per tile side), so that a low-zoom tile over a country stays small and fast."""
+
+    max_features: int
+    simplify_units: float
+
+
+# (deepest zoom, budget), shallowest first; the last one applies to every deeper zoom
+_BUDGETS = (
+    (5, TileBudget(max_features=2_000, simplify_units=8.0)),
+    (8, TileBudget(max_features=6_000, simplify_units=4.0)),
+    (11, TileBudget(max_features=15_000, simplify_units=2.0)),
+    (13, TileBudget(max_features=30_000, simplify_units=1.0)),
+    (MAX_ZOOM, TileBudget(max_features=50_000, simplify_units=0.0)),
+)
+
+
+def tile_budget(z: int) -> TileBudget:
+    """The feature cap and simplification of zoom `z`."""
+    for deepest, budget in _BUDGETS:
+        if z <= deepest:
+            return budget
+    return _BUDGETS[-1][1]
 
 
 class InvalidTileError(ValueError):
@@ -64,53 +106,78 @@ def tile_bbox(tile: morecantile.Tile) -> BBox:
     return BBox(west, south, east, north)
 
 
-def encode_tile(session: Session, features: Sequence[TileFeature], tile: morecantile.Tile) -> bytes:
-    """The tile as Mapbox Vector Tile bytes; empty when no line falls in it."""
-    if not features:
-        return b""
+def render_tile(session: Session, tile: morecantile.Tile, *, min_devices: int) -> bytes:
+    """The tile as Mapbox Vector Tile bytes: layer `ROADS_LAYER` (every segment) and layer
+    `LAYER` (the published ones, `PROPERTIES`; an unknown grade is left out, MVT having no
+    null), within the zoom's `tile_budget`; empty when no line falls in it."""
+    budget = tile_budget(tile.z)
     if session.get_bind().dialect.name == "postgresql":
-        return _encode_postgis(session, features, tile)
-    return _encode_python(features, tile)
+        return _render_postgis(session, tile, budget, min_devices)
+    return _render_python(session, tile, budget, min_devices)
 
 
-_POSTGIS_MVT = text(
+# One statement per tile: both layers selected by the GiST index (`&&` on the tile's lon/lat
+# box with its buffer), the longest lines first up to the cap, projected, simplified in
+# metres (the budget's tile units at this zoom), clipped and encoded by PostGIS.
+_POSTGIS_TILE = text(
     """
-    WITH f AS (
-        SELECT * FROM unnest(
-            CAST(:wkb AS bytea[]), CAST(:segment_id AS text[]), CAST(:n_trips AS integer[]),
-            CAST(:n_devices AS integer[]), CAST(:length_m AS float8[]),
-            CAST(:grade_deg AS float8[]), CAST(:grade_pct AS float8[])
-        ) AS t(wkb, segment_id, n_trips, n_devices, length_m, grade_deg, grade_pct)
-    ), q AS (
-        SELECT segment_id, n_trips, n_devices, length_m, grade_deg, grade_pct,
+    WITH area AS (
+        SELECT ST_MakeEnvelope(:west, :south, :east, :north, 4326) AS box,
+               ST_TileEnvelope(:z, :x, :y) AS tile
+    ), published AS (
+        SELECT s.segment_id, e.n_trips, e.n_devices,
+               round(s.length_m::numeric, 1)::float8 AS length_m,
+               round(e.mean_grade_deg::numeric, 3)::float8 AS grade_deg,
+               round((100 * tan(radians(e.mean_grade_deg)))::numeric, 2)::float8 AS grade_pct,
+               round(e.max_grade_deg::numeric, 3)::float8 AS max_grade_deg,
                ST_AsMVTGeom(
-                   ST_Transform(ST_SetSRID(ST_GeomFromWKB(wkb), 4326), 3857),
-                   ST_TileEnvelope(:z, :x, :y), :extent, :buffer, true
+                   ST_Simplify(ST_Transform(s.geom, 3857), :tolerance_m), area.tile,
+                   :extent, :buffer, true
                ) AS geom
-        FROM f
+        FROM segments s JOIN segment_estimates e ON e.segment_id = s.segment_id, area
+        WHERE s.geom && area.box AND e.n_devices >= :min_devices
+        ORDER BY s.length_m DESC, s.segment_id
+        LIMIT :max_features
+    ), roads AS (
+        SELECT ST_AsMVTGeom(
+                   ST_Simplify(ST_Transform(s.geom, 3857), :tolerance_m), area.tile,
+                   :extent, :buffer, true
+               ) AS geom
+        FROM segments s, area
+        WHERE s.geom && area.box
+        ORDER BY s.length_m DESC, s.segment_id
+        LIMIT :max_features
     )
-    SELECT ST_AsMVT(q, :layer, :extent, 'geom') FROM q WHERE geom IS NOT NULL
+    SELECT coalesce((SELECT ST_AsMVT(r, :roads_layer, :extent, 'geom')
+                     FROM roads r WHERE r.geom IS NOT NULL), ''::bytea)
+        || coalesce((SELECT ST_AsMVT(p, :layer, :extent, 'geom')
+                     FROM published p WHERE p.geom IS NOT NULL), ''::bytea)
     """
 )
 
 
-def _encode_postgis(
-    session: Session, features: Sequence[TileFeature], tile: morecantile.Tile
+def _render_postgis(
+    session: Session, tile: morecantile.Tile, budget: TileBudget, min_devices: int
 ) -> bytes:
-    columns: dict[str, Any] = {
-        name: [f.properties.get(name) for f in features] for name in PROPERTIES
-    }
+    box = tile_bbox(tile)
+    bounds = TMS.xy_bounds(tile)
     result = session.execute(
-        _POSTGIS_MVT,
+        _POSTGIS_TILE,
         {
-            "wkb": [shapely.to_wkb(f.geom) for f in features],
-            **columns,
+            "west": box.min_lon,
+            "south": box.min_lat,
+            "east": box.max_lon,
+            "north": box.max_lat,
             "z": tile.z,
             "x": tile.x,
             "y": tile.y,
+            "tolerance_m": budget.simplify_units * (bounds.right - bounds.left) / EXTENT,
+            "min_devices": min_devices,
+            "max_features": budget.max_features,
             "extent": EXTENT,
             "buffer": BUFFER,
             "layer": LAYER,
+            "roads_layer": ROADS_LAYER,
         },
     ).scalar()
     return bytes(result or b"")
@@ -123,11 +190,81 @@ def _to_mercator() -> pyproj.Transformer:
     )
 
 
-def _encode_python(features: Sequence[TileFeature], tile: morecantile.Tile) -> bytes:
-    # Lines projected to Web Mercator, scaled to tile units (y down), clipped to the tile plus
-    # its buffer, rounded to whole units; latitudes beyond the matrix set's are clamped to it.
+def _sqlite_rows(
+    session: Session, box: BBox, budget: TileBudget, min_devices: int
+) -> tuple[list[TileFeature], list[TileFeature]]:
+    """(roads, published) whose bounding box overlaps `box`, the longest first, capped."""
+    overlap = (
+        SegmentRow.max_lon >= box.min_lon,
+        SegmentRow.min_lon <= box.max_lon,
+        SegmentRow.max_lat >= box.min_lat,
+        SegmentRow.min_lat <= box.max_lat,
+    )
+    order = (SegmentRow.length_m.desc(), SegmentRow.segment_id)
+    roads_stmt = select(SegmentRow.geom).where(*overlap).order_by(*order).limit(budget.max_features)
+    roads = [TileFeature(geom, {}) for (geom,) in session.execute(roads_stmt)]
+    est = SegmentEstimateRow
+    published_stmt = (
+        select(
+            SegmentRow.geom,
+            SegmentRow.segment_id,
+            est.n_trips,
+            est.n_devices,
+            SegmentRow.length_m,
+            est.mean_grade_deg,
+            est.max_grade_deg,
+        )
+        .join(est, est.segment_id == SegmentRow.segment_id)
+        .where(*overlap, est.n_devices >= min_devices)
+        .order_by(*order)
+        .limit(budget.max_features)
+    )
+    published = []
+    for geom, seg_id, n_trips, n_devices, length_m, mean_deg, max_deg in session.execute(
+        published_stmt
+    ):
+        pct = None if mean_deg is None else round(100 * math.tan(math.radians(mean_deg)), 2)
+        values = (
+            seg_id,
+            n_trips,
+            n_devices,
+            round(length_m, 1),
+            _round(mean_deg, 3),
+            pct,
+            _round(max_deg, 3),
+        )
+        published.append(TileFeature(geom, dict(zip(PROPERTIES, values, strict=True))))
+    return roads, published
+
+
+def _round(value: float | None, decimals: int) -> float | None:
+    return None if value is None else round(value, decimals)
+
+
+def _render_python(
+    session: Session, tile: morecantile.Tile, budget: TileBudget, min_devices: int
+) -> bytes:
+    roads, published = _sqlite_rows(session, tile_bbox(tile), budget, min_devices)
+    layers = []
+    for name, features in ((ROADS_LAYER, roads), (LAYER, published)):
+        drawn = _draw(features, tile, budget.simplify_units)
+        if drawn:
+            layers.append({"name": name, "features": drawn})
+    if not layers:
+        return b""
     import mapbox_vector_tile
 
+    return bytes(
+        mapbox_vector_tile.encode(layers, default_options={"extents": EXTENT, "y_coord_down": True})
+    )
+
+
+def _draw(
+    features: Sequence[TileFeature], tile: morecantile.Tile, simplify_units: float
+) -> list[dict[str, Any]]:
+    # Lines projected to Web Mercator, scaled to tile units (y down), simplified, clipped to
+    # the tile plus its buffer, rounded to whole units; latitudes beyond the matrix set's are
+    # clamped to it. The same steps as ST_AsMVTGeom, so that both databases draw alike.
     bounds = TMS.xy_bounds(tile)
     span = bounds.right - bounds.left
     min_lat, max_lat = TMS.bbox.bottom, TMS.bbox.top
@@ -137,23 +274,13 @@ def _encode_python(features: Sequence[TileFeature], tile: morecantile.Tile) -> b
         mx, my = _to_mercator().transform(coords[:, 0], np.clip(coords[:, 1], min_lat, max_lat))
         px = (np.asarray(mx) - bounds.left) / span * EXTENT
         py = (bounds.top - np.asarray(my)) / span * EXTENT
-        line = shapely.clip_by_rect(
-            shapely.LineString(np.column_stack([px, py])),
-            -BUFFER,
-            -BUFFER,
-            EXTENT + BUFFER,
-            EXTENT + BUFFER,
-        )
+        line = shapely.LineString(np.column_stack([px, py]))
+        if simplify_units > 0:
+            line = shapely.simplify(line, simplify_units, preserve_topology=False)
+        line = shapely.clip_by_rect(line, -BUFFER, -BUFFER, EXTENT + BUFFER, EXTENT + BUFFER)
         line = shapely.set_precision(line, 1.0)
         if line.is_empty or line.length == 0:
             continue
         props = {k: v for k, v in feature.properties.items() if v is not None}
         drawn.append({"geometry": line, "properties": props})
-    if not drawn:
-        return b""
-    return bytes(
-        mapbox_vector_tile.encode(
-            [{"name": LAYER, "features": drawn}],
-            default_options={"extents": EXTENT, "y_coord_down": True},
-        )
-    )
+    return drawn

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from collections.abc import Callable
 
 import mapbox_vector_tile
@@ -17,8 +18,11 @@ import numpy as np
 import pytest
 import shapely
 
+from app.store import Database
+from app.store import segments as store_segments
+
 from .conftest import GridWorld, LiveServer
-from .helpers import publish_constant_grades
+from .helpers import grid_roads, publish_constant_grades
 
 FEATURE_PROPERTIES = {
     "segment_id",
@@ -35,7 +39,15 @@ FEATURE_PROPERTIES = {
     "mean_grade_pct",
     "osm_incline",
 }
-MVT_PROPERTIES = {"segment_id", "grade_deg", "grade_pct", "n_trips", "n_devices", "length_m"}
+MVT_PROPERTIES = {
+    "segment_id",
+    "grade_deg",
+    "grade_pct",
+    "max_grade_deg",
+    "n_trips",
+    "n_devices",
+    "length_m",
+}
 
 
 def expected_incline(grade_deg: float) -> str:
@@ -214,14 +226,19 @@ def test_vector_tile_holds_the_published_segments_where_they_are(
     assert layer["extent"] == 4096
     feats = {f["properties"]["segment_id"]: f for f in layer["features"]}
     assert set(feats) == set(grades) - {hidden}
+    # the roads layer: every segment's line (the basemap), the unpublished one too, no data
+    roads = tile["roads"]["features"]
+    assert len(roads) == len(grades)
+    assert all(f["properties"] == {} for f in roads)
     for seg_id, f in feats.items():
         props = f["properties"]
         grade = grades[seg_id]
         if grade is None:
-            assert set(props) == MVT_PROPERTIES - {"grade_deg", "grade_pct"}
+            assert set(props) == MVT_PROPERTIES - {"grade_deg", "grade_pct", "max_grade_deg"}
         else:
             assert set(props) == MVT_PROPERTIES
             assert props["grade_deg"] == pytest.approx(grade, abs=1e-3)
+            assert props["max_grade_deg"] == pytest.approx(grade, abs=1e-3)
             assert props["grade_pct"] == pytest.approx(
                 100 * math.tan(math.radians(grade)), abs=0.01
             )
@@ -258,3 +275,111 @@ def test_vector_tile_elsewhere_is_empty_and_impossible_tiles_are_400(
         for path in ("25/0/0", "3/8/0", "3/0/8", "3/-1/0", "-1/0/0", "0/1/0"):
             assert c.get(f"/v1/tiles/{path}.mvt").status_code == 400, path
         assert c.get("/v1/tiles/3/a/0.mvt").status_code == 422
+
+
+def test_tiles_carry_an_etag_and_cache_control_and_answer_304(grid_world: GridWorld) -> None:
+    srv, _, _ = grid_world
+    fx, fy = lonlat_to_tile(7.4015, 43.7015, 15)
+    path = f"/v1/tiles/15/{int(fx)}/{int(fy)}.mvt"
+    with srv.client() as c:
+        first = c.get(path)
+        etag = first.headers["etag"]
+        assert etag.startswith('"') and first.headers["cache-control"] == "public, max-age=60"
+        assert c.get(path).headers["etag"] == etag  # the same tile, the same tag
+        again = c.get(path, headers={"If-None-Match": etag})
+        assert again.status_code == 304 and again.content == b"" and again.headers["etag"] == etag
+        assert c.get(path, headers={"If-None-Match": '"other"'}).status_code == 200
+        for doc in ("/v1/tiles.json", "/v1/style.json"):
+            r = c.get(doc)
+            assert r.status_code == 200 and "etag" in r.headers
+            assert c.get(doc, headers={"If-None-Match": r.headers["etag"]}).status_code == 304
+
+
+def test_tilejson_describes_the_tiles_and_the_style_draws_the_ramp(grid_world: GridWorld) -> None:
+    srv, _, _ = grid_world
+    with srv.client() as c:
+        tj = c.get("/v1/tiles.json").json()
+        style = c.get("/v1/style.json").json()
+        assert tj["tilejson"] == "3.0.0" and tj["scheme"] == "xyz"
+        assert tj["tiles"] == [f"{srv.url}/v1/tiles/{{z}}/{{x}}/{{y}}.mvt"]
+        assert 0 == tj["minzoom"] < tj["maxzoom"] <= 22
+        assert tj["bounds"] == pytest.approx([7.400, 43.700, 7.403, 43.703])
+        lon, lat, zoom = tj["center"]
+        assert (lon, lat) == pytest.approx((7.4015, 43.7015)) and 12 <= zoom <= 16
+        layers = {layer["id"]: layer for layer in tj["vector_layers"]}
+        assert set(layers) == {"segments", "roads"}
+        assert set(layers["segments"]["fields"]) == MVT_PROPERTIES
+        # the tile at the center holds what the TileJSON says
+        fx, fy = lonlat_to_tile(lon, lat, int(zoom))
+        tile = mapbox_vector_tile.decode(
+            c.get(tj["tiles"][0].format(z=int(zoom), x=int(fx), y=int(fy))).content
+        )
+        assert set(tile) == set(layers)
+
+        assert style["version"] == 8
+        assert style["sources"]["roadgrade"] == {
+            "type": "vector",
+            "url": f"{srv.url}/v1/tiles.json",
+        }
+        by_id = {layer["id"]: layer for layer in style["layers"]}
+        assert by_id["roads"]["source-layer"] == "roads"
+        colour = by_id["segments"]["paint"]["line-color"]
+        # grey where a published segment has no grade, else the ramp over grade_pct
+        assert colour[0] == "case" and colour[1] == ["has", "grade_pct"]
+        ramp = colour[2]
+        assert ramp[:3] == ["interpolate", ["linear"], ["get", "grade_pct"]]
+        breaks = ramp[3::2]
+        assert breaks == sorted(breaks) and breaks[0] == -10 and breaks[-1] == 10 and 0 in breaks
+        assert [list(stop) for stop in zip(breaks, ramp[4::2], strict=True)] == style["metadata"][
+            "roadgrade:grade_ramp_pct"
+        ]
+        arrows = by_id["segments-arrows"]["layout"]
+        assert arrows["symbol-placement"] == "line" and arrows["icon-image"] == "arrow"
+        index = c.get(style["sprite"] + ".json").json()
+        png = c.get(style["sprite"] + ".png")
+        assert png.headers["content-type"] == "image/png" and png.content[:4] == b"\x89PNG"
+        assert index["arrow"]["width"] == 14 and index["arrow"]["pixelRatio"] == 1
+        assert c.get(style["sprite"] + "@2x.json").json()["arrow"]["pixelRatio"] == 2
+        assert c.get("/v1/sprites/nope.png").status_code == 404
+        # every URL of the style and the TileJSON is on this service: no other host
+        urls = re.findall(r"https?://[^\"]+", str(style) + str(tj))
+        assert urls and all(u.startswith(srv.url) for u in urls), urls
+
+
+def test_a_low_zoom_tile_keeps_to_its_feature_cap_longest_first(
+    server_factory: Callable[..., LiveServer], db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from app.store import tiles as store_tiles
+
+    srv = server_factory(db_url, min_devices=3)
+    srv.import_roads(grid_roads(6))
+    db = Database(db_url)
+    with db.unit_of_work() as s:
+        ids = store_segments.all_ids(s)
+    db.dispose()
+    publish_constant_grades(db_url, dict.fromkeys(ids, 1.0), hidden=set())
+    budget = store_tiles.TileBudget(max_features=5, simplify_units=4.0)
+    monkeypatch.setattr(store_tiles, "tile_budget", lambda z: budget)
+    fx, fy = lonlat_to_tile(7.4025, 43.7025, 12)
+    with srv.client() as c:
+        tile = mapbox_vector_tile.decode(c.get(f"/v1/tiles/12/{int(fx)}/{int(fy)}.mvt").content)
+    assert len(tile["segments"]["features"]) == 5 and len(tile["roads"]["features"]) == 5
+    kept = [f["properties"]["length_m"] for f in tile["segments"]["features"]]
+    with srv.client() as c:
+        lengths = sorted(
+            (f["properties"]["length_m"] for f in c.get("/v1/segments.geojson").json()["features"]),
+            reverse=True,
+        )
+    assert sorted(kept, reverse=True) == pytest.approx(lengths[:5], abs=0.1)
+    # straight lines stay straight lines: simplification keeps their two ends
+    assert all(len(f["geometry"]["coordinates"]) == 2 for f in tile["segments"]["features"])
+
+
+def test_tile_budgets_shrink_toward_low_zooms() -> None:
+    from app.store.tiles import tile_budget
+
+    budgets = [tile_budget(z) for z in range(0, 23)]
+    caps = [b.max_features for b in budgets]
+    tolerances = [b.simplify_units for b in budgets]
+    assert caps == sorted(caps) and caps[0] < caps[-1]
+    assert tolerances == sorted(tolerances, reverse=True) and tolerances[-1] == 0

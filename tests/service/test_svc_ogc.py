@@ -59,7 +59,7 @@ def links(doc: dict[str, Any]) -> dict[str, dict[str, str]]:
 
 
 def test_landing_conformance_and_collections_link_to_each_other(grid_world: GridWorld) -> None:
-    srv, grades, hidden = grid_world
+    srv, _, _ = grid_world
     with srv.client() as c:
         landing = c.get("/ogc/")
         assert landing.status_code == 200
@@ -143,7 +143,7 @@ def test_items_page_with_counts_and_next_links_and_hide_what_is_not_published(
 
 
 def test_items_filter_by_bbox_and_refuse_a_bad_one_with_400(grid_world: GridWorld) -> None:
-    srv, grades, hidden = grid_world
+    srv, _, hidden = grid_world
     box = (7.3995, 43.6995, 7.4035, 43.7004)
     with srv.client() as c:
         everything = c.get("/ogc/collections/segments/items").json()["features"]

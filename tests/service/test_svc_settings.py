@@ -58,6 +58,10 @@ NON_DEFAULTS: dict[str, tuple[str, Any]] = {
     "ROADGRADE_PLAUSIBILITY_MAX_JERK_MPS3": ("20", "plausibility.max_jerk_mps3"),
     "ROADGRADE_PLAUSIBILITY_MAX_FLAT_FRACTION": ("0.25", "plausibility.max_flat_fraction"),
     "ROADGRADE_PLAUSIBILITY_REPLAY_SIMILARITY": ("0.8", "plausibility.replay_similarity"),
+    "ROADGRADE_MAP_BASEMAP_STYLE_URL": (
+        "https://maps.example.org/style.json",
+        "map.basemap_style_url",
+    ),
 }
 
 

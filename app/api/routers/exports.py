@@ -1,26 +1,57 @@
-"""Public exports of the published grades: GeoJSON and CSV downloads, OSM tags, vector tiles.
+"""Public exports of the published grades: GeoJSON and CSV downloads, OSM tags, vector tiles
+with their TileJSON, a MapLibre style and its sprite.
 
-HTTP only: what is published and how it is encoded is app.processing.exports's.
+HTTP only: what is published and how it is encoded is app.processing.exports's and
+app.processing.maps's. Tiles, TileJSON and style carry a strong ETag (a hash of the body) and
+answer a matching If-None-Match with 304.
 """
 
 from __future__ import annotations
 
-from typing import Annotated
+import hashlib
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, Response
+import orjson
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
 from app.api.deps import DatabaseDep, SessionDep, SettingsDep
 from app.api.errors import NotFoundError
 from app.api.params import DownloadBBoxDep
 from app.api.responses import FastJSONResponse
-from app.processing import exports
+from app.processing import exports, maps
+from app.store import published as store_published
 from app.store import segments as store_segments
 from app.store import tiles as store_tiles
 
 router = APIRouter(prefix="/v1", tags=["exports"])
 
 MVT_MEDIA_TYPE = "application/vnd.mapbox-vector-tile"
+CACHE_CONTROL = "public, max-age=60"
+SPRITES = {
+    f"{maps.ARROW_ICON}{suffix}.{ext}": (ratio, ext)
+    for suffix, ratio in (("", 1), ("@2x", 2))
+    for ext in ("json", "png")
+}
+
+
+def _cached(request: Request, body: bytes, media_type: str) -> Response:
+    """`body` with a strong ETag and Cache-Control; 304 without a body when the client's
+    If-None-Match already names it."""
+    etag = '"' + hashlib.blake2b(body, digest_size=16).hexdigest() + '"'
+    headers = {"ETag": etag, "Cache-Control": CACHE_CONTROL}
+    wanted = request.headers.get("if-none-match", "")
+    if etag in (t.strip().removeprefix("W/") for t in wanted.split(",")) or wanted == "*":
+        return Response(status_code=304, headers=headers)
+    return Response(content=body, media_type=media_type, headers=headers)
+
+
+def _json_cached(request: Request, doc: dict[str, Any]) -> Response:
+    return _cached(request, orjson.dumps(doc), "application/json")
+
+
+def _root_url(request: Request) -> str:
+    return str(request.base_url).rstrip("/")
 
 
 @router.get(
@@ -85,16 +116,49 @@ def segment_osm(segment_id: str, session: SessionDep, settings: SettingsDep) -> 
     responses={
         200: {
             "content": {MVT_MEDIA_TYPE: {}},
-            "description": f"Mapbox Vector Tile, layer '{store_tiles.LAYER}': segment_id, "
-            "grade_deg, grade_pct (mean, geometry direction), n_trips, n_devices, length_m; "
-            "empty when no published segment is in the tile",
+            "description": f"Mapbox Vector Tile, layer '{store_tiles.LAYER}': "
+            + ", ".join(store_tiles.PROPERTIES)
+            + " (mean grade, geometry direction; an unknown grade is left out); layer "
+            f"'{store_tiles.ROADS_LAYER}': every segment's line. Empty when no line is in the "
+            "tile; each zoom caps the features and simplifies (docs/maps.md)",
         },
+        304: {"description": "If-None-Match names the current ETag"},
         400: {"description": "z/x/y outside the tile pyramid"},
     },
 )
-def vector_tile(z: int, x: int, y: int, session: SessionDep, settings: SettingsDep) -> Response:
-    """Published segments as a vector tile (Web Mercator, XYZ scheme)."""
+def vector_tile(
+    z: int, x: int, y: int, request: Request, session: SessionDep, settings: SettingsDep
+) -> Response:
+    """The road network and its published segments as a vector tile (Web Mercator, XYZ)."""
     data = exports.vector_tile(session, z, x, y, min_devices=settings.privacy.min_devices)
-    return Response(
-        content=data, media_type=MVT_MEDIA_TYPE, headers={"Cache-Control": "public, max-age=60"}
-    )
+    return _cached(request, data, MVT_MEDIA_TYPE)
+
+
+@router.get(
+    "/tiles.json", response_class=Response, responses={200: {"content": {"application/json": {}}}}
+)
+def tilejson(request: Request, session: SessionDep) -> Response:
+    """TileJSON 3.0.0 of the vector tiles: URL template, zooms, bounds, center, layers."""
+    bounds = store_published.extent(session, min_devices=None)
+    return _json_cached(request, maps.tilejson(_root_url(request), bounds))
+
+
+@router.get(
+    "/style.json", response_class=Response, responses={200: {"content": {"application/json": {}}}}
+)
+def style(request: Request, settings: SettingsDep) -> Response:
+    """A MapLibre style of the grades: diverging ramp, direction arrows, roads in grey."""
+    doc = maps.style(_root_url(request), settings.map.basemap_style_url)
+    return _json_cached(request, doc)
+
+
+@router.get("/sprites/{name}", response_class=Response, include_in_schema=False)
+def sprite(name: str, request: Request) -> Response:
+    """The style's sprite (``arrow.json``/``.png``, ``arrow@2x.json``/``.png``)."""
+    if name not in SPRITES:
+        raise NotFoundError(f"no sprite {name!r}")
+    ratio, ext = SPRITES[name]
+    index, png = maps.sprite(ratio)
+    if ext == "png":
+        return _cached(request, png, "image/png")
+    return _json_cached(request, index)
