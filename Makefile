@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint format typecheck demo serve evaluate bench clean
+.PHONY: venv test test-fast lint format typecheck demo serve evaluate bench map-assets clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -43,6 +43,20 @@ evaluate: $(STAMP)  ## the paper's evaluation on held-out seeds, report in out/e
 
 bench: $(STAMP)  ## benchmarks under bench/
 	$(BIN)/python bench/run_all.py
+
+# MapLibre GL JS (BSD-3-Clause), pinned in web/package.json and web/package-lock.json, copied
+# into the package's static folder with its licence; the page loads nothing from another host.
+MAPLIBRE_DIST := web/node_modules/maplibre-gl/dist
+STATIC := app/api/static
+
+map-assets:  ## refresh the map page's MapLibre files from the npm registry (needs node/npm)
+	cd web && npm ci --no-audit --no-fund --ignore-scripts
+	for f in maplibre-gl.mjs maplibre-gl-worker.mjs; do \
+		sed '/^\/\/# sourceMappingURL=/d' $(MAPLIBRE_DIST)/$$f > $(STATIC)/$$f; done
+	cp $(MAPLIBRE_DIST)/maplibre-gl.css $(STATIC)/maplibre-gl.css
+	cp web/node_modules/maplibre-gl/LICENSE.txt $(STATIC)/maplibre-gl-LICENSE.txt
+	node -e 'console.log("maplibre-gl", require("./web/node_modules/maplibre-gl/package.json").version)' \
+		> $(STATIC)/maplibre-gl-VERSION.txt
 
 clean:
 	rm -rf $(VENV) var out .pytest_cache .mypy_cache .ruff_cache

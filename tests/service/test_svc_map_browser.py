@@ -1,13 +1,16 @@
 """The map page at `/` in a real headless Chromium (Debian's, driven by Playwright), against a
 live server holding the simulator's 'small' world uploaded through the real upload path.
 
-The page must load, draw every published segment, pan and zoom, show a segment's grade and
-elevation profiles on click, search a bbox and show the operator view, without a single
-request leaving the service. A screenshot is saved to test-artifacts/.
+The page (MapLibre GL JS, WebGL from SwiftShader) must load the style and the vector tiles,
+paint every checked segment in its ramp colour (read back from a screenshot), show a tooltip on
+hover and the grade and elevation profiles on click, keep the view in the address, zoom back to
+the data, search a bbox and show the operator view, without a single request leaving the
+service. Screenshots are saved to test-artifacts/.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -17,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
 from app.api.routers.map import STATIC_DIR
@@ -27,11 +31,14 @@ pytestmark = pytest.mark.timeout(120)
 
 CHROMIUM = Path(os.environ.get("ROADGRADE_CHROMIUM", "/usr/bin/chromium"))
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
-# as in the machine notes: no sandbox as root, no GPU, and no background traffic to Google
+# as in the machine notes: no sandbox as root and no background traffic to Google; WebGL from
+# SwiftShader, Chromium's software renderer (no GPU here)
 CHROMIUM_ARGS = [
     "--headless=new",
     "--no-sandbox",
-    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--ignore-gpu-blocklist",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",
@@ -105,8 +112,35 @@ def published(
     yield srv, features
 
 
+def ramp_colour(ramp: list[list[Any]], pct: float) -> np.ndarray:
+    """The style's ramp colour of a grade in percent (linear between its stops, RGB)."""
+    stops = np.array([p for p, _ in ramp], dtype=float)
+    rgb = np.array([[int(c[i : i + 2], 16) for i in (1, 3, 5)] for _, c in ramp], dtype=float)
+    return np.array([np.interp(pct, stops, rgb[:, k]) for k in range(3)])
+
+
+def along(coords: list[list[float]], fraction: float) -> tuple[float, float]:
+    """The lon/lat at `fraction` of a line's vertex-to-vertex length (degrees are fine here)."""
+    pts = np.asarray(coords, dtype=float)
+    steps = np.hypot(*np.diff(pts, axis=0).T)
+    target = fraction * steps.sum()
+    k = int(np.searchsorted(np.cumsum(steps), target))
+    k = min(k, len(steps) - 1)
+    f = (target - steps[:k].sum()) / steps[k] if steps[k] > 0 else 0.0
+    lon, lat = pts[k] + f * (pts[k + 1] - pts[k])
+    return float(lon), float(lat)
+
+
+def screenshot_rgb(page: Any, path: Path) -> np.ndarray:
+    """A screenshot of the page saved to `path`, as an (h, w, 3) RGB array."""
+    from PIL import Image
+
+    page.screenshot(path=str(path))
+    return np.asarray(Image.open(path).convert("RGB"), dtype=float)
+
+
 @pytest.mark.browser
-def test_map_page_draws_the_segments_and_shows_a_profile_on_click(
+def test_map_page_renders_the_tiles_and_shows_a_profile_on_click(
     published: tuple[LiveServer, list[dict[str, Any]]],
 ) -> None:
     from playwright.sync_api import sync_playwright
@@ -114,6 +148,11 @@ def test_map_page_draws_the_segments_and_shows_a_profile_on_click(
     executable = chromium_or_skip()
     srv, features = published
     ARTIFACTS.mkdir(exist_ok=True)
+    with srv.client() as c:
+        style = c.get("/v1/style.json").json()
+    ramp = style["metadata"]["roadgrade:grade_ramp_pct"]
+    graded = [f for f in features if f["properties"]["mean_grade_pct"] is not None]
+    assert graded, "no published segment has a grade"
     requests: list[str] = []
     errors: list[str] = []
     with sync_playwright() as p:
@@ -124,49 +163,79 @@ def test_map_page_draws_the_segments_and_shows_a_profile_on_click(
             page.on("pageerror", lambda exc: errors.append(str(exc)))
             page.on("console", lambda msg: errors.append(msg.text) if msg.type == "error" else None)
             page.goto(f"{srv.url}/", wait_until="load")
-            # a selector, not a JS predicate: polling one needs eval, which the page's CSP refuses
-            page.wait_for_selector("body[data-loaded='true']", state="attached", timeout=20_000)
-            drawn = int(page.evaluate("document.body.dataset.segmentsDrawn"))
-            assert drawn == len(features)
+            # selectors, not JS predicates: polling one needs eval, which the page's CSP refuses
+            page.wait_for_selector("body[data-loaded='true']", state="attached", timeout=60_000)
+            page.wait_for_selector("body[data-first-tile-ms]", state="attached", timeout=5_000)
+            assert page.evaluate("() => window.roadgradeMap.map.isStyleLoaded()")
+            assert any("/v1/tiles/" in u and u.endswith(".mvt") for u in requests)
+            assert not any("/v1/segments.geojson" in u for u in requests)  # tiles, not a dump
             legend = page.inner_text("#legend-ticks")
             assert "+10%" in legend and "+5.7°" in legend and "-2.9°" in legend
 
-            # click the longest segment, where the page says it is drawn
-            target = max(features, key=lambda f: f["properties"]["length_m"])
+            # the WebGL canvas shows each longest graded segment in its ramp colour
+            shot = screenshot_rgb(page, ARTIFACTS / "map-tiles.png")
+            checked = 0
+            for f in sorted(graded, key=lambda f: -f["properties"]["length_m"])[:6]:
+                want = ramp_colour(ramp, f["properties"]["mean_grade_pct"])
+                best = math.inf
+                for fraction in np.linspace(0.15, 0.85, 15):
+                    pt = page.evaluate(
+                        "([lon, lat]) => window.roadgradeMap.screenPointOf(lon, lat)",
+                        list(along(f["geometry"]["coordinates"], float(fraction))),
+                    )
+                    x, y = round(pt["x"]), round(pt["y"])
+                    if 0 <= x < shot.shape[1] and 0 <= y < shot.shape[0]:
+                        patch = shot[max(y - 1, 0) : y + 2, max(x - 1, 0) : x + 2].reshape(-1, 3)
+                        best = min(best, float(np.min(np.linalg.norm(patch - want, axis=1))))
+                assert best < 20, (f["properties"]["segment_id"], want, best)
+                checked += 1
+            assert checked >= min(3, len(graded))
+            background = np.array([0xEE, 0xF0, 0xF2], dtype=float)
+            painted = np.linalg.norm(shot - background, axis=2) > 30
+            assert painted.mean() > 0.002  # lines, not an empty canvas
+
+            # hover: a tooltip with the grade; click: the profile panel
+            target = max(graded, key=lambda f: f["properties"]["length_m"])
             seg_id = target["properties"]["segment_id"]
-            point = page.evaluate("id => window.roadgradeMap.screenPointOf(id)", seg_id)
+            point = page.evaluate(
+                "([lon, lat]) => window.roadgradeMap.screenPointOf(lon, lat)",
+                list(along(target["geometry"]["coordinates"], 0.5)),
+            )
+            page.mouse.move(point["x"], point["y"])
+            tip = page.wait_for_selector(".maplibregl-popup.tooltip", timeout=10_000)
+            assert tip is not None
+            tip_text = tip.inner_text()
+            assert seg_id in tip_text and "%" in tip_text and "trips" in tip_text
             page.mouse.click(point["x"], point["y"])
             page.wait_for_selector("#profile-panel:not([hidden])", timeout=10_000)
             assert page.get_attribute("#profile-panel", "data-segment-id") == seg_id
-            facts = page.inner_text("#profile-facts")
+            facts = page.inner_text("#profile-facts").replace("\t", "\n")
             props = target["properties"]
-            assert f"n_trips\n{props['n_trips']}" in facts.replace("\t", "\n")
-            assert f"n_devices\n{props['n_devices']}" in facts.replace("\t", "\n")
+            assert f"n_trips\n{props['n_trips']}" in facts
+            assert f"n_devices\n{props['n_devices']}" in facts
             for plot in ("#grade-plot", "#elevation-plot"):
                 d = page.get_attribute(f"{plot} path.line", "d")
                 assert d is not None and d.count("L") > 10, plot
+            assert page.locator("#grade-plot polygon.band").count() >= 1  # the spread band
             page.screenshot(path=str(ARTIFACTS / "map-profile.png"), full_page=True)
 
-            # zoom with the button and pan by dragging: the segment moves on the screen
-            before = page.evaluate("id => window.roadgradeMap.screenPointOf(id)", seg_id)
+            # the address keeps the view; the zoom-to-data button brings the data back
             page.click("#zoom-in")
-            zoomed = page.evaluate("id => window.roadgradeMap.screenPointOf(id)", seg_id)
-            assert zoomed != before
-            box = page.locator("#map").bounding_box()
-            assert box is not None
-            x0, y0 = box["x"] + 40, box["y"] + box["height"] - 120
-            page.mouse.move(x0, y0)
-            page.mouse.down()
-            page.mouse.move(x0 + 60, y0 - 30, steps=5)
-            page.mouse.up()
-            panned = page.evaluate("id => window.roadgradeMap.screenPointOf(id)", seg_id)
-            assert panned["x"] == pytest.approx(zoomed["x"] + 60, abs=1.5)
-            assert panned["y"] == pytest.approx(zoomed["y"] - 30, abs=1.5)
-            page.mouse.wheel(0, 400)
+            page.wait_for_selector("body[data-loaded='true']", state="attached")
+            zoom = float(page.evaluate("() => window.roadgradeMap.map.getZoom()"))
+            assert page.url.split("#")[1].split("/")[0] == f"{zoom:.2f}".rstrip("0").rstrip(".")
+            page.reload(wait_until="load")
+            page.wait_for_selector("body[data-loaded='true']", state="attached", timeout=60_000)
+            again = float(page.evaluate("() => window.roadgradeMap.map.getZoom()"))
+            assert again == pytest.approx(zoom, abs=0.01)
+            page.evaluate("() => window.roadgradeMap.map.jumpTo({center: [0, 0], zoom: 3})")
+            page.click("#zoom-fit")
+            center = page.evaluate("() => window.roadgradeMap.map.getCenter().toArray()")
+            lons = [c[0] for f in features for c in f["geometry"]["coordinates"]]
+            lats = [c[1] for f in features for c in f["geometry"]["coordinates"]]
+            assert min(lons) <= center[0] <= max(lons) and min(lats) <= center[1] <= max(lats)
 
             # bbox search through the public listing
-            coords = [c for f in features for c in f["geometry"]["coordinates"]]
-            lons, lats = [c[0] for c in coords], [c[1] for c in coords]
             bbox = f"{min(lons):.5f},{min(lats):.5f},{max(lons):.5f},{max(lats):.5f}"
             page.fill("#bbox-input", bbox)
             page.click("#bbox-form button")
@@ -186,8 +255,8 @@ def test_map_page_draws_the_segments_and_shows_a_profile_on_click(
             browser.close()
     assert not errors, errors
     outside = [u for u in requests if not u.startswith(srv.url)]
-    assert not outside, outside  # nothing but the service itself: no CDN, no tiles
-    assert any(u.endswith("/static/map.js") for u in requests)
+    assert not outside, outside  # nothing but the service itself: no CDN, no other tiles
+    assert any(u.endswith("/static/maplibre-gl.mjs") for u in requests)
 
 
 def test_the_page_and_its_files_are_served_and_refer_to_nothing_outside(server: LiveServer) -> None:
@@ -195,14 +264,25 @@ def test_the_page_and_its_files_are_served_and_refer_to_nothing_outside(server: 
         page = c.get("/")
         assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
         assert "default-src 'self'" in page.headers["content-security-policy"]
-        for name, media in (("map.js", "text/javascript"), ("map.css", "text/css")):
+        for name, media in (
+            ("map.js", "text/javascript"),
+            ("map.css", "text/css"),
+            ("maplibre-gl.mjs", "text/javascript"),
+            ("maplibre-gl-worker.mjs", "text/javascript"),
+            ("maplibre-gl.css", "text/css"),
+            ("maplibre-gl-LICENSE.txt", "text/plain"),
+        ):
             r = c.get(f"/static/{name}")
             assert r.status_code == 200 and r.headers["content-type"].startswith(media)
         for bad in ("nope.js", "..%2Fapp%2Fsettings.py", ".hidden.js", "index.html%00.js"):
             assert c.get(f"/static/{bad}").status_code == 404, bad
         assert c.get("/docs").status_code == 200  # the API documentation stays where it was
-    # no URL of another host in any file of the page (the SVG namespace is a name, not a fetch)
+    # no URL of another host in any file of the page (the SVG namespace is a name, not a fetch);
+    # MapLibre's own files name hosts in comments and code paths the page never takes: that no
+    # request leaves the service is what the browser test checks
     for path in STATIC_DIR.iterdir():
+        if path.name.startswith("maplibre-gl"):
+            continue
         text = path.read_text()
         urls = set(re.findall(r"(?:https?:)?//[a-z0-9.-]+\.[a-z]{2,}", text, flags=re.I))
         assert urls <= {"http://www.w3.org"}, (path.name, urls)

@@ -85,8 +85,31 @@ AUDITED_PUBLIC_ROUTES: dict[str, list[str]] = {
     "/v1/segments/{segment_id}/osm": ["/v1/segments/{seg}/osm"],
     "/v1/tiles/{z}/{x}/{y}.mvt": ["/v1/tiles/{z}/{x}/{y}.mvt"],
     "/healthz": ["/healthz"],
+    "/v1/tiles.json": ["/v1/tiles.json"],
+    "/v1/style.json": ["/v1/style.json"],
+    "/ogc": ["/ogc"],
+    "/ogc/": ["/ogc/"],
+    "/ogc/conformance": ["/ogc/conformance"],
+    "/ogc/collections": ["/ogc/collections"],
+    "/ogc/collections/{collection_id}": ["/ogc/collections/segments"],
+    "/ogc/collections/{collection_id}/schema": ["/ogc/collections/segments/schema"],
+    "/ogc/collections/{collection_id}/items": [
+        "/ogc/collections/segments/items?profile=true",
+        "/ogc/collections/segments/items?bbox={bbox}&limit=3",
+    ],
+    "/ogc/collections/{collection_id}/items/{feature_id}": [
+        "/ogc/collections/segments/items/{seg}"
+    ],
 }
-STATIC_ROUTES = {"/", "/static/{name}", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"}
+STATIC_ROUTES = {
+    "/",
+    "/static/{name}",
+    "/v1/sprites/{name}",
+    "/docs",
+    "/docs/oauth2-redirect",
+    "/redoc",
+    "/openapi.json",
+}
 AUTHENTICATED_PREFIXES = ("/v1/admin/", "/v1/trips", "/v1/ingest/")
 
 
@@ -234,6 +257,7 @@ def visible(srv: LiveServer, world: World) -> tuple[dict[str, Any], int, dict[st
             counts["csv"] = len({r.split(",")[0] for r in rows})
         if "/v1/segments.geojson" in routes:
             counts["geojson"] = len(anon.get("/v1/segments.geojson").json()["features"])
+        counts["ogc"] = anon.get("/ogc/collections/segments/items?limit=1").json()["numberMatched"]
         counts["direct"] = [
             anon.get(f"/v1/segments/{sid}").status_code for sid in stats_segments(srv)
         ].count(200)
