@@ -59,12 +59,14 @@ PROPERTY_TYPES = {
 
 @dataclass(frozen=True)
 class ItemsQuery:
-    """The parameters of an items request: `limit` features from `offset`, in `bbox`."""
+    """The parameters of an items request: `limit` features in `bbox`, from `offset` among
+    those after the cursor `after` (a segment id; the next links carry it)."""
 
     bbox: BBox | None
     limit: int
     offset: int
     profile: bool
+    after: str | None = None
 
 
 def _link(href: str, rel: str, media_type: str, title: str) -> dict[str, str]:
@@ -188,8 +190,14 @@ def feature(item: SegmentSummary) -> dict[str, Any]:
     }
 
 
-def _items_url(items_url: str, query: ItemsQuery, offset: int) -> str:
-    params: dict[str, Any] = {"limit": query.limit, "offset": offset}
+def _items_url(
+    items_url: str, query: ItemsQuery, *, offset: int = 0, after: str | None = None
+) -> str:
+    params: dict[str, Any] = {"limit": query.limit}
+    if after is not None:
+        params["after"] = after
+    if offset:
+        params["offset"] = offset
     if query.bbox is not None:
         b = query.bbox
         params["bbox"] = f"{b.min_lon!r},{b.min_lat!r},{b.max_lon!r},{b.max_lat!r}"
@@ -202,27 +210,30 @@ def items(
     session: Session, base_url: str, query: ItemsQuery, *, min_devices: int
 ) -> dict[str, Any]:
     """One page of the collection's items, with numberMatched, numberReturned and the
-    self / prev / next links (offset paging, segment id order)."""
+    self / next (a keyset cursor after the page's last id) / prev (offset paging) links."""
     matched = store_published.count(session, min_devices=min_devices, bbox=query.bbox)
     rows = store_published.page(
         session,
         min_devices=min_devices,
         bbox=query.bbox,
+        after=query.after,
         offset=query.offset,
-        limit=query.limit,
+        limit=query.limit + 1,  # one more tells whether a next page exists
         with_profile=query.profile,
     )
+    more, rows = len(rows) > query.limit, rows[: query.limit]
     items_url = f"{base_url}/collections/{COLLECTION_ID}/items"
+    here = _items_url(items_url, query, offset=query.offset, after=query.after)
     links = [
-        _link(_items_url(items_url, query, query.offset), "self", GEOJSON, "this page"),
+        _link(here, "self", GEOJSON, "this page"),
         _link(f"{base_url}/collections/{COLLECTION_ID}", "collection", JSON, "the collection"),
     ]
-    if query.offset + len(rows) < matched:
-        after = query.offset + len(rows)
-        links.append(_link(_items_url(items_url, query, after), "next", GEOJSON, "next page"))
-    if query.offset > 0:
+    if more:
+        after = rows[-1].segment_id
+        links.append(_link(_items_url(items_url, query, after=after), "next", GEOJSON, "next"))
+    if query.after is None and query.offset > 0:
         before = max(query.offset - query.limit, 0)
-        links.append(_link(_items_url(items_url, query, before), "prev", GEOJSON, "previous"))
+        links.append(_link(_items_url(items_url, query, offset=before), "prev", GEOJSON, "prev"))
     return {
         "type": "FeatureCollection",
         "features": [feature(row) for row in rows],

@@ -137,8 +137,10 @@ def _exact_ids(session: Session, bbox: BBox, min_devices: int) -> list[str]:
 
 def count(session: Session, *, min_devices: int, bbox: BBox | None = None) -> int:
     """How many published segments intersect `bbox` (all of them when None)."""
+    if bbox is None:  # an estimate always has its segment (foreign key, on delete cascade)
+        stmt = select(func.count()).select_from(_E).where(_E.n_devices >= min_devices)
+        return int(session.scalar(stmt) or 0)
     if _needs_exact_test(session, bbox):
-        assert bbox is not None
         return len(_exact_ids(session, bbox, min_devices))
     stmt = _in_bbox(
         session,
@@ -156,16 +158,22 @@ def page(
     *,
     min_devices: int,
     bbox: BBox | None,
-    offset: int,
+    after: str | None = None,
+    offset: int = 0,
     limit: int,
     with_profile: bool,
 ) -> list[SegmentSummary]:
-    """Published segments intersecting `bbox`, in segment_id order, `limit` from `offset`."""
+    """Published segments intersecting `bbox`, in segment_id order: `limit` of them, from
+    `offset` among those whose id sorts after `after` (a keyset cursor: the next page of a
+    long read costs what the first does, where an offset rescans what it skips)."""
     stmt = _select(min_devices, with_profile).order_by(_S.segment_id)
     if _needs_exact_test(session, bbox):
         assert bbox is not None
-        ids = _exact_ids(session, bbox, min_devices)[offset : offset + limit]
-        return by_ids(session, ids, min_devices=min_devices, with_profile=with_profile)
+        ids = [i for i in _exact_ids(session, bbox, min_devices) if after is None or i > after]
+        chosen = ids[offset : offset + limit]
+        return by_ids(session, chosen, min_devices=min_devices, with_profile=with_profile)
+    if after is not None:
+        stmt = stmt.where(_S.segment_id > after)
     stmt = _in_bbox(session, stmt, bbox).offset(offset).limit(limit)
     return [_summary(row, with_profile) for row in session.execute(stmt)]
 

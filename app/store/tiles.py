@@ -20,7 +20,7 @@ import morecantile
 import numpy as np
 import pyproj
 import shapely
-from sqlalchemy import select, text
+from sqlalchemy import or_, select, text
 from sqlalchemy.orm import Session
 
 from app.store.models import SegmentEstimateRow, SegmentRow
@@ -28,7 +28,9 @@ from app.store.segments import BBox
 
 TMS = morecantile.tms.get("WebMercatorQuad")
 LAYER = "segments"  # the published segments, with their grade summary
-ROADS_LAYER = "roads"  # every segment of the road network, geometry only: the offline basemap
+# the segments of the road network that are not published, geometry only: with the published
+# layer drawn over it, the offline basemap (a line is never sent twice)
+ROADS_LAYER = "roads"
 EXTENT = 4096
 BUFFER = 64  # tile units drawn beyond the edge, so that lines join across tiles
 MAX_ZOOM = 22  # deepest tile served (TileJSON maxzoom); clients overzoom beyond
@@ -107,8 +109,8 @@ def tile_bbox(tile: morecantile.Tile) -> BBox:
 
 
 def render_tile(session: Session, tile: morecantile.Tile, *, min_devices: int) -> bytes:
-    """The tile as Mapbox Vector Tile bytes: layer `ROADS_LAYER` (every segment) and layer
-    `LAYER` (the published ones, `PROPERTIES`; an unknown grade is left out, MVT having no
+    """The tile as Mapbox Vector Tile bytes: layer `ROADS_LAYER` (the unpublished segments) and
+    layer `LAYER` (the published ones, `PROPERTIES`; an unknown grade is left out, MVT having no
     null), within the zoom's `tile_budget`; empty when no line falls in it."""
     budget = tile_budget(tile.z)
     if session.get_bind().dialect.name == "postgresql":
@@ -143,8 +145,8 @@ _POSTGIS_TILE = text(
                    ST_Simplify(ST_Transform(s.geom, 3857), :tolerance_m), area.tile,
                    :extent, :buffer, true
                ) AS geom
-        FROM segments s, area
-        WHERE s.geom && area.box
+        FROM segments s LEFT JOIN segment_estimates e ON e.segment_id = s.segment_id, area
+        WHERE s.geom && area.box AND (e.n_devices IS NULL OR e.n_devices < :min_devices)
         ORDER BY s.length_m DESC, s.segment_id
         LIMIT :max_features
     )
@@ -193,7 +195,8 @@ def _to_mercator() -> pyproj.Transformer:
 def _sqlite_rows(
     session: Session, box: BBox, budget: TileBudget, min_devices: int
 ) -> tuple[list[TileFeature], list[TileFeature]]:
-    """(roads, published) whose bounding box overlaps `box`, the longest first, capped."""
+    """(unpublished, published) segments whose bounding box overlaps `box`, the longest
+    first, each capped."""
     overlap = (
         SegmentRow.max_lon >= box.min_lon,
         SegmentRow.min_lon <= box.max_lon,
@@ -201,9 +204,15 @@ def _sqlite_rows(
         SegmentRow.min_lat <= box.max_lat,
     )
     order = (SegmentRow.length_m.desc(), SegmentRow.segment_id)
-    roads_stmt = select(SegmentRow.geom).where(*overlap).order_by(*order).limit(budget.max_features)
-    roads = [TileFeature(geom, {}) for (geom,) in session.execute(roads_stmt)]
     est = SegmentEstimateRow
+    roads_stmt = (
+        select(SegmentRow.geom)
+        .outerjoin(est, est.segment_id == SegmentRow.segment_id)
+        .where(*overlap, or_(est.n_devices.is_(None), est.n_devices < min_devices))
+        .order_by(*order)
+        .limit(budget.max_features)
+    )
+    roads = [TileFeature(geom, {}) for (geom,) in session.execute(roads_stmt)]
     published_stmt = (
         select(
             SegmentRow.geom,

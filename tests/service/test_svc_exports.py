@@ -219,6 +219,12 @@ def test_vector_tile_holds_the_published_segments_where_they_are(
             f["properties"]["segment_id"]: f["geometry"]["coordinates"]
             for f in c.get("/v1/segments.geojson?profile=false").json()["features"]
         }
+    db = Database(srv.settings.store.resolved_database_url)
+    with db.unit_of_work(write=False) as s:
+        row = store_segments.get(s, hidden)
+        assert row is not None
+        hidden_coords = shapely.get_coordinates(row.geom).tolist()
+    db.dispose()
     assert r.status_code == 200
     assert r.headers["content-type"] == "application/vnd.mapbox-vector-tile"
     tile = mapbox_vector_tile.decode(r.content, default_options={"y_coord_down": True})
@@ -226,10 +232,13 @@ def test_vector_tile_holds_the_published_segments_where_they_are(
     assert layer["extent"] == 4096
     feats = {f["properties"]["segment_id"]: f for f in layer["features"]}
     assert set(feats) == set(grades) - {hidden}
-    # the roads layer: every segment's line (the basemap), the unpublished one too, no data
-    roads = tile["roads"]["features"]
-    assert len(roads) == len(grades)
-    assert all(f["properties"] == {} for f in roads)
+    # the roads layer: the line of the unpublished segment (the basemap under the published
+    # ones), without any data
+    (road,) = tile["roads"]["features"]
+    assert road["properties"] == {}
+    hidden_line = [lonlat_to_tile(*p, z) for p in hidden_coords]
+    want = [[(tx - x) * 4096, (ty - y) * 4096] for tx, ty in hidden_line]
+    np.testing.assert_allclose(road["geometry"]["coordinates"], want, atol=1.0)
     for seg_id, f in feats.items():
         props = f["properties"]
         grade = grades[seg_id]
@@ -357,7 +366,7 @@ def test_a_low_zoom_tile_keeps_to_its_feature_cap_longest_first(
     with db.unit_of_work() as s:
         ids = store_segments.all_ids(s)
     db.dispose()
-    publish_constant_grades(db_url, dict.fromkeys(ids, 1.0), hidden=set())
+    publish_constant_grades(db_url, dict.fromkeys(ids, 1.0), hidden=set(ids[:10]))
     budget = store_tiles.TileBudget(max_features=5, simplify_units=4.0)
     monkeypatch.setattr(store_tiles, "tile_budget", lambda z: budget)
     fx, fy = lonlat_to_tile(7.4025, 43.7025, 12)

@@ -131,6 +131,15 @@ def along(coords: list[list[float]], fraction: float) -> tuple[float, float]:
     return float(lon), float(lat)
 
 
+def hash_zoom(url: str) -> float:
+    """The zoom of a map page URL's ``#zoom/lat/lon`` hash (NaN without one)."""
+    _, _, fragment = url.partition("#")
+    try:
+        return float(fragment.split("/")[0])
+    except ValueError:
+        return math.nan
+
+
 def screenshot_rgb(page: Any, path: Path) -> np.ndarray:
     """A screenshot of the page saved to `path`, as an (h, w, 3) RGB array."""
     from PIL import Image
@@ -221,14 +230,15 @@ def test_map_page_renders_the_tiles_and_shows_a_profile_on_click(
 
             # the address keeps the view; the zoom-to-data button brings the data back
             page.click("#zoom-in")
-            page.wait_for_selector("body[data-loaded='true']", state="attached")
             zoom = float(page.evaluate("() => window.roadgradeMap.map.getZoom()"))
-            assert page.url.split("#")[1].split("/")[0] == f"{zoom:.2f}".rstrip("0").rstrip(".")
+            # MapLibre writes #zoom/lat/lon a moment later (throttled): wait on the URL itself,
+            # with a predicate evaluated here in Python (no eval in the page)
+            page.wait_for_url(lambda url: abs(hash_zoom(url) - zoom) < 0.011, timeout=10_000)
             page.reload(wait_until="load")
             page.wait_for_selector("body[data-loaded='true']", state="attached", timeout=60_000)
             again = float(page.evaluate("() => window.roadgradeMap.map.getZoom()"))
             assert again == pytest.approx(zoom, abs=0.01)
-            page.evaluate("() => window.roadgradeMap.map.jumpTo({center: [0, 0], zoom: 3})")
+            page.evaluate("() => { window.roadgradeMap.map.jumpTo({center: [0, 0], zoom: 3}); }")
             page.click("#zoom-fit")
             center = page.evaluate("() => window.roadgradeMap.map.getCenter().toArray()")
             lons = [c[0] for f in features for c in f["geometry"]["coordinates"]]

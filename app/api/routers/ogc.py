@@ -110,11 +110,16 @@ def items(
         int, Query(ge=1, description=f"Features per page (at most {MAX_LIMIT}; more is clamped)")
     ] = DEFAULT_LIMIT,
     offset: Annotated[int, Query(ge=0, description="Features skipped (segment id order)")] = 0,
+    after: Annotated[
+        str | None, Query(description="Only segments whose id sorts after this (next links)")
+    ] = None,
     profile: ProfileQuery = False,
 ) -> GeoJSONResponse:
     """Published segments, a page at a time, with numberMatched, numberReturned and links."""
     _known(collection_id)
-    query = ogc.ItemsQuery(bbox=bbox, limit=min(limit, MAX_LIMIT), offset=offset, profile=profile)
+    query = ogc.ItemsQuery(
+        bbox=bbox, limit=min(limit, MAX_LIMIT), offset=offset, profile=profile, after=after
+    )
     doc = ogc.items(session, _base_url(request), query, min_devices=settings.privacy.min_devices)
     return GeoJSONResponse(doc)
 

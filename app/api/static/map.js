@@ -131,7 +131,6 @@ const ramp = style.metadata["roadgrade:grade_ramp_pct"];
 drawLegend(ramp);
 const collection = await getJSON("/ogc/collections/segments");
 const extent = collection.extent.spatial.bbox[0];
-const t0 = performance.now();
 
 const map = new MapLibreMap({
   container: "map",
@@ -200,7 +199,7 @@ map.on("data", (e) => {
 });
 map.on("render", () => {
   if (tileSeen && !document.body.dataset.firstTileMs) {
-    document.body.dataset.firstTileMs = String(Math.round(performance.now() - t0));
+    document.body.dataset.firstTileMs = String(Math.round(performance.now())); // since navigation
   }
 });
 map.on("idle", () => {
