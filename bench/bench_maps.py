@@ -14,7 +14,9 @@
 
 The grid and its estimates are written with SQL (generate_series), not the store's functions:
 100,000 segments through the ORM would take minutes and measure the seeding, not the reads.
-Every estimate is published (n_devices 5 >= k 3); mean grades are random in -6..+6 degrees.
+In the ogr2ogr and page database every segment is published; in the tile database the share
+`--published` (the others have one device, below k = 3, and go to the roads layer). Mean grades
+are random in -6..+6 degrees.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from app.settings import Settings  # noqa: E402
 from app.store.codec import encode_f32  # noqa: E402
 from bench.bench_service import PG_DEFAULT, Databases, percentiles, start_api  # noqa: E402
 
-SPACING_DEG = 0.0005  # ~50 m blocks
+SPACING_DEG = 0.001  # default blocks of ~80 m (east-west) by ~110 m (north-south) at 43 deg N
 LON0, LAT0 = 7.0, 43.0
 CHROMIUM = os.environ.get("ROADGRADE_CHROMIUM", "/usr/bin/chromium")
 
@@ -77,27 +79,33 @@ _ESTIMATES = """
 INSERT INTO segment_estimates (segment_id, algorithm_version, method, length_m, step_m,
     grade_deg, spread_deg, n_obs, anchors_deg, n_trips, n_sources, n_devices, coverage,
     mean_grade_deg, max_grade_deg, source_weights, input_digest, updated_at)
-SELECT segment_id, 'bench', 'crh', length_m, 1.0, :grade, :spread, :n_obs, :anchors, 5, 5, 5,
-       1.0, g, g + 0.5, '{}'::json, 'bench', now()
+SELECT segment_id, 'bench', 'crh', length_m, 1.0, :grade, :spread, :n_obs, :anchors, 5, 5,
+       CASE WHEN random() < :published THEN 5 ELSE 1 END, 1.0, g, g + 0.5, '{}'::json, 'bench',
+       now()
 FROM (SELECT segment_id, length_m, (random() * 12 - 6) AS g FROM segments) AS s
 """
 
 
-def seed(url: str, n_segments: int) -> int:
-    """A street grid of `n_segments` published segments; returns how many were written."""
+def seed(
+    url: str, n_segments: int, published: float = 1.0, spacing_deg: float = SPACING_DEG
+) -> int:
+    """A street grid of `n_segments` segments, the fraction `published` of them published
+    (5 devices; the others 1); returns how many are published."""
     n = math.ceil((1 + math.sqrt(1 + 2 * n_segments)) / 2)  # 2 n (n - 1) >= n_segments
     blob = encode_f32(np.full(50, 1.0, np.float32))
     engine = sa.create_engine(url)
     with engine.begin() as conn:
-        params = {"n": n, "d": SPACING_DEG, "lon0": LON0, "lat0": LAT0, "limit": n_segments}
+        params = {"n": n, "d": spacing_deg, "lon0": LON0, "lat0": LAT0, "limit": n_segments}
         conn.execute(sa.text(_SEED), params)
         conn.execute(
             sa.text(_ESTIMATES),
-            {"grade": blob, "spread": blob, "n_obs": blob, "anchors": blob},
+            {"grade": blob, "spread": blob, "n_obs": blob, "anchors": blob, "published": published},
         )
     with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
-        conn.execute(sa.text("ANALYZE segments; ANALYZE segment_estimates"))
-        count = int(conn.execute(sa.text("SELECT count(*) FROM segment_estimates")).scalar() or 0)
+        conn.execute(sa.text("VACUUM ANALYZE segments"))
+        conn.execute(sa.text("VACUUM ANALYZE segment_estimates"))
+        query = "SELECT count(*) FROM segment_estimates WHERE n_devices >= 3"
+        count = int(conn.execute(sa.text(query)).scalar() or 0)
     engine.dispose()
     return count
 
@@ -108,30 +116,29 @@ def serve(url: str, tmp: Path) -> tuple[Any, Any, str]:
 
 
 def bench_ogr2ogr(base: str, tmp: Path, expected: int) -> dict[str, Any]:
+    """The issue's command as is (GDAL 3.6 asks 10 features a page), and with GDAL's
+    documented open option PAGE_SIZE=1000."""
     ogr2ogr = shutil.which("ogr2ogr")
     if ogr2ogr is None:
         return {"skipped": "ogr2ogr not found (apt-get install gdal-bin)"}
     out = tmp / "segments.gpkg"
-    out.unlink(missing_ok=True)
-    cmd = [ogr2ogr, "-f", "GPKG", str(out), f"OAPIF:{base}/ogc", "segments"]
-    t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True, timeout=600)
-    seconds = time.perf_counter() - t0
-    with sqlite3.connect(out) as gpkg:
-        count = int(gpkg.execute("SELECT count(*) FROM segments").fetchone()[0])
-    return {
-        "command": " ".join(
-            ["ogr2ogr", "-f", "GPKG", "out.gpkg", "OAPIF:http://HOST/ogc", "segments"]
-        ),
-        "segments": expected,
-        "written": count,
-        "seconds": round(seconds, 2),
-    }
+    runs: dict[str, Any] = {"segments": expected}
+    for name, extra in (("default", []), ("page_size_1000", ["-oo", "PAGE_SIZE=1000"])):
+        out.unlink(missing_ok=True)
+        cmd = [ogr2ogr, "-f", "GPKG", str(out), f"OAPIF:{base}/ogc", "segments", *extra]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+        seconds = time.perf_counter() - t0
+        with sqlite3.connect(out) as gpkg:
+            count = int(gpkg.execute("SELECT count(*) FROM segments").fetchone()[0])
+        shown = ["ogr2ogr", "-f", "GPKG", "out.gpkg", "OAPIF:http://HOST/ogc", "segments", *extra]
+        runs[name] = {"command": " ".join(shown), "written": count, "seconds": round(seconds, 2)}
+    return runs
 
 
-def bench_tiles(base: str, n_segments: int, n_tiles: int) -> dict[str, Any]:
+def bench_tiles(base: str, n_segments: int, n_tiles: int, spacing_deg: float) -> dict[str, Any]:
     tms = morecantile.tms.get("WebMercatorQuad")
-    side = math.ceil((1 + math.sqrt(1 + 2 * n_segments)) / 2) * SPACING_DEG
+    side = math.ceil((1 + math.sqrt(1 + 2 * n_segments)) / 2) * spacing_deg
     west, south, east, north = LON0, LAT0, LON0 + side, LAT0 + side
     z14 = list(tms.tiles(west, south, east, north, [14]))
     rng = np.random.default_rng(4)
@@ -139,21 +146,25 @@ def bench_tiles(base: str, n_segments: int, n_tiles: int) -> dict[str, Any]:
     c = httpx.Client(base_url=base, timeout=60)
     for t in picks[:10]:  # warm up
         c.get(f"/v1/tiles/{t.z}/{t.x}/{t.y}.mvt")
-    times, sizes = [], []
+    import mapbox_vector_tile
+
+    times, sizes, counts = [], [], []
     for t in picks:
         t0 = time.perf_counter()
         r = c.get(f"/v1/tiles/{t.z}/{t.x}/{t.y}.mvt")
         times.append(time.perf_counter() - t0)
         assert r.status_code == 200
         sizes.append(len(r.content))
-    (low,) = list(tms.tiles(west, south, west, south, [8]))
+        counts.append(
+            sum(len(la["features"]) for la in mapbox_vector_tile.decode(r.content).values())
+        )
+    mid_lon, mid_lat = (west + east) / 2, (south + north) / 2
+    (low,) = list(tms.tiles(mid_lon, mid_lat, mid_lon, mid_lat, [8]))
     low_times = []
     for _ in range(5):
         t0 = time.perf_counter()
         r = c.get(f"/v1/tiles/{low.z}/{low.x}/{low.y}.mvt")
         low_times.append(time.perf_counter() - t0)
-    import mapbox_vector_tile
-
     layers = mapbox_vector_tile.decode(r.content)
     return {
         "z14": {
@@ -204,12 +215,19 @@ def main() -> None:
     ap.add_argument("--segments", type=int, default=100_000)
     ap.add_argument("--ogr-segments", type=int, default=10_000)
     ap.add_argument("--tiles", type=int, default=200)
+    ap.add_argument("--spacing-deg", type=float, default=SPACING_DEG, help="grid block size")
+    ap.add_argument(
+        "--published", type=float, default=0.5, help="share of the tile grid that is published"
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench-maps.json")
     args = ap.parse_args()
 
     tmp = Path(tempfile.mkdtemp(prefix="roadgrade-bench-maps-"))
     dbs = Databases(tmp, args.pg_url)
-    results: dict[str, Any] = {"machine": f"{os.cpu_count()} cores"}
+    results: dict[str, Any] = {
+        "machine": f"{os.cpu_count()} cores",
+        "load_average_at_start": os.getloadavg()[0],
+    }
     try:
         small = dbs.postgis("maps10k")
         t0 = time.perf_counter()
@@ -226,11 +244,16 @@ def main() -> None:
             thread.join(30)
         big = dbs.postgis("maps100k")
         t0 = time.perf_counter()
-        n_big = seed(big, args.segments)
+        n_big = seed(big, args.segments, args.published, args.spacing_deg)
         print(f"seeded {n_big} segments in {time.perf_counter() - t0:.1f} s", flush=True)
         server, thread, base = serve(big, tmp)
         try:
-            results["tiles"] = {"segments": n_big, **bench_tiles(base, n_big, args.tiles)}
+            results["tiles"] = {
+                "segments": args.segments,
+                "published": n_big,
+                "spacing_deg": args.spacing_deg,
+                **bench_tiles(base, args.segments, args.tiles, args.spacing_deg),
+            }
             print("tiles", results["tiles"], flush=True)
         finally:
             server.should_exit = True

@@ -58,10 +58,10 @@ class TileBudget:
 
 # (deepest zoom, budget), shallowest first; the last one applies to every deeper zoom
 _BUDGETS = (
-    (5, TileBudget(max_features=2_000, simplify_units=8.0)),
-    (8, TileBudget(max_features=6_000, simplify_units=4.0)),
-    (11, TileBudget(max_features=15_000, simplify_units=2.0)),
-    (13, TileBudget(max_features=30_000, simplify_units=1.0)),
+    (5, TileBudget(max_features=1_500, simplify_units=8.0)),
+    (8, TileBudget(max_features=3_000, simplify_units=4.0)),
+    (11, TileBudget(max_features=8_000, simplify_units=2.0)),
+    (13, TileBudget(max_features=20_000, simplify_units=1.0)),
     (MAX_ZOOM, TileBudget(max_features=50_000, simplify_units=0.0)),
 )
 
@@ -118,36 +118,41 @@ def render_tile(session: Session, tile: morecantile.Tile, *, min_devices: int) -
     return _render_python(session, tile, budget, min_devices)
 
 
-# One statement per tile: both layers selected by the GiST index (`&&` on the tile's lon/lat
-# box with its buffer), the longest lines first up to the cap, projected, simplified in
-# metres (the budget's tile units at this zoom), clipped and encoded by PostGIS.
+# One statement per tile. The candidates (lines whose box meets the tile's lon/lat box with
+# its buffer, with their estimate if any) are read once for both layers; the box is written
+# inline so that the planner sees its size in PostGIS's statistics (an index join for a deep
+# tile, a hash join for a low-zoom tile over many segments). Each layer keeps its longest
+# lines up to the cap, projected, simplified in metres (the budget's tile units at this
+# zoom), clipped and encoded by PostGIS.
 _POSTGIS_TILE = text(
     """
-    WITH area AS (
-        SELECT ST_MakeEnvelope(:west, :south, :east, :north, 4326) AS box,
-               ST_TileEnvelope(:z, :x, :y) AS tile
+    WITH candidates AS MATERIALIZED (
+        SELECT s.segment_id, s.length_m, s.geom, e.n_trips, e.n_devices, e.mean_grade_deg,
+               e.max_grade_deg
+        FROM segments s LEFT JOIN segment_estimates e ON e.segment_id = s.segment_id
+        WHERE s.geom && ST_MakeEnvelope(:west, :south, :east, :north, 4326)
     ), published AS (
-        SELECT s.segment_id, e.n_trips, e.n_devices,
-               round(s.length_m::numeric, 1)::float8 AS length_m,
-               round(e.mean_grade_deg::numeric, 3)::float8 AS grade_deg,
-               round((100 * tan(radians(e.mean_grade_deg)))::numeric, 2)::float8 AS grade_pct,
-               round(e.max_grade_deg::numeric, 3)::float8 AS max_grade_deg,
+        SELECT segment_id, n_trips, n_devices,
+               round(length_m::numeric, 1)::float8 AS length_m,
+               round(mean_grade_deg::numeric, 3)::float8 AS grade_deg,
+               round((100 * tan(radians(mean_grade_deg)))::numeric, 2)::float8 AS grade_pct,
+               round(max_grade_deg::numeric, 3)::float8 AS max_grade_deg,
                ST_AsMVTGeom(
-                   ST_Simplify(ST_Transform(s.geom, 3857), :tolerance_m), area.tile,
-                   :extent, :buffer, true
+                   ST_Simplify(ST_Transform(geom, 3857), :tolerance_m),
+                   ST_TileEnvelope(:z, :x, :y), :extent, :buffer, true
                ) AS geom
-        FROM segments s JOIN segment_estimates e ON e.segment_id = s.segment_id, area
-        WHERE s.geom && area.box AND e.n_devices >= :min_devices
-        ORDER BY s.length_m DESC, s.segment_id
+        FROM candidates
+        WHERE n_devices >= :min_devices
+        ORDER BY length_m DESC, segment_id COLLATE "C"
         LIMIT :max_features
     ), roads AS (
         SELECT ST_AsMVTGeom(
-                   ST_Simplify(ST_Transform(s.geom, 3857), :tolerance_m), area.tile,
-                   :extent, :buffer, true
+                   ST_Simplify(ST_Transform(geom, 3857), :tolerance_m),
+                   ST_TileEnvelope(:z, :x, :y), :extent, :buffer, true
                ) AS geom
-        FROM segments s LEFT JOIN segment_estimates e ON e.segment_id = s.segment_id, area
-        WHERE s.geom && area.box AND (e.n_devices IS NULL OR e.n_devices < :min_devices)
-        ORDER BY s.length_m DESC, s.segment_id
+        FROM candidates
+        WHERE n_devices IS NULL OR n_devices < :min_devices
+        ORDER BY length_m DESC, segment_id COLLATE "C"
         LIMIT :max_features
     )
     SELECT coalesce((SELECT ST_AsMVT(r, :roads_layer, :extent, 'geom')
