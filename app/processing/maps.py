@@ -53,17 +53,22 @@ def _center_zoom(bounds: BBox) -> float:
     return float(min(max(math.floor(math.log2(360.0 / span_deg)) + 1, 0), TILEJSON_MAX_ZOOM))
 
 
+def view_of(bounds: BBox | None) -> list[float]:
+    """[lon, lat, zoom] that frames `bounds` (the whole world when None)."""
+    if bounds is None:
+        return [0.0, 0.0, 1.0]
+    return [
+        (bounds.min_lon + bounds.max_lon) / 2,
+        (bounds.min_lat + bounds.max_lat) / 2,
+        _center_zoom(bounds),
+    ]
+
+
 def tilejson(base_url: str, bounds: BBox | None) -> dict[str, Any]:
     """TileJSON 3.0.0 of `/v1/tiles/{z}/{x}/{y}.mvt`; `bounds` are the road network's."""
+    center = view_of(bounds)
     if bounds is None:
         bounds = BBox(-180.0, -85.0511, 180.0, 85.0511)
-        center = [0.0, 0.0, 1.0]
-    else:
-        center = [
-            (bounds.min_lon + bounds.max_lon) / 2,
-            (bounds.min_lat + bounds.max_lat) / 2,
-            _center_zoom(bounds),
-        ]
     layer = {"minzoom": 0, "maxzoom": TILEJSON_MAX_ZOOM}
     return {
         "tilejson": "3.0.0",
@@ -119,17 +124,27 @@ def grade_colour() -> list[Any]:
     return ["case", ["has", "grade_pct"], ramp, NO_GRADE_COLOUR]
 
 
-def style(base_url: str, basemap_style_url: str | None) -> dict[str, Any]:
-    """The MapLibre style (version 8) of the grades, from this service alone."""
+def style(
+    base_url: str, basemap_style_url: str | None, published: BBox | None = None
+) -> dict[str, Any]:
+    """The MapLibre style (version 8) of the grades, from this service alone; its initial
+    view frames the `published` segments."""
     source = store_tiles.LAYER
+    lon, lat, zoom = view_of(published)
     return {
         "version": 8,
         "name": "roadgrade",
+        "center": [lon, lat],
+        "zoom": zoom,
         "metadata": {
             "roadgrade:grade_ramp_pct": [list(stop) for stop in GRADE_RAMP_PCT],
             "roadgrade:no_grade_colour": NO_GRADE_COLOUR,
             # a style to draw under these layers (ROADGRADE_MAP_BASEMAP_STYLE_URL), or None
             "roadgrade:basemap_style_url": basemap_style_url,
+            # [west, south, east, north] of the published segments (None without any)
+            "roadgrade:published_bounds": None
+            if published is None
+            else [published.min_lon, published.min_lat, published.max_lon, published.max_lat],
         },
         "sources": {SOURCE: {"type": "vector", "url": f"{base_url}/v1/tiles.json"}},
         "sprite": f"{base_url}/v1/sprites/{ARROW_ICON}",

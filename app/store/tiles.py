@@ -50,10 +50,20 @@ PROPERTIES = (
 class TileBudget:
     """What one tile of a zoom level may hold: at most `max_features` lines per layer (the
     longest first), each simplified with a tolerance of `simplify_units` tile units (of
-    `EXTENT` per tile side), so that a low-zoom tile over a country stays small and fast."""
+    `EXTENT` per tile side), so that a low-zoom tile over a country stays small and fast.
+    Lines shorter than the tolerance are left out: simplified, they would be a dot (at zoom 8
+    the tolerance is about half a pixel of a 512-pixel tile, ~110 m of road at 45 degrees)."""
 
     max_features: int
     simplify_units: float
+
+    def min_length_m(self, tile: morecantile.Tile) -> float:
+        """The shortest segment (ground metres) drawn in `tile`: the tolerance at its centre's
+        latitude (Web Mercator stretches distances by 1 / cos(latitude))."""
+        bounds = TMS.xy_bounds(tile)
+        units_m = (bounds.right - bounds.left) / EXTENT
+        _, lat = TMS.lnglat((bounds.left + bounds.right) / 2, (bounds.bottom + bounds.top) / 2)
+        return self.simplify_units * units_m * math.cos(math.radians(lat))
 
 
 # (deepest zoom, budget), shallowest first; the last one applies to every deeper zoom
@@ -131,6 +141,7 @@ _POSTGIS_TILE = text(
                e.max_grade_deg
         FROM segments s LEFT JOIN segment_estimates e ON e.segment_id = s.segment_id
         WHERE s.geom && ST_MakeEnvelope(:west, :south, :east, :north, 4326)
+          AND s.length_m >= :min_length_m
     ), published AS (
         SELECT segment_id, n_trips, n_devices,
                round(length_m::numeric, 1)::float8 AS length_m,
@@ -179,6 +190,7 @@ def _render_postgis(
             "x": tile.x,
             "y": tile.y,
             "tolerance_m": budget.simplify_units * (bounds.right - bounds.left) / EXTENT,
+            "min_length_m": budget.min_length_m(tile),
             "min_devices": min_devices,
             "max_features": budget.max_features,
             "extent": EXTENT,
@@ -198,11 +210,13 @@ def _to_mercator() -> pyproj.Transformer:
 
 
 def _sqlite_rows(
-    session: Session, box: BBox, budget: TileBudget, min_devices: int
+    session: Session, tile: morecantile.Tile, budget: TileBudget, min_devices: int
 ) -> tuple[list[TileFeature], list[TileFeature]]:
-    """(unpublished, published) segments whose bounding box overlaps `box`, the longest
-    first, each capped."""
+    """(unpublished, published) segments long enough for the zoom whose bounding box overlaps
+    the tile's, the longest first, each capped."""
+    box = tile_bbox(tile)
     overlap = (
+        SegmentRow.length_m >= budget.min_length_m(tile),
         SegmentRow.max_lon >= box.min_lon,
         SegmentRow.min_lon <= box.max_lon,
         SegmentRow.max_lat >= box.min_lat,
@@ -258,7 +272,7 @@ def _round(value: float | None, decimals: int) -> float | None:
 def _render_python(
     session: Session, tile: morecantile.Tile, budget: TileBudget, min_devices: int
 ) -> bytes:
-    roads, published = _sqlite_rows(session, tile_bbox(tile), budget, min_devices)
+    roads, published = _sqlite_rows(session, tile, budget, min_devices)
     layers = []
     for name, features in ((ROADS_LAYER, roads), (LAYER, published)):
         drawn = _draw(features, tile, budget.simplify_units)

@@ -240,6 +240,7 @@ def test_map_page_renders_the_tiles_and_shows_a_profile_on_click(
             assert again == pytest.approx(zoom, abs=0.01)
             page.evaluate("() => { window.roadgradeMap.map.jumpTo({center: [0, 0], zoom: 3}); }")
             page.click("#zoom-fit")
+            page.wait_for_selector("body[data-zoomed-to-data='1']", state="attached")
             center = page.evaluate("() => window.roadgradeMap.map.getCenter().toArray()")
             lons = [c[0] for f in features for c in f["geometry"]["coordinates"]]
             lats = [c[1] for f in features for c in f["geometry"]["coordinates"]]

@@ -146,9 +146,10 @@ def tilejson(request: Request, session: SessionDep) -> Response:
 @router.get(
     "/style.json", response_class=Response, responses={200: {"content": {"application/json": {}}}}
 )
-def style(request: Request, settings: SettingsDep) -> Response:
+def style(request: Request, session: SessionDep, settings: SettingsDep) -> Response:
     """A MapLibre style of the grades: diverging ramp, direction arrows, roads in grey."""
-    doc = maps.style(_root_url(request), settings.map.basemap_style_url)
+    published = store_published.extent(session, min_devices=settings.privacy.min_devices)
+    doc = maps.style(_root_url(request), settings.map.basemap_style_url, published)
     return _json_cached(request, doc)
 
 

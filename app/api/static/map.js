@@ -1,7 +1,9 @@
 // roadgrade map page: the service's vector tiles drawn by MapLibre GL JS with /v1/style.json.
 // Everything is loaded from this service (the page's CSP allows nothing else, unless the
 // operator configured a basemap style); MapLibre is vendored under /static (make map-assets).
-import { Map as MapLibreMap, Popup, ScaleControl } from "./maplibre-gl.mjs";
+import { Map as MapLibreMap, Popup, ScaleControl, prewarm } from "./maplibre-gl.mjs";
+
+prewarm(); // start MapLibre's worker while the style is fetched
 
 const SOURCE = "roadgrade";
 const GRADE_LAYER = "segments";
@@ -126,22 +128,24 @@ async function withBasemap(style) {
   }
 }
 
+performance.mark("roadgrade:module");
 const style = await getJSON("/v1/style.json");
+// [west, south, east, north] of the published segments (null before any is published)
+const extent = style.metadata["roadgrade:published_bounds"];
 const ramp = style.metadata["roadgrade:grade_ramp_pct"];
 drawLegend(ramp);
-const collection = await getJSON("/ogc/collections/segments");
-const extent = collection.extent.spatial.bbox[0];
 
 const map = new MapLibreMap({
   container: "map",
   style: await withBasemap(style),
-  hash: true, // the address keeps the view: #zoom/lat/lon
-  bounds: window.location.hash ? undefined : [[extent[0], extent[1]], [extent[2], extent[3]]],
+  hash: true, // the address keeps the view: #zoom/lat/lon; else the published extent
+  bounds: window.location.hash || !extent ? undefined : [[extent[0], extent[1]], [extent[2], extent[3]]],
   fitBoundsOptions: { padding: 40 },
   fadeDuration: 0,
   attributionControl: false,
   canvasContextAttributes: { preserveDrawingBuffer: true }, // lets tests read the pixels
 });
+performance.mark("roadgrade:map-created");
 map.addControl(new ScaleControl({ unit: "metric" }), "bottom-right");
 
 function highlight() {
@@ -152,7 +156,9 @@ function highlight() {
 }
 
 function zoomToData() {
+  if (!extent) return;
   map.fitBounds([[extent[0], extent[1]], [extent[2], extent[3]]], { padding: 40, animate: false });
+  document.body.dataset.zoomedToData = String(Number(document.body.dataset.zoomedToData || 0) + 1);
 }
 
 // the published segment under a point (a few pixels of slack), or null
@@ -206,7 +212,8 @@ map.on("idle", () => {
   document.body.dataset.loaded = "true";
   document.body.dataset.zoom = map.getZoom().toFixed(2);
 });
-map.on("load", () => setStatus(`${collection.title}: zoom in for arrows, click for a profile`));
+map.on("load", () => performance.mark("roadgrade:style-loaded"));
+map.on("load", () => setStatus("zoom in for arrows, hover or click a segment"));
 map.on("error", (e) => setStatus(`map: ${e.error && e.error.message}`, true));
 
 // For automated checks (the browser test): where a lon/lat is on the page now.
