@@ -128,18 +128,18 @@ def render_tile(session: Session, tile: morecantile.Tile, *, min_devices: int) -
     return _render_python(session, tile, budget, min_devices)
 
 
-# One statement per tile. The candidates (lines whose box meets the tile's lon/lat box with
-# its buffer, with their estimate if any) are read once for both layers; the box is written
-# inline so that the planner sees its size in PostGIS's statistics (an index join for a deep
-# tile, a hash join for a low-zoom tile over many segments). Each layer keeps its longest
-# lines up to the cap, projected, simplified in metres (the budget's tile units at this
-# zoom), clipped and encoded by PostGIS.
-_POSTGIS_TILE = text(
-    """
+# One statement per tile. The candidates (lines long enough for the zoom whose box meets the
+# tile's lon/lat box with its buffer, with their estimate if any) are read once for both
+# layers; each layer keeps its longest lines up to the cap, projected, simplified in metres
+# (the budget's tile units at this zoom), clipped and encoded by PostGIS. A deep tile holds a
+# few thousand lines at most: their estimates are looked up by primary key one by one (the
+# LATERAL ... OFFSET 0 keeps the planner from turning it into a hash join that reads every
+# estimate); a low-zoom tile over many lines joins them by hash.
+_POSTGIS_TILE_SQL = """
     WITH candidates AS MATERIALIZED (
         SELECT s.segment_id, s.length_m, s.geom, e.n_trips, e.n_devices, e.mean_grade_deg,
                e.max_grade_deg
-        FROM segments s LEFT JOIN segment_estimates e ON e.segment_id = s.segment_id
+        FROM segments s {estimates}
         WHERE s.geom && ST_MakeEnvelope(:west, :south, :east, :north, 4326)
           AND s.length_m >= :min_length_m
     ), published AS (
@@ -171,7 +171,16 @@ _POSTGIS_TILE = text(
         || coalesce((SELECT ST_AsMVT(p, :layer, :extent, 'geom')
                      FROM published p WHERE p.geom IS NOT NULL), ''::bytea)
     """
-)
+_BY_KEY = """LEFT JOIN LATERAL (
+            SELECT x.n_trips, x.n_devices, x.mean_grade_deg, x.max_grade_deg
+            FROM segment_estimates x WHERE x.segment_id = s.segment_id OFFSET 0
+        ) e ON true"""
+_BY_HASH = "LEFT JOIN segment_estimates e ON e.segment_id = s.segment_id"
+_POSTGIS_TILE = {
+    by_key: text(_POSTGIS_TILE_SQL.format(estimates=_BY_KEY if by_key else _BY_HASH))
+    for by_key in (True, False)
+}
+INDEX_JOIN_MIN_ZOOM = 12  # from here on a tile's estimates are looked up by key
 
 
 def _render_postgis(
@@ -180,7 +189,7 @@ def _render_postgis(
     box = tile_bbox(tile)
     bounds = TMS.xy_bounds(tile)
     result = session.execute(
-        _POSTGIS_TILE,
+        _POSTGIS_TILE[tile.z >= INDEX_JOIN_MIN_ZOOM],
         {
             "west": box.min_lon,
             "south": box.min_lat,

@@ -34,7 +34,7 @@ from .helpers import (
     PrivateRedis,
     free_port,
     grade_of,
-    grid_roads,
+    import_grid,
     publish_constant_grades,
 )
 
@@ -281,14 +281,8 @@ GridWorld = tuple[LiveServer, dict[str, float | None], str]
 def grid_world(server_factory: Callable[..., LiveServer], db_url: str) -> GridWorld:
     """A 4 x 4 street grid (k = 3) with a constant grade per segment (`grade_of`): segment 0
     unpublished (2 devices), segment 1 without any grade."""
-    from app.store import segments as store_segments
-
     srv = server_factory(db_url, min_devices=3)
-    srv.import_roads(grid_roads(4))
-    db = Database(db_url)
-    with db.unit_of_work() as s:
-        ids = store_segments.all_ids(s)
-    db.dispose()
+    ids = import_grid(srv, 4)
     grades: dict[str, float | None] = {seg_id: grade_of(k) for k, seg_id in enumerate(ids)}
     grades[ids[1]] = None
     publish_constant_grades(db_url, grades, hidden={ids[0]})

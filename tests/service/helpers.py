@@ -133,6 +133,18 @@ def metre_estimate(
     )
 
 
+def import_grid(srv: LiveServer, n: int) -> list[str]:
+    """An n x n `grid_roads` imported through the API; its segment ids, sorted."""
+    from app.store import segments as store_segments
+
+    srv.import_roads(grid_roads(n))
+    db = Database(srv.settings.store.resolved_database_url)
+    with db.unit_of_work(write=False) as s:
+        ids = store_segments.all_ids(s)
+    db.dispose()
+    return ids
+
+
 def grade_of(k: int) -> float:
     """The constant grade (degrees) given to the k-th segment of a grid: -2.75 .. +3.25."""
     return float((k % 7) - 3) * 1.0 + 0.25

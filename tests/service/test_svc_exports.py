@@ -22,7 +22,7 @@ from app.store import Database
 from app.store import segments as store_segments
 
 from .conftest import GridWorld, LiveServer
-from .helpers import grid_roads, publish_constant_grades
+from .helpers import import_grid, publish_constant_grades
 
 FEATURE_PROPERTIES = {
     "segment_id",
@@ -361,11 +361,7 @@ def test_a_low_zoom_tile_keeps_to_its_feature_cap_longest_first(
     from app.store import tiles as store_tiles
 
     srv = server_factory(db_url, min_devices=3)
-    srv.import_roads(grid_roads(6))
-    db = Database(db_url)
-    with db.unit_of_work() as s:
-        ids = store_segments.all_ids(s)
-    db.dispose()
+    ids = import_grid(srv, 6)
     publish_constant_grades(db_url, dict.fromkeys(ids, 1.0), hidden=set(ids[:10]))
     budget = store_tiles.TileBudget(max_features=5, simplify_units=4.0)
     monkeypatch.setattr(store_tiles, "tile_budget", lambda z: budget)
