@@ -6,7 +6,8 @@ was produced with. What stays in the modules is numerics (filter padding, epsilo
 grids a fast filter runs on) and textbook constants (the MAD's 1.4826, Tukey's 4.685).
 
 The numeric core receives these plain dataclasses; the CLI and the service build them from
-command-line options, a TOML/JSON config file or settings (see `app.config`).
+command-line options, a TOML/JSON config file or settings (see
+`app.estimation.config.load_params`).
 """
 
 from __future__ import annotations
@@ -103,6 +104,25 @@ class DriftParams:
     huber_threshold_sigma: float = 1.5  # anchors further off (robust sigmas) are down-weighted
     # trip-only profile: pieces between stops shorter than this join their neighbour
     min_piece_m: float = 30.0
+    # ...and no bin the data does not support (not in the paper): none farther than this from
+    # the piece's first or last anchor (a drift extrapolated from nothing)
+    max_extrapolation_m: float = 150.0
+
+
+@dataclass(frozen=True)
+class EndsParams:
+    """Where a trip's data can carry a profile (not in the paper). A trip starts and ends with
+    the phone being put into and taken out of its holder and the car creeping out of and into a
+    parking space: the gyroscope integrates angle the road never had there."""
+
+    end_min_speed_mps: float = 2.0  # before the car first reaches this and after it last does
+    # the phone turned by more than handling_angle_deg in pitch and roll within handling_window_s
+    # is being handled: a car body pitches and rolls a few degrees, and a jolt (a pothole, a
+    # kerb) swings back within the window
+    handling_angle_deg: float = 15.0
+    handling_window_s: float = 1.0
+    handling_margin_s: float = 2.0  # samples this close to handling are left out as well
+    min_supported_m: float = 50.0  # a shorter supported stretch: the trip is rejected
 
 
 @dataclass(frozen=True)
@@ -177,6 +197,41 @@ class OffsetParams:
 
 
 @dataclass(frozen=True)
+class HeightParams:
+    """The trip's level and drift from its height sources (`app.estimation.height`; not in the
+    paper, which has the DEM only). Error-model sizes from real drives (docs/simulator.md)."""
+
+    enabled: bool = True
+    chain_max_gap_m: float = 40.0  # a longer hole in the grade breaks the integrated profile
+    drift_knot_m: float = 500.0  # knots of the remaining grade drift
+    drift_prior_deg: float = 0.15  # prior std of that drift at a knot (with a barometer only)
+    offset_prior_deg: float = 5.0  # weak prior on the offset (keeps a source-poor fit posed)
+    robust_iterations: int = 4  # rounds of outlier rejection
+    outlier_sigma: float = 4.0  # an observation this many sigmas of its error off is an outlier
+    # GNSS altitude: metres of error, correlated over a minute (Philly drives: 2.6 m, 35-40 s)
+    min_gnss_fixes: int = 10
+    gnss_min_spacing_s: float = 1.0
+    gnss_sigma_m: float = 3.0  # when the phone reports no vertical accuracy
+    gnss_min_sigma_m: float = 1.5
+    gnss_max_sigma_m: float = 30.0
+    gnss_tau_s: float = 40.0
+    # barometer: centimetres of noise, decimetres of wander over minutes, weather and cabin terms
+    min_barometer_samples: int = 10
+    barometer_bin_s: float = 5.0  # samples averaged into bins of this length
+    barometer_sigma_m: float = 0.3  # wander after the modelled terms
+    barometer_tau_s: float = 300.0
+    barometer_weather_prior_m_per_h: float = 7.0
+    barometer_cabin_prior_m_per_mps2: float = 0.01
+    barometer_scale_prior: float = 0.05  # air temperature against the standard atmosphere
+    # each pass's own level from the barometer (its anchors leave it off by a few tenths)
+    pass_prior_deg: float = 0.3
+    pass_min_barometer_samples: int = 5
+    pass_min_length_m: float = 60.0
+    pass_barometer_sigma_m: float = 0.15  # over a pass: noise and a little wander
+    pass_barometer_tau_s: float = 60.0
+
+
+@dataclass(frozen=True)
 class AggregationParams:
     """Sec. 4.3: truth discovery over anchors (2 m bins) and profiles (20 cm bins)."""
 
@@ -200,6 +255,8 @@ class EstimationParams:
     drift: DriftParams = field(default_factory=DriftParams)
     suspension: SuspensionParams = field(default_factory=SuspensionParams)
     offset: OffsetParams = field(default_factory=OffsetParams)
+    height: HeightParams = field(default_factory=HeightParams)
+    ends: EndsParams = field(default_factory=EndsParams)
     aggregation: AggregationParams = field(default_factory=AggregationParams)
     matching: MatchParams = field(default_factory=MatchParams)
     speed_source: Literal["auto", "obd", "gps"] = "auto"

@@ -6,7 +6,7 @@ sets its own products (its docstring says which, with units, shapes and the pape
 
     resample -> measure_speed -> find_stops -> align_phone -> refine_obd_clock
     -> vehicle_pitch -> remove_suspension -> find_anchors -> profile_track -> match_roads
-    -> locate_track -> fit_offset -> cut_passes
+    -> locate_track -> fit_offset -> cut_passes -> level_passes
 
 To add a step: write ``def my_step(s: TripState) -> TripState`` here (or in its own module),
 declare the fields it sets on `TripState` (``field(init=False)``: reading one before its step
@@ -31,7 +31,13 @@ import numpy as np
 
 from app.estimation.alignment import Alignment, AlignmentError, align, find_stationary
 from app.estimation.anchors import jerk, stable_mask
-from app.estimation.offset import trip_offset
+from app.estimation.height import (
+    LevelFit,
+    corrected_barometer_height,
+    fit_level,
+    pass_level_deg,
+)
+from app.estimation.offset import dem_along_track, dem_weight, trip_offset
 from app.estimation.params import EstimationParams
 from app.estimation.passes import DemSegmentCache, paper_offsets_per_pass, pass_products
 from app.estimation.pitch import (
@@ -51,7 +57,8 @@ from app.estimation.preprocess import (
 )
 from app.estimation.products import PassProduct, TrackProfile, TripResult
 from app.estimation.suspension import SuspensionFit, estimate_suspension
-from app.estimation.track import TrackBins, track_bins
+from app.estimation.track import TrackBins, supported_span, track_bins
+from app.geodesy import TrackPlane
 from app.matching import MatchResult, match_trip
 from app.trips.model import Trip
 
@@ -142,6 +149,7 @@ class TripState:
     # fit_offset
     offset_deg: float = field(init=False)  # Sec. 4.2, in the trip's direction of travel
     offset_method: str = field(init=False)
+    level: LevelFit | None = field(init=False)  # the joint height fit, None when not run
     # cut_passes (empty without a road network)
     passes: list[PassProduct] = field(init=False)
 
@@ -316,8 +324,11 @@ def find_anchors(s: TripState) -> TripState:
     snapshot (|a| < `anchors.acc_thresh_mps2`, |jerk| < `anchors.jerk_thresh_mps3`).
 
     Sets `stable` (n,) bool, `odometer_m` (n,) m (integrated speed) and `use` (n,) bool: valid
-    samples, without the trip's first and last `trim_m` when there is a road network (they
-    never contribute to road segments; a trip-only profile is the user's own and keeps them).
+    samples the data supports (`track.supported_span`: not while the phone is handled, nor
+    while the car creeps at the start and end), without the trip's first and last `trim_m`
+    when there is a road network (they never contribute to road segments; a trip-only profile
+    is the user's own and keeps them). Rejects a trip whose supported stretch is shorter than
+    `ends.min_supported_m`.
     """
     p, tl, a = s.params, s.timeline, s.accel_mps2
     j = jerk(a, tl.rate_hz, p.anchors.jerk_cutoff_hz)
@@ -326,6 +337,19 @@ def find_anchors(s: TripState) -> TripState:
     s.odometer_m = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / tl.rate_hz)))
     total_m = float(s.odometer_m[-1])
     s.use = tl.valid.copy()
+    i0, i1, handled = supported_span(s.speed_mps, s.vehicle.w[:, :2], tl.rate_hz, p.ends)
+    if handled:
+        s.notes.append(
+            f"the phone was handled {handled} time(s): the profile covers the "
+            f"{s.odometer_m[max(i1 - 1, i0)] - s.odometer_m[i0]:.0f} m between"
+        )
+    if s.odometer_m[max(i1 - 1, i0)] - s.odometer_m[i0] < p.ends.min_supported_m:
+        raise TripDataError(
+            "the phone was moved in the vehicle all along (or the car never drove steadily): "
+            f"no {p.ends.min_supported_m:g} m of road the data supports"
+        )
+    s.use[:i0] = False
+    s.use[i1:] = False
     if p.trim_m > 0 and s.network is not None:
         s.use &= (s.odometer_m >= p.trim_m) & (s.odometer_m <= total_m - p.trim_m)
     return s
@@ -404,16 +428,58 @@ def locate_track(s: TripState) -> TripState:
 
 
 def fit_offset(s: TripState) -> TripState:
-    """Sec. 4.2: the trip's one offset from the DEM (`offset.method`: "elevation" fits the
-    integrated grade against the DEM's elevation, "paper" is Eq. 8, "none").
+    """Sec. 4.2, extended: the trip's one offset (and its profile's long-wavelength drift) from
+    every height source the trip has (`app.estimation.height`): barometer, GNSS altitude and
+    the DEM, each weighted by its error model, with loop closures. A trip whose only source is
+    the DEM keeps the paper's DEM offset (`offset.method`: "elevation" fits the integrated
+    grade against the DEM's elevation, "paper" is Eq. 8, "none").
 
-    Sets `offset_deg` (deg, direction of travel) and `offset_method`; 0 and "none" without a
-    DEM (noted).
+    Sets `offset_deg` (deg, direction of travel), `offset_method` ("heights" for the joint
+    fit) and `level` (the joint fit's report, None when it did not run); 0 and "none" without
+    any source (noted).
     """
+    notes: list[str] = []
+    p = s.params
     s.offset_deg, s.offset_method = trip_offset(
-        s.track, s.track_lon_deg, s.track_lat_deg, s.dem, s.params.offset, s.notes
+        s.track, s.track_lon_deg, s.track_lat_deg, s.dem, p.offset, notes
+    )
+    s.level = None
+    if p.height.enabled and p.offset.method == "elevation":
+        s.level = _joint_level(s)
+    if s.level is None:
+        s.notes.extend(notes)
+        return s
+    s.offset_deg, s.offset_method = s.level.offset_deg, "heights"
+    s.notes.append(
+        f"level from {s.level.carried_by}: offset {s.level.offset_deg:+.2f} "
+        f"+- {s.level.offset_se_deg:.2f} deg"
     )
     return s
+
+
+def _joint_level(s: TripState) -> LevelFit | None:
+    track, op = s.track, s.params.offset
+    lon, lat = s.track_lon_deg, s.track_lat_deg
+    xy = np.column_stack(TrackPlane.around(lon, lat).to_xy(lon, lat))
+    elev = weight = None
+    if s.dem is not None:
+        elev, _, sim = dem_along_track(track, lon, lat, s.dem, op)
+        weight = dem_weight(sim, op)
+    return fit_level(
+        track.distance_2m,
+        track.grade_deg_2m,
+        track.anchor_step_m,
+        s.timeline.t_s,
+        s.odometer_m,
+        s.speed_mps,
+        s.params.height,
+        gps=s.trip.gps,
+        barometer=s.trip.barometer,
+        dem_elevation_m=elev,
+        dem_weight=weight,
+        xy_m=xy,
+        offset_params=op,
+    )
 
 
 def cut_passes(s: TripState) -> TripState:
@@ -450,6 +516,33 @@ def cut_passes(s: TripState) -> TripState:
     return s
 
 
+def level_passes(s: TripState) -> TripState:
+    """Each pass's own level from the barometer (not in the paper): a pass's profile is
+    drift-corrected against its own anchors, which leave its level off by a few tenths of a
+    degree; the barometer measures the height the pass climbs to centimetres
+    (`height.pass_level_deg`, the trip fit's weather and cabin terms removed first).
+
+    Updates each pass's `offset_deg` (+ its level, direction of travel) and `indiv_deg`; no-op
+    without a barometer or the joint level fit.
+    """
+    baro = s.trip.barometer
+    if s.level is None or baro is None or "barometer" not in s.level.sources or not s.passes:
+        return s
+    hp = s.params.height
+    tb, hb = corrected_barometer_height(baro, s.timeline.t_s, s.speed_mps, s.level)
+    for p in s.passes:
+        travel = p.direction * p.indiv_deg.astype(float)
+        fit = pass_level_deg(
+            travel, p.time_s.astype(float) + p.t_start_s, p.profile_step_m, tb, hb, hp
+        )
+        if fit is None:
+            continue
+        delta = fit[0]
+        p.offset_deg += delta
+        p.indiv_deg = (p.indiv_deg - p.direction * delta).astype(np.float32)
+    return s
+
+
 PIPELINE: tuple[Step, ...] = (
     resample,
     measure_speed,
@@ -464,6 +557,7 @@ PIPELINE: tuple[Step, ...] = (
     locate_track,
     fit_offset,
     cut_passes,
+    level_passes,
 )
 
 
@@ -519,7 +613,8 @@ def _processed(s: TripState) -> TripResult:
     profile = TrackProfile(
         step_m=track.step_m,
         distance_m=track.distance_m,
-        grade_deg=track.with_offset(s.offset_deg),
+        grade_deg=track.with_offset(s.offset_deg)
+        - (0.0 if s.level is None else s.level.drift_at(track.distance_m)),
         lon_deg=np.interp(track.distance_m, track.distance_2m, s.track_lon_deg),
         lat_deg=np.interp(track.distance_m, track.distance_2m, s.track_lat_deg),
         time_s=track.time_s,
@@ -533,6 +628,10 @@ def _processed(s: TripState) -> TripResult:
         speed_source=s.speed_source,
         offset_deg=s.offset_deg,
         offset_method=s.offset_method,
+        offset_se_deg=None if s.level is None else s.level.offset_se_deg,
+        level_sources={}
+        if s.level is None
+        else {k: v.as_dict() for k, v in s.level.sources.items()},
         suspension_k_deg_per_mps2=s.suspension.k_deg_per_mps2,
         suspension_k_squat_deg_per_mps2=s.suspension.k_squat,
         obd_clock_offset_s=s.obd_clock_offset_s,
