@@ -131,6 +131,23 @@ def along(coords: list[list[float]], fraction: float) -> tuple[float, float]:
     return float(lon), float(lat)
 
 
+def on_canvas(page: Any, coords: list[list[float]]) -> dict[str, float]:
+    """A point of the line on the page where the map's canvas, not the legend or a button,
+    is what the mouse would hit (the middle of the line when it is free)."""
+    for fraction in (0.5, 0.4, 0.6, 0.3, 0.7, 0.2, 0.8):
+        point: dict[str, float] = page.evaluate(
+            "([lon, lat]) => window.roadgradeMap.screenPointOf(lon, lat)",
+            list(along(coords, fraction)),
+        )
+        hit = page.evaluate(
+            "([x, y]) => document.elementFromPoint(x, y)?.classList.contains('maplibregl-canvas')",
+            [point["x"], point["y"]],
+        )
+        if hit:
+            return point
+    raise AssertionError("the line is hidden behind the page's controls")
+
+
 def hash_zoom(url: str) -> float:
     """The zoom of a map page URL's ``#zoom/lat/lon`` hash (NaN without one)."""
     _, _, fragment = url.partition("#")
@@ -206,10 +223,7 @@ def test_map_page_renders_the_tiles_and_shows_a_profile_on_click(
             # hover: a tooltip with the grade; click: the profile panel
             target = max(graded, key=lambda f: f["properties"]["length_m"])
             seg_id = target["properties"]["segment_id"]
-            point = page.evaluate(
-                "([lon, lat]) => window.roadgradeMap.screenPointOf(lon, lat)",
-                list(along(target["geometry"]["coordinates"], 0.5)),
-            )
+            point = on_canvas(page, target["geometry"]["coordinates"])
             page.mouse.move(point["x"], point["y"])
             tip = page.wait_for_selector(".maplibregl-popup.tooltip", timeout=10_000)
             assert tip is not None
@@ -297,3 +311,20 @@ def test_the_page_and_its_files_are_served_and_refer_to_nothing_outside(server: 
         text = path.read_text()
         urls = set(re.findall(r"(?:https?:)?//[a-z0-9.-]+\.[a-z]{2,}", text, flags=re.I))
         assert urls <= {"http://www.w3.org"}, (path.name, urls)
+
+
+def test_a_basemap_style_url_is_named_in_the_style_and_allowed_by_the_csp(
+    server_factory: Callable[..., LiveServer], sqlite_url: str
+) -> None:
+    basemap = "https://tiles.example.org/styles/streets/style.json"
+    srv = server_factory(sqlite_url, map_basemap_style_url=basemap)
+    with srv.client() as c:
+        csp = c.get("/").headers["content-security-policy"]
+        style = c.get("/v1/style.json").json()
+    assert style["metadata"]["roadgrade:basemap_style_url"] == basemap
+    directives = dict(d.strip().split(" ", 1) for d in csp.split(";"))
+    assert "https://tiles.example.org" in directives["connect-src"].split()
+    assert "https://tiles.example.org" in directives["img-src"].split()
+    assert directives["script-src"] == "'self'"  # never code from the basemap's host
+    with pytest.raises(ValueError, match="http"):
+        server_factory(sqlite_url, map_basemap_style_url="file:///etc/passwd")
