@@ -76,6 +76,7 @@ SEMANTIC_VALIDATION = {
     ("GET", "/v1/segments"),
     ("GET", "/v1/segments.geojson"),
     ("GET", "/v1/segments.csv"),
+    ("GET", "/ogc/collections/{collection_id}/items"),
     # x and y must be below 2**z
     ("GET", "/v1/tiles/{z}/{x}/{y}.mvt"),
     # the body must be a road network; the segment ids must exist

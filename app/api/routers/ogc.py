@@ -8,7 +8,7 @@ Invalid parameters are 400, as the standard asks (not FastAPI's 422).
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request
 
@@ -45,24 +45,44 @@ async def _ogc_bbox(
 
 
 OgcBBoxDep = Annotated[BBox | None, Depends(_ogc_bbox)]
+NO_COLLECTION: dict[int | str, dict[str, Any]] = {404: {"description": "No such collection"}}
+
+
+def _document(media_type: str, *required: str) -> dict[int | str, dict[str, Any]]:
+    """The 200 response of a route answering a JSON object (the keys it always has)."""
+    schema: dict[str, Any] = {"type": "object", "required": list(required)}
+    return {200: {"content": {media_type: {"schema": schema}}}}
+
+
 ProfileQuery = Annotated[bool, Query(description="Include each segment's grade profile")]
 
 
 @router.get("", response_class=FastJSONResponse, include_in_schema=False)
-@router.get("/", response_class=FastJSONResponse, summary="Landing page")
+@router.get(
+    "/",
+    response_class=FastJSONResponse,
+    summary="Landing page",
+    responses=_document(ogc.JSON, "links"),
+)
 def landing(request: Request) -> FastJSONResponse:
     """Links to the API definition, the conformance classes and the collections."""
     openapi_url = str(request.base_url).rstrip("/") + (request.app.openapi_url or "")
     return FastJSONResponse(ogc.landing_page(_base_url(request), openapi_url))
 
 
-@router.get("/conformance", response_class=FastJSONResponse)
+@router.get(
+    "/conformance", response_class=FastJSONResponse, responses=_document(ogc.JSON, "conformsTo")
+)
 def conformance() -> FastJSONResponse:
     """The conformance classes implemented (Core, GeoJSON, OpenAPI 3.0)."""
     return FastJSONResponse(ogc.conformance())
 
 
-@router.get("/collections", response_class=FastJSONResponse)
+@router.get(
+    "/collections",
+    response_class=FastJSONResponse,
+    responses=_document(ogc.JSON, "links", "collections"),
+)
 def collections(request: Request, session: SessionDep, settings: SettingsDep) -> FastJSONResponse:
     """The one collection, ``segments``, with the extent of what is published."""
     extent = store_published.extent(session, min_devices=settings.privacy.min_devices)
@@ -74,7 +94,11 @@ def _known(collection_id: str) -> None:
         raise NotFoundError(f"no collection {collection_id!r}; the one collection is 'segments'")
 
 
-@router.get("/collections/{collection_id}", response_class=FastJSONResponse)
+@router.get(
+    "/collections/{collection_id}",
+    response_class=FastJSONResponse,
+    responses={**_document(ogc.JSON, "id", "links"), **NO_COLLECTION},
+)
 def collection(
     collection_id: str, request: Request, session: SessionDep, settings: SettingsDep
 ) -> FastJSONResponse:
@@ -87,7 +111,7 @@ def collection(
 @router.get(
     "/collections/{collection_id}/schema",
     response_class=FastJSONResponse,
-    responses={200: {"content": {"application/schema+json": {}}}},
+    responses={**_document("application/schema+json", "properties"), **NO_COLLECTION},
 )
 def collection_schema(collection_id: str) -> FastJSONResponse:
     """JSON Schema of the collection's features."""
@@ -98,7 +122,11 @@ def collection_schema(collection_id: str) -> FastJSONResponse:
 @router.get(
     "/collections/{collection_id}/items",
     response_class=GeoJSONResponse,
-    responses={400: {"description": "Bad bbox, limit or offset"}},
+    responses={
+        **_document(ogc.GEOJSON, "type", "features", "numberMatched", "numberReturned", "links"),
+        **NO_COLLECTION,
+        400: {"description": "Bad bbox"},
+    },
 )
 def items(
     collection_id: str,
@@ -127,7 +155,10 @@ def items(
 @router.get(
     "/collections/{collection_id}/items/{feature_id}",
     response_class=GeoJSONResponse,
-    responses={404: {"description": "No such published segment"}},
+    responses={
+        **_document(ogc.GEOJSON, "type", "id", "geometry", "properties"),
+        404: {"description": "No such collection or published segment"},
+    },
 )
 def item(
     collection_id: str,
