@@ -3,6 +3,7 @@
 - bench/bench_pipeline.py  per-trip pipeline on an hour of 200 Hz driving vs loading it; CRH
 - bench/bench_matching.py  map matching throughput (GNSS fixes per second)
 - bench/bench_service.py   uploads, read latency, aggregation (SQLite and PostGIS)
+- bench/bench_maps.py      ogr2ogr from the OGC API, z14/z8 tiles, the map page's first tile
 Load and scale runs of the hardened service live in bench/load/ (see docs/scaling.md).
 """
 
@@ -13,7 +14,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ["bench_pipeline.py", "bench_matching.py", "bench_service.py"]
+BENCHES = ["bench_pipeline.py", "bench_matching.py", "bench_service.py", "bench_maps.py"]
 
 
 def main() -> int:
