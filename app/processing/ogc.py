@@ -209,9 +209,14 @@ def _items_url(
 def items(
     session: Session, base_url: str, query: ItemsQuery, *, min_devices: int
 ) -> dict[str, Any]:
-    """One page of the collection's items, with numberMatched, numberReturned and the
-    self / next (a keyset cursor after the page's last id) / prev (offset paging) links."""
-    matched = store_published.count(session, min_devices=min_devices, bbox=query.bbox)
+    """One page of the collection's items, with numberReturned and the self / next (a keyset
+    cursor after the page's last id) / prev (offset paging) links. numberMatched (a count of
+    the whole selection) is on every page but those reached through a next link's cursor: the
+    standard recommends it without requiring it, and a long read (GDAL asks 10 features a
+    page) would count the collection again for each of its pages."""
+    matched = None
+    if query.after is None:
+        matched = store_published.count(session, min_devices=min_devices, bbox=query.bbox)
     rows = store_published.page(
         session,
         min_devices=min_devices,
@@ -234,14 +239,16 @@ def items(
     if query.after is None and query.offset > 0:
         before = max(query.offset - query.limit, 0)
         links.append(_link(_items_url(items_url, query, offset=before), "prev", GEOJSON, "prev"))
-    return {
+    doc: dict[str, Any] = {
         "type": "FeatureCollection",
         "features": [feature(row) for row in rows],
-        "numberMatched": matched,
         "numberReturned": len(rows),
         "timeStamp": datetime.now(UTC),
         "links": links,
     }
+    if matched is not None:
+        doc["numberMatched"] = matched
+    return doc
 
 
 def item(

@@ -100,7 +100,9 @@ def test_items_page_with_counts_and_next_links_and_hide_what_is_not_published(
             assert r.headers["content-type"].startswith("application/geo+json")
             page = r.json()
             assert page["type"] == "FeatureCollection"
-            assert page["numberMatched"] == len(published)
+            # counted on the first page; the cursor pages of the next links leave it out
+            assert page.get("numberMatched", len(published)) == len(published)
+            assert ("numberMatched" in page) == (pages == 0)
             assert page["numberReturned"] == len(page["features"]) <= 5
             for f in page["features"]:
                 props = f["properties"]

@@ -123,7 +123,7 @@ def collection_schema(collection_id: str) -> FastJSONResponse:
     "/collections/{collection_id}/items",
     response_class=GeoJSONResponse,
     responses={
-        **_document(ogc.GEOJSON, "type", "features", "numberMatched", "numberReturned", "links"),
+        **_document(ogc.GEOJSON, "type", "features", "numberReturned", "links"),
         **NO_COLLECTION,
         400: {"description": "Bad bbox"},
     },
