@@ -332,13 +332,6 @@ function fmt(v, digits, unit) {
   return v === null || v === undefined || !isFinite(v) ? "–" : `${Number(v).toFixed(digits)}${unit || ""}`;
 }
 
-function median(values) {
-  const v = values.filter((x) => x !== null && isFinite(x)).sort((a, b) => a - b);
-  if (!v.length) return null;
-  const m = Math.floor(v.length / 2);
-  return v.length % 2 ? v[m] : (v[m - 1] + v[m]) / 2;
-}
-
 async function selectSegment(id) {
   state.selected = id;
   highlight();
