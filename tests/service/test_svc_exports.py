@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from collections.abc import Callable
 
 import mapbox_vector_tile
@@ -17,12 +18,11 @@ import numpy as np
 import pytest
 import shapely
 
-from app.estimation.products import SegmentEstimate
-from app.store import Database, utcnow
+from app.store import Database
 from app.store import segments as store_segments
 
-from .conftest import LiveServer
-from .helpers import grid_roads, metre_estimate
+from .conftest import GridWorld, LiveServer
+from .helpers import import_grid, publish_constant_grades
 
 FEATURE_PROPERTIES = {
     "segment_id",
@@ -39,63 +39,15 @@ FEATURE_PROPERTIES = {
     "mean_grade_pct",
     "osm_incline",
 }
-MVT_PROPERTIES = {"segment_id", "grade_deg", "grade_pct", "n_trips", "n_devices", "length_m"}
-
-
-def grade_of(k: int) -> float:
-    """The constant grade (degrees) given to the k-th segment: -3 .. +3."""
-    return float((k % 7) - 3) * 1.0 + 0.25
-
-
-def constant_estimate(segment_id: str, length_m: float, grade_deg: float) -> SegmentEstimate:
-    n = int(np.ceil(length_m))
-    anchors = np.full(max(n // 2, 1), grade_deg)
-    return metre_estimate(
-        segment_id,
-        length_m,
-        np.full(n, grade_deg),
-        anchors,
-        spread_deg=0.3,
-        n_obs=4,
-        counts=(5, 4, 4),
-        source_weights={"a": 0.5, "b": 0.5},
-    )
-
-
-def publish(db_url: str, grades: dict[str, float | None], hidden: set[str]) -> None:
-    """Write an estimate for each segment (None: no known bin); `hidden` get 2 devices."""
-    db = Database(db_url)
-    with db.unit_of_work() as s:
-        for seg_id, grade in grades.items():
-            seg = store_segments.get(s, seg_id)
-            assert seg is not None
-            est = constant_estimate(seg_id, seg.length_m, np.nan if grade is None else grade)
-            store_segments.save_estimate(
-                s,
-                est,
-                n_devices=2 if seg_id in hidden else 4,
-                version="v",
-                digest="d",
-                now=utcnow(),
-            )
-    db.dispose()
-
-
-@pytest.fixture
-def world(
-    server_factory: Callable[..., LiveServer], db_url: str
-) -> tuple[LiveServer, dict[str, float | None], str]:
-    """A 4 x 4 street grid; segment 0 unpublished (2 devices), segment 1 without any grade."""
-    srv = server_factory(db_url, min_devices=3)
-    srv.import_roads(grid_roads(4))
-    db = Database(db_url)
-    with db.unit_of_work() as s:
-        ids = store_segments.all_ids(s)
-    db.dispose()
-    grades: dict[str, float | None] = {seg_id: grade_of(k) for k, seg_id in enumerate(ids)}
-    grades[ids[1]] = None
-    publish(db_url, grades, hidden={ids[0]})
-    return srv, grades, ids[0]
+MVT_PROPERTIES = {
+    "segment_id",
+    "grade_deg",
+    "grade_pct",
+    "max_grade_deg",
+    "n_trips",
+    "n_devices",
+    "length_m",
+}
 
 
 def expected_incline(grade_deg: float) -> str:
@@ -103,9 +55,9 @@ def expected_incline(grade_deg: float) -> str:
 
 
 def test_geojson_export_streams_every_published_segment_with_its_profile(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, grades, hidden = world
+    srv, grades, hidden = grid_world
     with srv.client() as c:
         r = c.get("/v1/segments.geojson")
     assert r.status_code == 200
@@ -136,9 +88,9 @@ def test_geojson_export_streams_every_published_segment_with_its_profile(
 
 
 def test_geojson_export_filters_by_bbox_and_leaves_profiles_out_on_request(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, grades, hidden = world
+    srv, grades, hidden = grid_world
     # the grid's southmost street (lat 43.700) and the vertical streets' first pieces
     box = (7.3995, 43.6995, 7.4035, 43.7004)
     with srv.client() as c:
@@ -162,9 +114,9 @@ def test_geojson_export_filters_by_bbox_and_leaves_profiles_out_on_request(
 
 
 def test_csv_export_has_one_row_per_profile_point(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, grades, hidden = world
+    srv, grades, hidden = grid_world
     with srv.client() as c:
         r = c.get("/v1/segments.csv")
         lengths = {
@@ -225,7 +177,7 @@ def test_osm_tags_give_the_incline_in_the_ways_direction(
             headers={"Content-Type": "application/osm+xml"},
         )
         assert r.status_code == 201, r.text
-    publish(db_url, {"w4242:0": 3.0}, hidden=set())
+    publish_constant_grades(db_url, {"w4242:0": 3.0}, hidden=set())
     with srv.client() as c:
         feat = c.get("/v1/segments/w4242:0").json()
         # the segment keeps the way's node order, so "forward" is the way's direction
@@ -239,10 +191,10 @@ def test_osm_tags_give_the_incline_in_the_ways_direction(
         assert osm["tags"] == {"incline": "5.2%", "source:incline": "roadgrade"}
         assert osm["mean_grade_deg"] == pytest.approx(3.0, abs=1e-3)
         assert c.get("/v1/segments/w4242:9/osm").status_code == 404
-    publish(db_url, {"w4242:0": -3.0}, hidden=set())
+    publish_constant_grades(db_url, {"w4242:0": -3.0}, hidden=set())
     with srv.client() as c:
         assert c.get("/v1/segments/w4242:0/osm").json()["tags"]["incline"] == "-5.2%"
-    publish(db_url, {"w4242:0": 3.0}, hidden={"w4242:0"})
+    publish_constant_grades(db_url, {"w4242:0": 3.0}, hidden={"w4242:0"})
     with srv.client() as c:
         assert c.get("/v1/segments/w4242:0/osm").status_code == 404  # not published
 
@@ -255,9 +207,9 @@ def lonlat_to_tile(lon: float, lat: float, z: int) -> tuple[float, float]:
 
 
 def test_vector_tile_holds_the_published_segments_where_they_are(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, grades, hidden = world
+    srv, grades, hidden = grid_world
     z = 14
     fx, fy = lonlat_to_tile(7.4015, 43.7015, z)
     x, y = int(fx), int(fy)
@@ -267,6 +219,12 @@ def test_vector_tile_holds_the_published_segments_where_they_are(
             f["properties"]["segment_id"]: f["geometry"]["coordinates"]
             for f in c.get("/v1/segments.geojson?profile=false").json()["features"]
         }
+    db = Database(srv.settings.store.resolved_database_url)
+    with db.unit_of_work(write=False) as s:
+        row = store_segments.get(s, hidden)
+        assert row is not None
+        hidden_coords = shapely.get_coordinates(row.geom).tolist()
+    db.dispose()
     assert r.status_code == 200
     assert r.headers["content-type"] == "application/vnd.mapbox-vector-tile"
     tile = mapbox_vector_tile.decode(r.content, default_options={"y_coord_down": True})
@@ -274,14 +232,22 @@ def test_vector_tile_holds_the_published_segments_where_they_are(
     assert layer["extent"] == 4096
     feats = {f["properties"]["segment_id"]: f for f in layer["features"]}
     assert set(feats) == set(grades) - {hidden}
+    # the roads layer: the line of the unpublished segment (the basemap under the published
+    # ones), without any data
+    (road,) = tile["roads"]["features"]
+    assert road["properties"] == {}
+    hidden_line = [lonlat_to_tile(*p, z) for p in hidden_coords]
+    want = [[(tx - x) * 4096, (ty - y) * 4096] for tx, ty in hidden_line]
+    np.testing.assert_allclose(road["geometry"]["coordinates"], want, atol=1.0)
     for seg_id, f in feats.items():
         props = f["properties"]
         grade = grades[seg_id]
         if grade is None:
-            assert set(props) == MVT_PROPERTIES - {"grade_deg", "grade_pct"}
+            assert set(props) == MVT_PROPERTIES - {"grade_deg", "grade_pct", "max_grade_deg"}
         else:
             assert set(props) == MVT_PROPERTIES
             assert props["grade_deg"] == pytest.approx(grade, abs=1e-3)
+            assert props["max_grade_deg"] == pytest.approx(grade, abs=1e-3)
             assert props["grade_pct"] == pytest.approx(
                 100 * math.tan(math.radians(grade)), abs=0.01
             )
@@ -301,9 +267,9 @@ def test_vector_tile_holds_the_published_segments_where_they_are(
 
 
 def test_vector_tile_elsewhere_is_empty_and_impossible_tiles_are_400(
-    world: tuple[LiveServer, dict[str, float | None], str],
+    grid_world: GridWorld,
 ) -> None:
-    srv, _, _ = world
+    srv, _, _ = grid_world
     with srv.client() as c:
         r = c.get("/v1/tiles/14/0/0.mvt")
         assert r.status_code == 200 and r.content == b""
@@ -318,3 +284,107 @@ def test_vector_tile_elsewhere_is_empty_and_impossible_tiles_are_400(
         for path in ("25/0/0", "3/8/0", "3/0/8", "3/-1/0", "-1/0/0", "0/1/0"):
             assert c.get(f"/v1/tiles/{path}.mvt").status_code == 400, path
         assert c.get("/v1/tiles/3/a/0.mvt").status_code == 422
+
+
+def test_tiles_carry_an_etag_and_cache_control_and_answer_304(grid_world: GridWorld) -> None:
+    srv, _, _ = grid_world
+    fx, fy = lonlat_to_tile(7.4015, 43.7015, 15)
+    path = f"/v1/tiles/15/{int(fx)}/{int(fy)}.mvt"
+    with srv.client() as c:
+        first = c.get(path)
+        etag = first.headers["etag"]
+        assert etag.startswith('"') and first.headers["cache-control"] == "public, max-age=60"
+        assert c.get(path).headers["etag"] == etag  # the same tile, the same tag
+        again = c.get(path, headers={"If-None-Match": etag})
+        assert again.status_code == 304 and again.content == b"" and again.headers["etag"] == etag
+        assert c.get(path, headers={"If-None-Match": '"other"'}).status_code == 200
+        for doc in ("/v1/tiles.json", "/v1/style.json"):
+            r = c.get(doc)
+            assert r.status_code == 200 and "etag" in r.headers
+            assert c.get(doc, headers={"If-None-Match": r.headers["etag"]}).status_code == 304
+
+
+def test_tilejson_describes_the_tiles_and_the_style_draws_the_ramp(grid_world: GridWorld) -> None:
+    srv, _, _ = grid_world
+    with srv.client() as c:
+        tj = c.get("/v1/tiles.json").json()
+        style = c.get("/v1/style.json").json()
+        assert tj["tilejson"] == "3.0.0" and tj["scheme"] == "xyz"
+        assert tj["tiles"] == [f"{srv.url}/v1/tiles/{{z}}/{{x}}/{{y}}.mvt"]
+        assert 0 == tj["minzoom"] < tj["maxzoom"] <= 22
+        assert tj["bounds"] == pytest.approx([7.400, 43.700, 7.403, 43.703])
+        lon, lat, zoom = tj["center"]
+        assert (lon, lat) == pytest.approx((7.4015, 43.7015)) and 12 <= zoom <= 16
+        layers = {layer["id"]: layer for layer in tj["vector_layers"]}
+        assert set(layers) == {"segments", "roads"}
+        assert set(layers["segments"]["fields"]) == MVT_PROPERTIES
+        # the tile at the center holds what the TileJSON says
+        fx, fy = lonlat_to_tile(lon, lat, int(zoom))
+        tile = mapbox_vector_tile.decode(
+            c.get(tj["tiles"][0].format(z=int(zoom), x=int(fx), y=int(fy))).content
+        )
+        assert set(tile) == set(layers)
+
+        assert style["version"] == 8
+        assert style["sources"]["roadgrade"] == {
+            "type": "vector",
+            "url": f"{srv.url}/v1/tiles.json",
+        }
+        by_id = {layer["id"]: layer for layer in style["layers"]}
+        assert by_id["roads"]["source-layer"] == "roads"
+        colour = by_id["segments"]["paint"]["line-color"]
+        # grey where a published segment has no grade, else the ramp over grade_pct
+        assert colour[0] == "case" and colour[1] == ["has", "grade_pct"]
+        ramp = colour[2]
+        assert ramp[:3] == ["interpolate", ["linear"], ["get", "grade_pct"]]
+        breaks = ramp[3::2]
+        assert breaks == sorted(breaks) and breaks[0] == -10 and breaks[-1] == 10 and 0 in breaks
+        assert [list(stop) for stop in zip(breaks, ramp[4::2], strict=True)] == style["metadata"][
+            "roadgrade:grade_ramp_pct"
+        ]
+        arrows = by_id["segments-arrows"]["layout"]
+        assert arrows["symbol-placement"] == "line" and arrows["icon-image"] == "arrow"
+        index = c.get(style["sprite"] + ".json").json()
+        png = c.get(style["sprite"] + ".png")
+        assert png.headers["content-type"] == "image/png" and png.content[:4] == b"\x89PNG"
+        assert index["arrow"]["width"] == 14 and index["arrow"]["pixelRatio"] == 1
+        assert c.get(style["sprite"] + "@2x.json").json()["arrow"]["pixelRatio"] == 2
+        assert c.get("/v1/sprites/nope.png").status_code == 404
+        # every URL of the style and the TileJSON is on this service: no other host
+        urls = re.findall(r"https?://[^\"]+", str(style) + str(tj))
+        assert urls and all(u.startswith(srv.url) for u in urls), urls
+
+
+def test_a_low_zoom_tile_keeps_to_its_feature_cap_longest_first(
+    server_factory: Callable[..., LiveServer], db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from app.store import tiles as store_tiles
+
+    srv = server_factory(db_url, min_devices=3)
+    ids = import_grid(srv, 6)
+    publish_constant_grades(db_url, dict.fromkeys(ids, 1.0), hidden=set(ids[:10]))
+    budget = store_tiles.TileBudget(max_features=5, simplify_units=4.0)
+    monkeypatch.setattr(store_tiles, "tile_budget", lambda z: budget)
+    fx, fy = lonlat_to_tile(7.4025, 43.7025, 12)
+    with srv.client() as c:
+        tile = mapbox_vector_tile.decode(c.get(f"/v1/tiles/12/{int(fx)}/{int(fy)}.mvt").content)
+    assert len(tile["segments"]["features"]) == 5 and len(tile["roads"]["features"]) == 5
+    kept = [f["properties"]["length_m"] for f in tile["segments"]["features"]]
+    with srv.client() as c:
+        lengths = sorted(
+            (f["properties"]["length_m"] for f in c.get("/v1/segments.geojson").json()["features"]),
+            reverse=True,
+        )
+    assert sorted(kept, reverse=True) == pytest.approx(lengths[:5], abs=0.1)
+    # straight lines stay straight lines: simplification keeps their two ends
+    assert all(len(f["geometry"]["coordinates"]) == 2 for f in tile["segments"]["features"])
+
+
+def test_tile_budgets_shrink_toward_low_zooms() -> None:
+    from app.store.tiles import tile_budget
+
+    budgets = [tile_budget(z) for z in range(0, 23)]
+    caps = [b.max_features for b in budgets]
+    tolerances = [b.simplify_units for b in budgets]
+    assert caps == sorted(caps) and caps[0] < caps[-1]
+    assert tolerances == sorted(tolerances, reverse=True) and tolerances[-1] == 0
