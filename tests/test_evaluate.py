@@ -111,3 +111,14 @@ def test_the_level_variants_are_reported_with_and_without_each_height_source(rep
     # the level matters: without any source the single trips are worse than with the DEM
     no_src = levels["no source (no offset)"]["Indiv-Prof"]["ae90_deg"]
     assert no_src > levels["all sources (default)"]["Indiv-Prof"]["ae90_deg"]
+
+
+def test_the_trip_only_profiles_are_scored_against_the_per_sample_truth(report: Path) -> None:
+    res = orjson.loads((report / "results.json").read_bytes())
+    page = (report / "index.html").read_text()
+    trip_only = res["pooled"]["trip_only"]
+    assert {"all", "normal"} <= set(trip_only)
+    assert 0.0 < trip_only["all"]["ae50_deg"] < trip_only["all"]["ae90_deg"] < 2.0
+    assert "Trip-only profiles by situation" in page
+    row = re.search(r"<tr><td>all</td>(.*?)</tr>", page)
+    assert row and f"{trip_only['all']['ae90_deg']:.3f}" in row.group(1)

@@ -48,6 +48,8 @@ class World:
     trips: list[Trip]
     bad_source_trips: list[Trip] | None = None  # the same fleet with one loose phone holder
     meta: dict[str, Any] = field(default_factory=dict)
+    # per trip id, the simulator's per-sample truth: t_s, road_grade_deg, situation (codes)
+    series: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
 
 def world_from_simulation(
@@ -75,6 +77,10 @@ def world_from_simulation(
         trips,
         bad,
         {"scenario": scenario, "seed": seed, "truth_trips": sim.truth.meta.get("trips", [])},
+        {
+            t.trip_id: {k: t.series[k] for k in ("t_s", "road_grade_deg", "situation")}
+            for t in sim.trips
+        },
     )
 
 
@@ -415,6 +421,33 @@ def cdf(e: ErrorSample, which: str = "ae", n: int = 200) -> dict[str, list[float
     return {"x": np.round(np.quantile(x, q), 4).tolist(), "p": np.round(q, 4).tolist()}
 
 
+SITUATION_NAMES = {0: "normal", 1: "lot loop", 2: "short steep ramp", 3: "tight turn, hill bottom"}
+
+
+def trip_only_errors(
+    world: World, results: Sequence[TripResult], signals: dict[str, Any]
+) -> dict[str, ErrorSample]:
+    """The trip-only profiles (each trip's own grade along its path, `TripResult.track`)
+    against the simulator's per-sample truth, overall and per situation (issue 9: lot loops,
+    short ramps, tight turns at the bottom of a hill). Empty without per-sample truth."""
+    out: dict[str, ErrorSample] = {}
+    for r in results:
+        truth = world.series.get(r.trip_id)
+        sig = signals.get(r.trip_id)
+        if truth is None or sig is None or r.track is None:
+            continue
+        t_abs = r.track.time_s + sig.t_s[0]
+        true_deg = np.interp(t_abs, truth["t_s"], truth["road_grade_deg"])
+        idx = np.clip(np.searchsorted(truth["t_s"], t_abs), 0, truth["t_s"].size - 1)
+        code = truth["situation"][idx]
+        out.setdefault("all", ErrorSample()).add(r.track.grade_deg, true_deg, r.track.step_m)
+        for k, name in SITUATION_NAMES.items():
+            if (code == k).any():
+                est = np.where(code == k, r.track.grade_deg, np.nan)
+                out.setdefault(name, ErrorSample()).add(est, true_deg, r.track.step_m)
+    return out
+
+
 @dataclass(frozen=True)
 class LevelVariant:
     """Which height sources a trip's level may use (issue 9: with and without each)."""
@@ -653,6 +686,8 @@ def evaluate_world(
             "clean_CRH": summary(agg.profile),
             "loose_trip": loose,
         }
+    # the trip-only profiles against the per-sample truth, by situation
+    res["trip_only"] = {k: summary(v) for k, v in trip_only_errors(world, ok, base.signals).items()}
     # issue 9: the level with and without each height source
     res["levels"] = level_variants(world, params, ok, step)
     step("level variants")
@@ -768,6 +803,10 @@ def combine(per_world: list[dict[str, Any]]) -> dict[str, Any]:
         }
         for k in per_world[0]["aggregation"]
     }
+    names = [
+        k for k in per_world[0].get("trip_only", {}) if all(k in w["trip_only"] for w in per_world)
+    ]
+    out["trip_only"] = {k: pool(["trip_only", k]) for k in names}
     if all("levels" in w for w in per_world):
         out["levels"] = {
             name: {

@@ -330,6 +330,11 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         ax.set_title("The level from each height source")
         ax.legend(fontsize=8)
         img["levels"] = _png(fig, out, "levels_heights.png")
+    trip_only = [
+        [k, v.get("ae50_deg"), v.get("ae90_deg"), v.get("ge90_deg"), v.get("evaluated_m")]
+        for k, v in (pooled.get("trip_only") or {}).items()
+        if v
+    ]
     m = pooled["methods"]
     gps = {
         key: {q: m[name].get(q) for q in ("ae50_deg", "ae90_deg")}
@@ -363,6 +368,7 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         bad_source=bad_source,
         gps=gps,
         levels=levels,
+        trip_only=trip_only,
         barometer_trips=sum(w.get("levels", {}).get("barometer_trips", 0) for w in worlds),
         n_trips_total=sum(w.get("levels", {}).get("trips", 0) for w in worlds),
     )
