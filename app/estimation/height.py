@@ -349,22 +349,17 @@ def fit_level(
     # every block was built with the columns known when it was made: widen to the final p
     for b in blocks:
         b.X = design.widen(b.X)
-    # the drift needs a source precise over hundreds of metres: the barometer. GNSS altitude and
-    # the DEM (metres of error) would only trade it against the offset
-    has_barometer = any(b.name == "barometer" for b in blocks)
-    prior = _prior_rows(design, params, params.drift_prior_deg if has_barometer else 1e-4)
-    beta = np.zeros(design.p)
-    for it in range(params.robust_iterations + 1):
-        rows = [b.whitened() for b in blocks]
-        X = np.vstack([r[0] for r in rows] + [prior[0]])
-        y = np.concatenate([r[1] for r in rows] + [prior[1]])
-        beta, *_ = np.linalg.lstsq(X, y, rcond=None)
-        if it == params.robust_iterations:
-            break
-        for b in blocks:
-            if b.robust:
-                r = b.y - b.X @ beta
-                b.w = (np.abs(r) < params.outlier_sigma * b.total_sigma_m).astype(float)
+    # stage 1, the level: no drift (a drift free to trade against the offset made the offset
+    # worse against a precise barometer: paper s1 Indiv-Prof AE90 0.25 -> 0.34)
+    prior = _prior_rows(design, params, 1e-4)
+    beta, X, y, rows = _solve(blocks, prior, params)
+    # stage 2, the drift: the barometer alone resolves height over hundreds of metres; the
+    # level and the sources' terms held at stage 1's
+    drift = np.zeros(design.n_drift)
+    if params.drift_prior_deg > 0 and any(b.name == "barometer" for b in blocks):
+        held = _prior_rows(design, params, params.drift_prior_deg, hold=beta)
+        baro = [b for b in blocks if b.name == "barometer"]
+        drift = _solve(baro, held, params, robust=False)[0][1 : 1 + design.n_drift].copy()
     N = X.T @ X
     try:
         cov = np.linalg.inv(N)
@@ -389,13 +384,29 @@ def fit_level(
         sources[b.name] = rep
     sources["prior"] = SourceReport(float(np.sum((prior[0] @ a) ** 2)) / max(var_c, 1e-300), 0, 0.0)
     se = float(np.sqrt(max(cov[0, 0], 0.0) * max(chi2, 1.0)))
-    return LevelFit(
-        float(beta[0]),
-        se,
-        profile.knots_m,
-        beta[1 : 1 + design.n_drift].copy(),
-        sources,
-    )
+    return LevelFit(float(beta[0]), se, profile.knots_m, drift, sources)
+
+
+def _solve(
+    blocks: list[_Block],
+    prior: tuple[np.ndarray, np.ndarray],
+    params: HeightParams,
+    robust: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """Whitened least squares over the blocks and prior rows, outliers dropped between rounds.
+    Returns (beta, X, y, the blocks' whitened rows) of the last round."""
+    for it in range(params.robust_iterations + 1):
+        rows = [b.whitened() for b in blocks]
+        X = np.vstack([r[0] for r in rows] + [prior[0]])
+        y = np.concatenate([r[1] for r in rows] + [prior[1]])
+        beta, *_ = np.linalg.lstsq(X, y, rcond=None)
+        if it == params.robust_iterations or not robust:
+            break
+        for b in blocks:
+            if b.robust:
+                r = b.y - b.X @ beta
+                b.w = (np.abs(r) < params.outlier_sigma * b.total_sigma_m).astype(float)
+    return beta, X, y, rows
 
 
 def _gnss_block(
@@ -518,16 +529,26 @@ def _closure_block(
 
 
 def _prior_rows(
-    design: _Design, params: HeightParams, drift_prior_deg: float
+    design: _Design, params: HeightParams, drift_prior_deg: float, hold: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
+    """Prior rows: offset, drift (no mean), the barometer's terms; with `hold`, every column
+    but the drift's pinned to its value there (stage 2)."""
     rows: list[np.ndarray] = []
+    values: list[float] = []
 
-    def add(col: int, sigma: float) -> None:
+    def add(col: int, sigma: float, value: float = 0.0) -> None:
         r = np.zeros(design.p)
         r[col] = 1.0 / sigma
         rows.append(r)
+        values.append(value / sigma)
 
-    add(0, params.offset_prior_deg)
+    if hold is not None:
+        drift_cols = set(range(1, 1 + design.n_drift))
+        for col in range(design.p):
+            if col not in drift_cols:
+                add(col, 1e-6, float(hold[col]))
+    else:
+        add(0, params.offset_prior_deg)
     for j in range(design.n_drift):
         add(1 + j, drift_prior_deg)
     # the drift has no mean (the offset is the mean): without this the two would trade freely
@@ -536,6 +557,7 @@ def _prior_rows(
         r = np.zeros(design.p)
         r[1 : 1 + design.n_drift] = 1.0 / (design.n_drift * 1e-4)
         rows.append(r)
+        values.append(0.0)
     priors = {
         "baro_weather_m_per_h": params.barometer_weather_prior_m_per_h,
         "baro_cabin_m_per_mps2": params.barometer_cabin_prior_m_per_mps2,
@@ -544,7 +566,7 @@ def _prior_rows(
     for name, sigma in priors.items():
         if name in design.names:
             add(design.base + design.names.index(name), sigma)
-    return np.vstack(rows), np.zeros(len(rows))
+    return np.vstack(rows), np.array(values)
 
 
 def pass_level_deg(

@@ -204,7 +204,7 @@ class HeightParams:
     enabled: bool = True
     chain_max_gap_m: float = 40.0  # a longer hole in the grade breaks the integrated profile
     drift_knot_m: float = 500.0  # knots of the remaining grade drift
-    drift_prior_deg: float = 0.15  # prior std of that drift at a knot (with a barometer only)
+    drift_prior_deg: float = 0.05  # prior std of that drift at a knot (barometer only; 0: none)
     offset_prior_deg: float = 5.0  # weak prior on the offset (keeps a source-poor fit posed)
     robust_iterations: int = 4  # rounds of outlier rejection
     outlier_sigma: float = 4.0  # an observation this many sigmas of its error off is an outlier

@@ -522,8 +522,10 @@ def level_passes(s: TripState) -> TripState:
     degree; the barometer measures the height the pass climbs to centimetres
     (`height.pass_level_deg`, the trip fit's weather and cabin terms removed first).
 
-    Updates each pass's `offset_deg` (+ its level, direction of travel) and `indiv_deg`; no-op
-    without a barometer or the joint level fit.
+    Updates each pass's `indiv_deg` (its single-trip profile); the anchors keep the trip's one
+    offset, which the cross-trip stage weighs trips on (per-pass levels there made the
+    aggregate noisier: paper s1 Agg AE90 0.060 -> 0.069). No-op without a barometer or the
+    joint level fit.
     """
     baro = s.trip.barometer
     if (
@@ -543,9 +545,7 @@ def level_passes(s: TripState) -> TripState:
         )
         if fit is None:
             continue
-        delta = fit[0]
-        p.offset_deg += delta
-        p.indiv_deg = (p.indiv_deg - p.direction * delta).astype(np.float32)
+        p.indiv_deg = (p.indiv_deg - p.direction * fit[0]).astype(np.float32)
     return s
 
 
