@@ -85,6 +85,12 @@ class ApiSettings(_Group):
         default=30.0, gt=0, description="/v1/grade: largest distance from the point to a segment."
     )
     log_level: str = Field(default="INFO", description="Python logging level.")
+    read_max_age_s: int = Field(
+        default=60,
+        ge=0,
+        description="Cache-Control max-age of the public segment reads (s); clients and "
+        "proxies revalidate with the ETag after it.",
+    )
 
     @field_validator("operator_tokens", mode="before")
     @classmethod
@@ -166,6 +172,15 @@ class StoreSettings(_Group):
         "Default: sqlite:///<data_dir>/roadgrade.db.",
     )
 
+    pool_size: int = Field(
+        default=40,
+        ge=1,
+        description="Database connections kept per process (PostgreSQL): the API's thread pool.",
+    )
+    max_overflow: int = Field(
+        default=8, ge=0, description="Connections opened beyond pool_size when all are busy."
+    )
+
     _unset_empty = field_validator("database_url", mode="before")(_empty_is_unset)
 
     @property
@@ -173,6 +188,13 @@ class StoreSettings(_Group):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'roadgrade.db').resolve()}"
+
+    @property
+    def engine_options(self) -> dict[str, Any]:
+        """Keyword arguments of the engine (the pool of a database server)."""
+        if self.is_embedded_database:
+            return {}
+        return {"pool_size": self.pool_size, "max_overflow": self.max_overflow}
 
     @property
     def is_embedded_database(self) -> bool:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 from fastapi import Depends, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session
 
@@ -19,18 +20,29 @@ from app.settings import Settings
 from app.store import Database
 from app.store import devices as store_devices
 
+# The dependencies that only read app.state are coroutines: FastAPI runs a plain function
+# dependency in the thread pool, a hop that costs more than the read itself.
 
-def get_settings(request: Request) -> Settings:
+
+def settings_of(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
 
 
-def get_database(request: Request) -> Database:
+def database_of(request: Request) -> Database:
     db: Database = request.app.state.db
     return db
 
 
-def get_queue(request: Request) -> TaskQueue:
+async def get_settings(request: Request) -> Settings:
+    return settings_of(request)
+
+
+async def get_database(request: Request) -> Database:
+    return database_of(request)
+
+
+async def get_queue(request: Request) -> TaskQueue:
     queue: TaskQueue = request.app.state.queue
     return queue
 
@@ -40,7 +52,7 @@ def get_ratelimiter(request: Request) -> RateLimiter:
     return limiter
 
 
-def get_context(request: Request) -> ProcessingContext:
+async def get_context(request: Request) -> ProcessingContext:
     ctx: ProcessingContext = request.app.state.ctx
     return ctx
 
@@ -48,7 +60,7 @@ def get_context(request: Request) -> ProcessingContext:
 def get_db(request: Request) -> Iterator[Session]:
     """One session per request. Handlers that write commit it themselves (then enqueue);
     anything left uncommitted is rolled back, and the session is always closed."""
-    session = get_database(request).session(write=request.method not in ("GET", "HEAD"))
+    session = database_of(request).session(write=request.method not in ("GET", "HEAD"))
     try:
         yield session
     except BaseException:
@@ -92,10 +104,10 @@ def _is_operator(token: str, operator_tokens: list[str]) -> bool:
 
 def get_principal(request: Request) -> Principal:
     token = _bearer_token(request)
-    if _is_operator(token, get_settings(request).api.operator_tokens):
+    if _is_operator(token, settings_of(request).api.operator_tokens):
         return Principal("operator")
     # A short session of its own: an upload must not hold a transaction while it streams.
-    with get_database(request).unit_of_work(write=False) as session:
+    with database_of(request).unit_of_work(write=False) as session:
         device = store_devices.find_by_token(session, token)
         device_id = None if device is None else device.device_id
     if device_id is None:
@@ -137,12 +149,16 @@ def require_uploading_device(
     return principal
 
 
-def limit_public(request: Request) -> None:
+async def limit_public(request: Request) -> None:
     """The per-address limit of public reads (off unless ROADGRADE_RATE_LIMIT_PUBLIC_PER_MIN is
-    set; behind a proxy, run uvicorn with --proxy-headers so that the address is the client's)."""
+    set; behind a proxy, run uvicorn with --proxy-headers so that the address is the client's).
+
+    Off, it costs nothing; on, the check (possibly a Redis round trip) runs in the thread pool.
+    """
     limiter = get_ratelimiter(request)
     if limiter.public.enabled:
-        limiter.check(limiter.public, request.client.host if request.client else "unknown")
+        address = request.client.host if request.client else "unknown"
+        await run_in_threadpool(limiter.check, limiter.public, address)
 
 
 def require_operator(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:

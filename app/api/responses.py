@@ -2,18 +2,49 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import orjson
+from fastapi import Request
 from fastapi.responses import Response
+
+from app.store.features import JSON_OPTIONS
 
 
 class FastJSONResponse(Response):
     media_type = "application/json"
 
     def render(self, content: Any) -> bytes:
-        return orjson.dumps(content, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_UTC_Z)
+        return orjson.dumps(content, option=JSON_OPTIONS)
 
 
 class GeoJSONResponse(FastJSONResponse):
     media_type = "application/geo+json"
+
+
+def feature_collection_bytes(features: Sequence[bytes], **members: Any) -> bytes:
+    """`{"type": "FeatureCollection", "features": [...], **members}` from serialised Features:
+    the bytes `GeoJSONResponse` would render for the same objects."""
+    tail = orjson.dumps(members, option=JSON_OPTIONS) if members else b"{}"
+    rest = b"," + tail[1:] if members else b"}"
+    return b'{"type":"FeatureCollection","features":[' + b",".join(features) + b"]" + rest
+
+
+def _matches(if_none_match: str, etag: str) -> bool:
+    # RFC 9110 13.1.2: If-None-Match compares weakly, and "*" matches any current entity
+    if if_none_match.strip() == "*":
+        return True
+    return any(tag.strip().removeprefix("W/") == etag for tag in if_none_match.split(","))
+
+
+def conditional_response(
+    request: Request, body: bytes, etag: str, *, media_type: str, max_age_s: int
+) -> Response:
+    """`body` with its ETag and Cache-Control, or an empty 304 when the client's
+    If-None-Match already names that ETag."""
+    headers = {"ETag": etag, "Cache-Control": f"public, max-age={max_age_s}"}
+    header = request.headers.get("if-none-match")
+    if header is not None and _matches(header, etag):
+        return Response(status_code=304, headers=headers)
+    return Response(body, media_type=media_type, headers=headers)

@@ -19,6 +19,7 @@ from typing import Literal
 from app.processing.context import ProcessingContext
 from app.processing.jobs import AGGREGATE_SEGMENTS, Sender, send_quietly
 from app.store import Database, JobStatus, utcnow
+from app.store import features as store_features
 from app.store import jobs as store_jobs
 from app.store import segments as store_segments
 from app.store.models import AggregationJobRow
@@ -74,6 +75,9 @@ def aggregate_one(ctx: ProcessingContext, segment_id: str) -> SegmentOutcome:
         digest = _digest(ctx, light)
         existing = store_segments.get_estimate(session, segment_id)
         if existing is not None and existing.input_digest == digest:
+            # the published feature is rebuilt with the estimate; one missing (a database
+            # migrated while this ran) is rebuilt here
+            store_features.refresh_stale(session, [segment_id])
             store_segments.clear_dirty(session, segment_id, generation)
             return "unchanged"
         estimate = None

@@ -86,7 +86,7 @@ class ProcessingContext:
     @classmethod
     def from_settings(cls, settings: Settings, db: Database | None = None) -> ProcessingContext:
         return cls(
-            db or Database(settings.store.resolved_database_url),
+            db or Database(settings.store.resolved_database_url, **settings.store.engine_options),
             ProcessingConfig.from_settings(settings),
         )
 

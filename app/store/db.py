@@ -11,6 +11,9 @@ from sqlalchemy import Engine, create_engine, event, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+# AnyIO's default thread limiter runs 40 synchronous handlers at once
+DEFAULT_POOL_SIZE = 40
+DEFAULT_MAX_OVERFLOW = 8
 _BEGIN_OPTION = "roadgrade_sqlite_begin"
 
 
@@ -45,9 +48,13 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
         )
         _configure_sqlite(engine)
         return engine
-    kwargs.setdefault("pool_size", 10)
-    kwargs.setdefault("max_overflow", 20)
-    kwargs.setdefault("pool_pre_ping", True)
+    # Sized by the caller to its concurrency (the API: its thread pool), so that a busy
+    # process reuses connections instead of opening overflow ones per request. No ping per
+    # checkout: a connection the server dropped fails one statement, which invalidates the
+    # pool (SQLAlchemy's disconnect handling) and is answered 503 "retry".
+    kwargs.setdefault("pool_size", DEFAULT_POOL_SIZE)
+    kwargs.setdefault("max_overflow", DEFAULT_MAX_OVERFLOW)
+    kwargs.setdefault("pool_pre_ping", False)
     return create_engine(url, **kwargs)
 
 
@@ -67,8 +74,12 @@ class Database:
         if self.dialect == "sqlite":
             writer = self.engine.execution_options(**{_BEGIN_OPTION: "IMMEDIATE"})
             self._write = sessionmaker(writer, expire_on_commit=False)
+            self._snapshotless = self._read
         else:
             self._write = self._read
+            # no BEGIN/COMMIT round trips for reads that need no snapshot
+            autocommit = self.engine.execution_options(isolation_level="AUTOCOMMIT")
+            self._snapshotless = sessionmaker(autocommit, expire_on_commit=False)
 
     @property
     def is_postgresql(self) -> bool:
@@ -87,6 +98,17 @@ class Database:
         except BaseException:
             session.rollback()
             raise
+        finally:
+            session.close()
+
+    @contextmanager
+    def reading(self) -> Iterator[Session]:
+        """A session for statements that need no common snapshot (each one sees committed
+        data): autocommit on PostgreSQL, a deferred transaction on SQLite. Always closed,
+        never commits."""
+        session = self._snapshotless()
+        try:
+            yield session
         finally:
             session.close()
 

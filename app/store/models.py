@@ -239,6 +239,28 @@ class SegmentEstimateRow(Base):
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
 
 
+class SegmentFeatureRow(Base):
+    """The published GeoJSON Feature of one estimate, serialised once (at aggregation) so that
+    reads send stored bytes instead of decoding profiles per request.
+
+    Valid while `input_digest` equals the estimate's; the store rewrites it whenever the
+    estimate or the segment changes, and readers fall back to serialising the columns when it
+    is missing or stale. `etag` / `profile_etag` are the strong validators of the two bodies.
+    """
+
+    __tablename__ = "segment_features"
+
+    segment_id: Mapped[str] = mapped_column(
+        ForeignKey("segment_estimates.segment_id", ondelete="CASCADE"), primary_key=True
+    )
+    input_digest: Mapped[str] = mapped_column(String(64))
+    feature_json: Mapped[bytes] = mapped_column(LargeBinary())
+    etag: Mapped[str] = mapped_column(String(64))
+    profile_feature_json: Mapped[bytes] = mapped_column(LargeBinary())
+    profile_etag: Mapped[str] = mapped_column(String(64))
+    built_at: Mapped[datetime] = mapped_column(UTCDateTime())
+
+
 class AggregationJobRow(Base):
     """An operator's aggregation request: queued -> running -> succeeded | failed."""
 

@@ -13,6 +13,8 @@ from sqlalchemy import case, delete, func, select, text, update
 from sqlalchemy.orm import Session
 
 from app.estimation.products import PassProduct, SegmentEstimate, grade_summary
+from app.store import features
+from app.store.bbox import BBox, bbox_filter
 from app.store.codec import decode_f32, encode_f32
 from app.store.models import (
     PassRow,
@@ -24,7 +26,6 @@ from app.store.models import (
     TripStatus,
 )
 from app.store.trips import row_to_pass
-from app.store.types import SRID_WGS84
 
 
 class SegmentLike(Protocol):
@@ -42,18 +43,6 @@ class SegmentLike(Protocol):
     def oneway(self) -> int: ...
     @property
     def properties(self) -> dict[str, Any]: ...
-
-
-@dataclass(frozen=True)
-class BBox:
-    min_lon: float
-    min_lat: float
-    max_lon: float
-    max_lat: float
-
-    @property
-    def area_deg2(self) -> float:
-        return (self.max_lon - self.min_lon) * (self.max_lat - self.min_lat)
 
 
 # --- network -------------------------------------------------------------------------------
@@ -90,6 +79,7 @@ def upsert_segments(
         for found in session.scalars(select(SegmentRow).where(SegmentRow.segment_id.in_(chunk))):
             existing[found.segment_id] = found
     n_new = n_updated = 0
+    changed: list[str] = []  # known segments whose published feature changes
     for seg in items:
         coords = np.asarray(seg.coords_lonlat, dtype=np.float64)
         geom = shapely.LineString(coords)
@@ -109,6 +99,12 @@ def upsert_segments(
             if not shapely.equals_exact(row.geom, geom, 1e-9):
                 row.dirty = True
                 row.dirty_gen = row.dirty_gen + 1
+            if not (
+                row.road_id == str(seg.road_id)
+                and row.length_m == float(seg.length_m)
+                and shapely.equals_exact(row.geom, geom, 0.0)
+            ):
+                changed.append(seg.segment_id)
             n_updated += 1
         row.road_id = str(seg.road_id)
         row.length_m = float(seg.length_m)
@@ -121,6 +117,7 @@ def upsert_segments(
         row.updated_at = now
     road_import.n_new = n_new
     session.flush()
+    features.refresh(session, changed, now)
     return n_new, n_updated
 
 
@@ -317,9 +314,11 @@ def save_estimate(
     row.input_digest = digest
     row.updated_at = now
     session.flush()
+    features.refresh(session, [est.segment_id], now)
 
 
 def delete_estimate(session: Session, segment_id: str) -> None:
+    features.discard(session, [segment_id])
     session.execute(delete(SegmentEstimateRow).where(SegmentEstimateRow.segment_id == segment_id))
 
 
@@ -330,6 +329,7 @@ def set_estimate_digest(session: Session, segment_id: str, digest: str) -> None:
         .values(input_digest=digest)
         .execution_options(synchronize_session=False)
     )
+    features.set_digest(session, segment_id, digest)
 
 
 # --- published reads ----------------------------------------------------------------------
@@ -364,23 +364,6 @@ def get_published(session: Session, segment_id: str, min_devices: int) -> Publis
     return None if row is None else PublishedSegment(row[0], row[1])
 
 
-def _bbox_filter(session: Session, stmt: Any, bbox: BBox) -> Any:
-    if session.get_bind().dialect.name == "postgresql":
-        envelope = func.ST_MakeEnvelope(
-            bbox.min_lon, bbox.min_lat, bbox.max_lon, bbox.max_lat, SRID_WGS84
-        )
-        # `&&` is answered by the GiST index; ST_Intersects then checks the line itself.
-        return stmt.where(
-            SegmentRow.geom.op("&&")(envelope), func.ST_Intersects(SegmentRow.geom, envelope)
-        )
-    return stmt.where(
-        SegmentRow.max_lon >= bbox.min_lon,
-        SegmentRow.min_lon <= bbox.max_lon,
-        SegmentRow.max_lat >= bbox.min_lat,
-        SegmentRow.min_lat <= bbox.max_lat,
-    )
-
-
 def published_in_bbox(
     session: Session,
     bbox: BBox,
@@ -395,7 +378,7 @@ def published_in_bbox(
     SQL filter is the bounding-box overlap; the exact line/box test is done here so that both
     databases answer the same.
     """
-    stmt = _bbox_filter(session, _published(min_devices), bbox)
+    stmt = bbox_filter(session, _published(min_devices), bbox)
     if after is not None:
         stmt = stmt.where(SegmentRow.segment_id > after)
     stmt = stmt.order_by(SegmentRow.segment_id).limit(limit + 1)

@@ -6,16 +6,15 @@ import base64
 import binascii
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query, Request, Response
 
-from app.api.deps import ContextDep, SessionDep, SettingsDep
+from app.api.deps import ContextDep, DatabaseDep, SessionDep, SettingsDep
 from app.api.errors import InvalidParameterError, NotFoundError
 from app.api.params import BBoxDep
-from app.api.responses import GeoJSONResponse
+from app.api.responses import GeoJSONResponse, conditional_response, feature_collection_bytes
 from app.api.schemas import GradePublic, SegmentCollection, SegmentFeature
-from app.processing.exports import segment_feature
 from app.processing.lookup import grade_at
-from app.store import segments as store_segments
+from app.store import features as store_features
 
 router = APIRouter(prefix="/v1", tags=["segments"])
 
@@ -35,17 +34,20 @@ def _decode_cursor(cursor: str) -> str:
     "/segments",
     response_model=SegmentCollection,
     response_class=GeoJSONResponse,
-    responses={422: {"description": "Bad bbox, cursor or limit"}},
+    responses={
+        304: {"description": "Not modified: the If-None-Match header names the page's ETag"},
+        422: {"description": "Bad bbox, cursor or limit"},
+    },
 )
 def list_segments(
     request: Request,
-    session: SessionDep,
+    db: DatabaseDep,
     settings: SettingsDep,
     bbox: BBoxDep,
     profile: Annotated[bool, Query(description="Include each segment's full profile")] = False,
     limit: Annotated[int | None, Query(ge=1, description="Page size")] = None,
     cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
-) -> GeoJSONResponse:
+) -> Response:
     """Published segments intersecting the bbox (GeoJSON), paged by segment_id."""
     page = settings.api.page_size if limit is None else limit
     if page > settings.api.max_page_size:
@@ -53,23 +55,33 @@ def list_segments(
             ["query", "limit"], f"limit must be <= {settings.api.max_page_size}"
         )
     after = None if cursor is None else _decode_cursor(cursor)
-    rows, next_id = store_segments.published_in_bbox(
-        session, bbox, min_devices=settings.privacy.min_devices, after=after, limit=page
-    )
+    with db.reading() as session:
+        features, next_id = store_features.published_features_in_bbox(
+            session,
+            bbox,
+            min_devices=settings.privacy.min_devices,
+            after=after,
+            limit=page,
+            with_profile=profile,
+        )
     links = [{"rel": "self", "href": str(request.url)}]
     next_cursor = None if next_id is None else _encode_cursor(next_id)
     if next_cursor is not None:
         links.append(
             {"rel": "next", "href": str(request.url.include_query_params(cursor=next_cursor))}
         )
-    return GeoJSONResponse(
-        {
-            "type": "FeatureCollection",
-            "features": [segment_feature(r, with_profile=profile) for r in rows],
-            "numberReturned": len(rows),
-            "next_cursor": next_cursor,
-            "links": links,
-        }
+    body = feature_collection_bytes(
+        [f.body for f in features],
+        numberReturned=len(features),
+        next_cursor=next_cursor,
+        links=links,
+    )
+    return conditional_response(
+        request,
+        body,
+        store_features.etag_of(body),
+        media_type=GeoJSONResponse.media_type,
+        max_age_s=settings.api.read_max_age_s,
     )
 
 
@@ -77,14 +89,28 @@ def list_segments(
     "/segments/{segment_id}",
     response_model=SegmentFeature,
     response_class=GeoJSONResponse,
-    responses={404: {"description": "Unknown segment, or no published estimate yet"}},
+    responses={
+        304: {"description": "Not modified: the If-None-Match header names the segment's ETag"},
+        404: {"description": "Unknown segment, or no published estimate yet"},
+    },
 )
-def get_segment(segment_id: str, session: SessionDep, settings: SettingsDep) -> GeoJSONResponse:
+def get_segment(
+    request: Request, segment_id: str, db: DatabaseDep, settings: SettingsDep
+) -> Response:
     """One segment with its profile (grade, per-bin spread and observation count)."""
-    item = store_segments.get_published(session, segment_id, settings.privacy.min_devices)
-    if item is None:
+    with db.reading() as session:
+        feature = store_features.published_feature(
+            session, segment_id, min_devices=settings.privacy.min_devices
+        )
+    if feature is None:
         raise NotFoundError(f"no published estimate for segment {segment_id!r}")
-    return GeoJSONResponse(segment_feature(item, with_profile=True))
+    return conditional_response(
+        request,
+        feature.body,
+        feature.etag,
+        media_type=GeoJSONResponse.media_type,
+        max_age_s=settings.api.read_max_age_s,
+    )
 
 
 @router.get(
