@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy import stats
+from scipy.special import gammaincinv
 
 Method = Literal["crh", "gtm", "catd", "mean", "median"]
 
@@ -126,7 +126,9 @@ def discover_truth(
         elif method == "catd":
             sq = d2.sum(axis=1)
             n_k = np.maximum(claims_per_source, 1.0)
-            chi = stats.chi2.ppf(0.025, n_k)
+            # the chi-squared 2.5 % quantile with n_k degrees of freedom, as scipy.stats.chi2
+            # computes it (scipy.stats itself takes a second or two to import)
+            chi = 2.0 * gammaincinv(n_k / 2.0, 0.025)
             w_new = np.empty(n_src)
             w_new[active] = chi[active] / np.maximum(sq[active], spread_floor**2 * n_k[active])
             w_new[~active] = float(np.median(w_new[active]))
