@@ -232,6 +232,12 @@ class WorkerSettings(_Group):
     inprocess_threads: int = Field(
         default=1, ge=1, le=16, description="Threads of the in-process worker."
     )
+    aggregation_chunk_segments: int = Field(
+        default=100,
+        ge=1,
+        description="Segments per chunk of an aggregation: the chunks of one job or of the "
+        "dirty segments are tasks that the workers (or the in-process threads) run in parallel.",
+    )
 
     _unset_empty = field_validator("redis_url", mode="before")(_empty_is_unset)
 

@@ -17,7 +17,13 @@ from datetime import timedelta
 from typing import Literal
 
 from app.processing.context import ProcessingContext
-from app.processing.jobs import AGGREGATE_SEGMENTS, Sender, send_quietly
+from app.processing.jobs import (
+    AGGREGATE_CHUNK,
+    AGGREGATE_DIRTY_CHUNK,
+    AGGREGATE_SEGMENTS,
+    Sender,
+    send_quietly,
+)
 from app.store import Database, JobStatus, utcnow
 from app.store import features as store_features
 from app.store import jobs as store_jobs
@@ -144,7 +150,8 @@ def aggregate_dirty(ctx: ProcessingContext, *, batch: int = 500) -> AggregationS
     return stats
 
 
-JobOutcome = Literal["succeeded", "failed", "missing", "busy"]
+JobOutcome = Literal["succeeded", "failed", "missing", "busy", "running"]
+ChunkOutcome = Literal["succeeded", "failed", "done"]
 
 
 class UnknownSegmentsError(ValueError):
@@ -181,31 +188,57 @@ def request_job(
     return job
 
 
-def run_job(ctx: ProcessingContext, job_id: str) -> JobOutcome:
-    """Run an operator's aggregation job through its state machine."""
-    lease = timedelta(seconds=ctx.config.lease_s)
+def _chunks(segment_ids: Sequence[str], size: int) -> list[list[str]]:
+    return [list(segment_ids[i : i + size]) for i in range(0, len(segment_ids), size)]
+
+
+def _plan(ctx: ProcessingContext, job_id: str, chunk_segments: int) -> list[int] | JobOutcome:
+    """Start the job (queued, or running with an expired lease) and split it into chunks of
+    `chunk_segments` segments, unless an earlier run split it already: the indices of its
+    chunks still to do, or why it cannot run."""
     now = utcnow()
     with ctx.db.unit_of_work() as session:
         job = store_jobs.get(session, job_id)
         if job is None:
             return "missing"
-        if not store_jobs.start(session, job_id, now, now + lease):
+        if not store_jobs.start(session, job_id, now, now + timedelta(seconds=ctx.config.lease_s)):
             return "busy"  # running elsewhere, or already finished
-        segment_ids = job.segment_ids
-        if segment_ids is None:
-            segment_ids = store_segments.all_ids(session)
-        else:
-            segment_ids = store_segments.existing_ids(session, segment_ids)
+        if not store_jobs.has_chunks(session, job_id):
+            if job.segment_ids is None:
+                segment_ids = store_segments.all_ids(session)
+            else:
+                segment_ids = store_segments.existing_ids(session, job.segment_ids)
+            store_jobs.add_chunks(session, job_id, _chunks(segment_ids, chunk_segments), now)
+        return store_jobs.open_chunks(session, job_id)
 
-    def progress(stats: AggregationStats) -> None:
+
+def _finish_if_complete(ctx: ProcessingContext, job_id: str) -> bool:
+    """Succeed the job when none of its chunks is left (whoever sees that first; finishing
+    twice writes the same)."""
+    with ctx.db.unit_of_work() as session:
+        n_open, n_done, n_updated = store_jobs.chunk_totals(session, job_id)
+        if n_open:
+            return False
         t = utcnow()
-        with ctx.db.unit_of_work() as s:
-            store_jobs.progress(s, job_id, stats.done, stats.updated, t, t + lease)
+        store_jobs.progress(session, job_id, n_done, n_updated, t, t)
+        store_jobs.finish(session, job_id, JobStatus.SUCCEEDED, t)
+    log.info("aggregation job %s succeeded: %d segments, %d updated", job_id, n_done, n_updated)
+    return True
 
+
+def run_chunk(ctx: ProcessingContext, job_id: str, chunk_index: int) -> ChunkOutcome:
+    """Aggregate one chunk of a running job, add its counts to the job's progress, and finish
+    the job if it was the last chunk."""
+    with ctx.db.unit_of_work(write=False) as session:
+        job = store_jobs.get(session, job_id)
+        running = job is not None and job.status == JobStatus.RUNNING
+        segment_ids = store_jobs.chunk_segments(session, job_id, chunk_index) if running else None
+    if segment_ids is None:
+        return "done"  # done by an earlier delivery, or its job is finished or gone
     try:
-        stats = aggregate_segments(ctx, segment_ids, on_progress=progress)
+        stats = aggregate_segments(ctx, segment_ids)
     except Exception as exc:
-        log.exception("aggregation job %s failed", job_id)
+        log.exception("aggregation job %s failed in chunk %d", job_id, chunk_index)
         with ctx.db.unit_of_work() as session:
             store_jobs.finish(
                 session, job_id, JobStatus.FAILED, utcnow(), error=f"{type(exc).__name__}"
@@ -213,7 +246,58 @@ def run_job(ctx: ProcessingContext, job_id: str) -> JobOutcome:
         return "failed"
     with ctx.db.unit_of_work() as session:
         t = utcnow()
-        store_jobs.progress(session, job_id, stats.done, stats.updated, t, t + lease)
-        store_jobs.finish(session, job_id, JobStatus.SUCCEEDED, t)
-    log.info("aggregation job %s succeeded: %s", job_id, stats)
+        store_jobs.finish_chunk(session, job_id, chunk_index, stats.done, stats.updated, t)
+    with ctx.db.unit_of_work() as session:
+        # progress and a renewed lease, from the chunks committed so far
+        _, n_done, n_updated = store_jobs.chunk_totals(session, job_id)
+        t = utcnow()
+        lease = t + timedelta(seconds=ctx.config.lease_s)
+        store_jobs.progress(session, job_id, n_done, n_updated, t, lease)
+    _finish_if_complete(ctx, job_id)
     return "succeeded"
+
+
+def fan_out_job(ctx: ProcessingContext, queue: Sender, job_id: str) -> JobOutcome:
+    """An operator's aggregation job, split into chunk tasks sent to the workers (the job
+    table's handler): the Celery workers, or the in-process worker's threads, take them in
+    parallel, and the last chunk to finish succeeds the job. Sent again (the sweeper, for a
+    job whose lease expired), it sends the chunks not done yet."""
+    plan = _plan(ctx, job_id, ctx.config.chunk_segments)
+    if isinstance(plan, str):
+        return plan
+    for chunk_index in plan:
+        send_quietly(queue, AGGREGATE_CHUNK, job_id=job_id, chunk_index=chunk_index)
+    return "running" if plan or not _finish_if_complete(ctx, job_id) else "succeeded"
+
+
+def run_job(
+    ctx: ProcessingContext, job_id: str, *, chunk_segments: int | None = None
+) -> JobOutcome:
+    """An operator's aggregation job run whole in this thread, chunk after chunk: the same
+    chunks, counts and estimates as `fan_out_job` gives with any number of workers."""
+    size = ctx.config.chunk_segments if chunk_segments is None else chunk_segments
+    plan = _plan(ctx, job_id, size)
+    if isinstance(plan, str):
+        return plan
+    for chunk_index in plan:
+        if run_chunk(ctx, job_id, chunk_index) == "failed":
+            return "failed"
+    _finish_if_complete(ctx, job_id)
+    return "succeeded"
+
+
+def fan_out_dirty(ctx: ProcessingContext, queue: Sender) -> int:
+    """The periodic aggregation of dirty segments, split into chunk tasks (no job row: the
+    dirty flags are the state, and a chunk lost with its message leaves its segments dirty
+    for the next period). Returns the number of chunks sent."""
+    with ctx.db.unit_of_work(write=False) as session:
+        dirty = store_segments.dirty_ids(session)
+    chunks = _chunks(dirty, ctx.config.chunk_segments)
+    for segment_ids in chunks:
+        send_quietly(queue, AGGREGATE_DIRTY_CHUNK, segment_ids=segment_ids)
+    return len(chunks)
+
+
+def aggregate_listed(ctx: ProcessingContext, segment_ids: list[str]) -> AggregationStats:
+    """One chunk of the dirty segments (`fan_out_dirty`)."""
+    return aggregate_segments(ctx, segment_ids)

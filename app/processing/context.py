@@ -45,6 +45,7 @@ class ProcessingConfig:
     max_attempts: int
     sweep_age_s: float
     retention_days: float
+    chunk_segments: int = 100  # segments per aggregation chunk task
 
     @classmethod
     def from_settings(cls, settings: Settings) -> ProcessingConfig:
@@ -58,6 +59,7 @@ class ProcessingConfig:
             max_attempts=settings.worker.max_attempts,
             sweep_age_s=settings.worker.sweep_age_s,
             retention_days=settings.privacy.retention_days,
+            chunk_segments=settings.worker.aggregation_chunk_segments,
         )
 
     @cached_property

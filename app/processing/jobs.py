@@ -32,6 +32,8 @@ if TYPE_CHECKING:
 PROCESS_TRIP = "roadgrade.process_trip"
 AGGREGATE_SEGMENTS = "roadgrade.aggregate_segments"
 AGGREGATE_DIRTY = "roadgrade.aggregate_dirty"
+AGGREGATE_CHUNK = "roadgrade.aggregate_chunk"
+AGGREGATE_DIRTY_CHUNK = "roadgrade.aggregate_dirty_chunk"
 SWEEP = "roadgrade.sweep"
 FINALISE_PUSH_SESSIONS = "roadgrade.finalise_push_sessions"
 PURGE_RAW_TRIPS = "roadgrade.purge_raw_trips"
@@ -140,8 +142,16 @@ def job_table() -> dict[str, Job]:
 
     jobs = (
         Job(PROCESS_TRIP, trips.process_stored_trip),
-        Job(AGGREGATE_SEGMENTS, aggregation.run_job),
-        Job(AGGREGATE_DIRTY, aggregation.aggregate_dirty, period="aggregation_interval_s"),
+        # an aggregation is fanned out: its chunks are tasks of their own, run in parallel
+        Job(AGGREGATE_SEGMENTS, aggregation.fan_out_job, enqueues=True),
+        Job(AGGREGATE_CHUNK, aggregation.run_chunk),
+        Job(
+            AGGREGATE_DIRTY,
+            aggregation.fan_out_dirty,
+            period="aggregation_interval_s",
+            enqueues=True,
+        ),
+        Job(AGGREGATE_DIRTY_CHUNK, aggregation.aggregate_listed),
         # before the sweeper: the trips of the sessions it closes are enqueued at once
         Job(
             FINALISE_PUSH_SESSIONS,

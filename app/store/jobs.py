@@ -7,10 +7,10 @@ import uuid
 from collections.abc import Sequence
 from datetime import datetime
 
-from sqlalchemy import or_, select, text, update
+from sqlalchemy import case, func, or_, select, text, update
 from sqlalchemy.orm import Session
 
-from app.store.models import AggregationJobRow, JobStatus
+from app.store.models import AggregationChunkRow, AggregationJobRow, JobStatus
 
 ALL_SEGMENTS_KEY = "all"
 
@@ -144,3 +144,82 @@ def list_recent(
         stmt = stmt.where(AggregationJobRow.status == status)
     stmt = stmt.order_by(AggregationJobRow.created_at.desc(), AggregationJobRow.job_id)
     return list(session.scalars(stmt.limit(limit)))
+
+
+# --- a job's chunks --------------------------------------------------------------------------
+
+
+def add_chunks(
+    session: Session, job_id: str, chunks: Sequence[Sequence[str]], now: datetime
+) -> None:
+    """Split the job: chunk i aggregates `chunks[i]`."""
+    for index, segment_ids in enumerate(chunks):
+        session.add(
+            AggregationChunkRow(
+                job_id=job_id,
+                chunk_index=index,
+                segment_ids=list(segment_ids),
+                status=JobStatus.QUEUED,
+                n_done=0,
+                n_updated=0,
+                updated_at=now,
+            )
+        )
+    session.flush()
+
+
+def has_chunks(session: Session, job_id: str) -> bool:
+    stmt = select(AggregationChunkRow.chunk_index).where(AggregationChunkRow.job_id == job_id)
+    return session.scalars(stmt.limit(1)).first() is not None
+
+
+def open_chunks(session: Session, job_id: str) -> list[int]:
+    """The indices of the job's chunks not done yet."""
+    stmt = (
+        select(AggregationChunkRow.chunk_index)
+        .where(AggregationChunkRow.job_id == job_id, AggregationChunkRow.status == JobStatus.QUEUED)
+        .order_by(AggregationChunkRow.chunk_index)
+    )
+    return list(session.scalars(stmt))
+
+
+def chunk_segments(session: Session, job_id: str, chunk_index: int) -> list[str] | None:
+    """The segments of a chunk not done yet; None when it is done or gone."""
+    stmt = select(AggregationChunkRow.segment_ids).where(
+        AggregationChunkRow.job_id == job_id,
+        AggregationChunkRow.chunk_index == chunk_index,
+        AggregationChunkRow.status == JobStatus.QUEUED,
+    )
+    ids = session.scalars(stmt).first()
+    return None if ids is None else list(ids)
+
+
+def finish_chunk(
+    session: Session, job_id: str, chunk_index: int, n_done: int, n_updated: int, now: datetime
+) -> bool:
+    """Record a chunk's counts once (a chunk run twice counts once); False if it was done."""
+    result = session.execute(
+        update(AggregationChunkRow)
+        .where(
+            AggregationChunkRow.job_id == job_id,
+            AggregationChunkRow.chunk_index == chunk_index,
+            AggregationChunkRow.status == JobStatus.QUEUED,
+        )
+        .values(status=JobStatus.SUCCEEDED, n_done=n_done, n_updated=n_updated, updated_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
+
+
+def chunk_totals(session: Session, job_id: str) -> tuple[int, int, int]:
+    """(chunks not done, segments done, estimates updated) of the job's chunks."""
+    still_open = func.coalesce(
+        func.sum(case((AggregationChunkRow.status == JobStatus.QUEUED, 1), else_=0)), 0
+    )
+    stmt = select(
+        still_open,
+        func.coalesce(func.sum(AggregationChunkRow.n_done), 0),
+        func.coalesce(func.sum(AggregationChunkRow.n_updated), 0),
+    ).where(AggregationChunkRow.job_id == job_id)
+    n_open, n_done, n_updated = session.execute(stmt).one()
+    return int(n_open), int(n_done), int(n_updated)

@@ -283,6 +283,23 @@ class AggregationJobRow(Base):
     __table_args__ = (Index("ix_aggregation_jobs_scope_key_status", "scope_key", "status"),)
 
 
+class AggregationChunkRow(Base):
+    """One chunk of an aggregation job: segments that one task aggregates. The job succeeds
+    when its last chunk does; its progress is the sum of its chunks'."""
+
+    __tablename__ = "aggregation_chunks"
+
+    job_id: Mapped[str] = mapped_column(
+        ForeignKey("aggregation_jobs.job_id", ondelete="CASCADE"), primary_key=True
+    )
+    chunk_index: Mapped[int] = mapped_column(Integer(), primary_key=True)
+    segment_ids: Mapped[list[str]] = mapped_column(JSON())
+    status: Mapped[str] = mapped_column(String(16))  # queued | succeeded
+    n_done: Mapped[int] = mapped_column(Integer(), default=0)
+    n_updated: Mapped[int] = mapped_column(Integer(), default=0)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
+
+
 class PushSessionStatus:
     """open: batches are added; due for finalisation at `due_at`. closing: a finaliser holds it
     until `due_at` (a lease). closed: it became a trip (`trip_id`)."""

@@ -17,6 +17,8 @@ WIRE_NAMES = {
     "roadgrade.process_trip",
     "roadgrade.aggregate_segments",
     "roadgrade.aggregate_dirty",
+    "roadgrade.aggregate_chunk",
+    "roadgrade.aggregate_dirty_chunk",
     "roadgrade.sweep",
     "roadgrade.finalise_push_sessions",
     "roadgrade.purge_raw_trips",

@@ -42,6 +42,7 @@ NON_DEFAULTS: dict[str, tuple[str, Any]] = {
     "ROADGRADE_MAX_ATTEMPTS": ("2", "worker.max_attempts"),
     "ROADGRADE_SWEEP_AGE_S": ("30", "worker.sweep_age_s"),
     "ROADGRADE_INPROCESS_THREADS": ("3", "worker.inprocess_threads"),
+    "ROADGRADE_AGGREGATION_CHUNK_SEGMENTS": ("7", "worker.aggregation_chunk_segments"),
     "ROADGRADE_AGGREGATION_INTERVAL_S": ("5", "schedule.aggregation_interval_s"),
     "ROADGRADE_SWEEP_INTERVAL_S": ("6", "schedule.sweep_interval_s"),
     "ROADGRADE_RETENTION_INTERVAL_S": ("7", "schedule.retention_interval_s"),
