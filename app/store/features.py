@@ -234,6 +234,24 @@ def published_feature(
     return found[0] if found else None
 
 
+def bbox_statement(
+    session: Session,
+    bbox: BBox,
+    min_devices: int,
+    after: str | None,
+    limit: int,
+    with_profile: bool,
+) -> Any:
+    """The one statement of a bbox page: (segment_id, body, etag[, geom on SQLite]) of up to
+    `limit` + 1 published segments after `after` (the extra row tells that a next page exists)."""
+    exact_here = session.get_bind().dialect.name != "postgresql"
+    stmt = _published_bytes(with_profile, *((_SEG.geom,) if exact_here else ()))
+    stmt = bbox_filter(session, stmt.where(_EST.n_devices >= min_devices), bbox)
+    if after is not None:
+        stmt = stmt.where(_SEG.segment_id > after)
+    return stmt.order_by(_SEG.segment_id).limit(limit + 1)
+
+
 def published_features_in_bbox(
     session: Session,
     bbox: BBox,
@@ -246,11 +264,8 @@ def published_features_in_bbox(
     """One page of published Features intersecting `bbox`, in segment_id order, and the
     cursor of the next page: the same page as `segments.published_in_bbox`."""
     exact_here = session.get_bind().dialect.name != "postgresql"
-    stmt = _published_bytes(with_profile, *((_SEG.geom,) if exact_here else ()))
-    stmt = bbox_filter(session, stmt.where(_EST.n_devices >= min_devices), bbox)
-    if after is not None:
-        stmt = stmt.where(_SEG.segment_id > after)
-    rows = session.execute(stmt.order_by(_SEG.segment_id).limit(limit + 1)).all()
+    stmt = bbox_statement(session, bbox, min_devices, after, limit, with_profile)
+    rows = session.execute(stmt).all()
     more = len(rows) > limit
     rows = rows[:limit]
     next_cursor = rows[-1][0] if more and rows else None

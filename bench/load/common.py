@@ -62,12 +62,19 @@ def postgis_database(name: str, base_url: str = PG_DEFAULT) -> Iterator[str]:
 
 
 @contextmanager
-def api_process(env: dict[str, str], workers: int = 1, log: Path | None = None) -> Iterator[str]:
-    """`uvicorn --factory app.api.main:create_app` as its own process group (the load
-    generator then does not share the API's interpreter); yields the base URL."""
+def api_process(
+    env: dict[str, str],
+    workers: int = 1,
+    log: Path | None = None,
+    factory: str = "app.api.main:create_app",
+) -> Iterator[str]:
+    """`uvicorn --factory FACTORY` (the API by default; bench/load's modules are importable
+    too) as its own process group (the load generator then does not share the API's
+    interpreter); yields the base URL."""
     port = free_port()
     full = {k: v for k, v in os.environ.items() if not k.startswith("ROADGRADE_")}
-    full.update(ROADGRADE_OPERATOR_TOKENS=OPERATOR, PYTHONPATH=str(ROOT), **env)
+    pythonpath = os.pathsep.join((str(ROOT), str(Path(__file__).resolve().parent)))
+    full.update(ROADGRADE_OPERATOR_TOKENS=OPERATOR, PYTHONPATH=pythonpath, **env)
     out = (log or OUT / "api.log").open("wb")
     proc = subprocess.Popen(
         [
@@ -75,7 +82,7 @@ def api_process(env: dict[str, str], workers: int = 1, log: Path | None = None) 
             "-m",
             "uvicorn",
             "--factory",
-            "app.api.main:create_app",
+            factory,
             "--host",
             "127.0.0.1",
             "--port",
@@ -96,7 +103,7 @@ def api_process(env: dict[str, str], workers: int = 1, log: Path | None = None) 
     deadline = time.monotonic() + 60
     while True:
         try:
-            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
+            if httpx.get(f"{base}/healthz", timeout=1).status_code in (200, 404):
                 break
         except httpx.TransportError:
             pass

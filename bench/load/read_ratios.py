@@ -1,0 +1,188 @@
+"""Reads as ratios to their anchors, measured in the same run, on PostGIS.
+
+    ./.venv/bin/python bench/load/read_ratios.py [--grid 100] [--duration-s 15]
+        [--connections 32] [--paths 400] [--span-blocks 5]
+
+Seeds a street grid of 2 * grid * (grid - 1) published segments (bench_service.seed_segments;
+100: 19,800, 225: 100,800), starts the API (one uvicorn process), records the bytes it answers
+for `--paths` paths of each kind (one segment with its profile; a bbox page of `--span-blocks`
+blocks with and without profiles), then runs wrk on each kind against
+
+- the API, and
+- the anchor: a plain FastAPI app under the same uvicorn answering each recorded path with the
+  same bytes (bench/load/anchor_app.py),
+
+and reports the API's requests/s and latency as a ratio to the anchor's. A second anchor, for
+the bbox pages: the page's SQL statement run raw (psycopg, no SQLAlchemy, no HTTP), one after
+the other, against the same pages fetched one after the other through the API. Results:
+out/load/read_ratios.json. Nothing here is a pass/fail threshold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import psycopg
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+
+from bench_service import seed_segments  # noqa: E402
+from common import OUT, api_process, postgis_database, run_wrk, write_result  # noqa: E402
+
+from app.api.params import parse_bbox  # noqa: E402
+from app.store import Database  # noqa: E402
+from app.store import features as store_features  # noqa: E402
+from app.store import segments as store_segments  # noqa: E402
+
+SPACING_DEG = 0.0005  # bench_service.grid_geojson's default
+MIN_DEVICES = 3
+
+
+def record_paths(base: str, ids: list[str], args: argparse.Namespace) -> dict[str, list[str]]:
+    rng = np.random.default_rng(7)
+    extent = (args.grid - 1) * SPACING_DEG
+    span = args.span_blocks * SPACING_DEG
+    chosen = rng.choice(len(ids), size=min(args.paths, len(ids)), replace=False)
+    kinds: dict[str, list[str]] = {"segment": [f"/v1/segments/{ids[i]}" for i in chosen]}
+    for profile in ("false", "true"):
+        paths = []
+        for _ in range(args.paths):
+            lon, lat = 7.0 + rng.random() * (extent - span), 43.0 + rng.random() * (extent - span)
+            paths.append(
+                f"/v1/segments?bbox={lon:.6f},{lat:.6f},{lon + span:.6f},{lat + span:.6f}"
+                f"&limit=1000&profile={profile}"
+            )
+        kinds[f"bbox_profile_{profile}"] = paths
+    return kinds
+
+
+def fetch_all(base: str, paths: list[str]) -> tuple[dict[str, str], list[float]]:
+    """The body of each path (base64) and the time of each request, one after the other."""
+    bodies: dict[str, str] = {}
+    times: list[float] = []
+    with httpx.Client(base_url=base, timeout=60) as c:
+        for path in paths:
+            t = time.perf_counter()
+            r = c.get(path)
+            times.append(time.perf_counter() - t)
+            assert r.status_code == 200, (path, r.status_code)
+            bodies[path] = base64.b64encode(r.content).decode("ascii")
+    return bodies, times
+
+
+def raw_sql_times(url: str, paths: list[str], with_profile: bool) -> list[float]:
+    """The bbox page's statement, compiled once per page with its values, run by psycopg."""
+    db = Database(url)
+    dsn = url.replace("postgresql+psycopg://", "postgresql://")
+    times: list[float] = []
+    with db.reading() as session, psycopg.connect(dsn, autocommit=True) as conn:
+        for path in paths:
+            raw_bbox = path.split("bbox=")[1].split("&")[0]
+            bbox = parse_bbox(raw_bbox, max_area_deg2=1.0)
+            stmt = store_features.bbox_statement(
+                session, bbox, MIN_DEVICES, None, 1000, with_profile
+            )
+            sql = str(stmt.compile(session.get_bind(), compile_kwargs={"literal_binds": True}))
+            t = time.perf_counter()
+            conn.execute(sql).fetchall()
+            times.append(time.perf_counter() - t)
+    db.dispose()
+    return times
+
+
+def wrk_figures(base: str, paths_file: Path, args: argparse.Namespace) -> dict[str, Any]:
+    f = run_wrk(
+        base,
+        HERE / "paths.lua",
+        duration_s=args.duration_s,
+        connections=args.connections,
+        env={"READ_PATHS": str(paths_file)},
+    )
+    return {k: f.get(k) for k in ("requests_per_s", "p50_ms", "p90_ms", "p99_ms", "non_2xx")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--grid", type=int, default=100)
+    ap.add_argument("--duration-s", type=int, default=15)
+    ap.add_argument("--connections", type=int, default=32)
+    ap.add_argument("--paths", type=int, default=400)
+    ap.add_argument("--span-blocks", type=int, default=5)
+    args = ap.parse_args()
+    n_segments = 2 * args.grid * (args.grid - 1)
+    OUT.mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {"segments": n_segments, "connections": args.connections}
+    with postgis_database("ratios") as url:
+        print(f"seeding {n_segments} published segments on PostGIS ...", flush=True)
+        t0 = time.monotonic()
+        db = Database(url)
+        seed_segments(db, args.grid)
+        with db.unit_of_work(write=False) as s:
+            ids = store_segments.all_ids(s)
+        db.dispose()
+        result["seed_s"] = round(time.monotonic() - t0, 1)
+        env = {
+            "ROADGRADE_DATABASE_URL": url,
+            "ROADGRADE_WORKER": "none",
+            "ROADGRADE_MIN_DEVICES": str(MIN_DEVICES),
+            "ROADGRADE_MAX_PAGE_SIZE": "1000",
+        }
+        bodies: dict[str, str] = {}
+        api: dict[str, Any] = {}
+        files: dict[str, Path] = {}
+        with api_process(env, workers=1) as base:
+            kinds = record_paths(base, ids, args)
+            for kind, paths in kinds.items():
+                got, times = fetch_all(base, paths)
+                bodies.update(got)
+                api[f"{kind}_sequential_ms"] = round(1000 * statistics.median(times), 2)
+                files[kind] = OUT / f"paths_{kind}.txt"
+                files[kind].write_text("\n".join(paths) + "\n")
+            for kind in kinds:
+                print(f"wrk: API, {kind}, {args.duration_s} s ...", flush=True)
+                api[kind] = wrk_figures(base, files[kind], args)
+        anchor_file = OUT / "anchor_bodies.json"
+        anchor_file.write_text(json.dumps(bodies))
+        anchor: dict[str, Any] = {}
+        with api_process({"ANCHOR_BODIES": str(anchor_file)}, factory="anchor_app:create_app") as a:
+            for kind in kinds:
+                print(f"wrk: anchor, {kind}, {args.duration_s} s ...", flush=True)
+                anchor[kind] = wrk_figures(a, files[kind], args)
+        raw: dict[str, float] = {}
+        for profile in ("false", "true"):
+            kind = f"bbox_profile_{profile}"
+            times = raw_sql_times(url, kinds[kind], profile == "true")
+            raw[f"{kind}_ms"] = round(1000 * statistics.median(times), 3)
+    for kind in kinds:
+        a, b = api[kind], anchor[kind]
+        result[kind] = {
+            "api": a,
+            "anchor": b,
+            "anchor_rps_over_api_rps": round(b["requests_per_s"] / a["requests_per_s"], 2),
+            "api_p99_over_anchor_p99": round(a["p99_ms"] / b["p99_ms"], 2),
+        }
+    for profile in ("false", "true"):
+        kind = f"bbox_profile_{profile}"
+        seq = api[f"{kind}_sequential_ms"]
+        result[kind]["sequential_handler_ms"] = seq
+        result[kind]["raw_sql_ms"] = raw[f"{kind}_ms"]
+        result[kind]["handler_over_raw_sql"] = round(seq / raw[f"{kind}_ms"], 2)
+    result["segment"]["sequential_handler_ms"] = api["segment_sequential_ms"]
+    path = write_result("read_ratios", result)
+    print(json.dumps(result, indent=2))
+    print(f"written to {path}")
+
+
+if __name__ == "__main__":
+    main()
