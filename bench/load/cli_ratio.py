@@ -1,0 +1,103 @@
+"""`roadgrade estimate` as a whole process, as a ratio to a process that only loads the same
+trip file into numpy arrays (read, gunzip, orjson, np.asarray per array), in the same run.
+
+    ./.venv/bin/python bench/load/cli_ratio.py [--scenario hour] [--seed 1] [--repeat 3]
+
+The trip is the longest of the scenario's simulated fleet (`hour`: one hour at 200 Hz, written
+to out/bench/ once, as bench/bench_pipeline.py does). Each process is started fresh; medians of
+`--repeat` runs. Also `roadgrade --help` and `roadgrade estimate --help`. Results:
+out/load/cli_ratio.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from common import OUT, ROOT, write_result  # noqa: E402
+
+LOAD_ONLY = """
+import gzip, sys
+import numpy as np, orjson
+doc = orjson.loads(gzip.decompress(open(sys.argv[1], "rb").read()))
+arrays = [np.asarray(v, dtype=np.float64) for s in doc["streams"].values() for v in s.values()]
+"""
+ROADGRADE = str(Path(sys.executable).with_name("roadgrade"))
+
+
+def wall_s(cmd: list[str], repeat: int) -> float:
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=ROOT)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--scenario", default="hour")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    world = ROOT / "out" / "bench" / f"{args.scenario}-s{args.seed}"
+    if not (world / "truth.json").exists():
+        print(f"simulating the '{args.scenario}' world into {world} ...", flush=True)
+        subprocess.run(
+            [
+                ROADGRADE,
+                "simulate",
+                "--scenario",
+                args.scenario,
+                "--seed",
+                str(args.seed),
+                "--out",
+                str(world),
+            ],
+            check=True,
+        )
+    trip = max((world / "trips").glob("*.json.gz"), key=lambda p: p.stat().st_size)
+    out = OUT / "cli_ratio.geojson"
+    OUT.mkdir(parents=True, exist_ok=True)
+    estimate = [
+        ROADGRADE,
+        "estimate",
+        "--roads",
+        str(world / "roads.geojson"),
+        "--dem",
+        str(world / "dem.tif"),
+        "--out",
+        str(out),
+        str(trip),
+    ]
+    load_s = wall_s([sys.executable, "-c", LOAD_ONLY, str(trip)], args.repeat)
+    estimate_s = wall_s(estimate, args.repeat)
+    help_s = wall_s([ROADGRADE, "--help"], args.repeat)
+    estimate_help_s = wall_s([ROADGRADE, "estimate", "--help"], args.repeat)
+    result = {
+        "trip": trip.name,
+        "trip_mb_gzip": round(trip.stat().st_size / 1e6, 2),
+        "load_only_s": round(load_s, 2),
+        "estimate_s": round(estimate_s, 2),
+        "estimate_over_load_only": round(estimate_s / load_s, 2),
+        "help_s": round(help_s, 2),
+        "estimate_help_s": round(estimate_help_s, 2),
+        "command": " ".join(estimate),
+    }
+    path = write_result("cli_ratio", result)
+    print(json.dumps(result, indent=2))
+    print(f"written to {path}")
+
+
+if __name__ == "__main__":
+    main()
