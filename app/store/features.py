@@ -13,6 +13,7 @@ Reads here select only the columns they send, as plain Core statements (no ORM r
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -22,10 +23,10 @@ from typing import Any, cast
 import numpy as np
 import orjson
 import shapely
-from sqlalchemy import Table, and_, delete, insert, select, update
+from sqlalchemy import Float, Integer, Table, and_, bindparam, delete, insert, select, update
 from sqlalchemy.orm import Session
 
-from app.store.bbox import BBox, bbox_filter
+from app.store.bbox import BBox, bbox_clauses
 from app.store.codec import decode_f32
 from app.store.models import SegmentEstimateRow, SegmentFeatureRow, SegmentRow
 from app.store.types import utcnow
@@ -226,12 +227,34 @@ def published_feature(
     session: Session, segment_id: str, *, min_devices: int, with_profile: bool = True
 ) -> FeatureBytes | None:
     """The Feature of one published segment, or None (unknown, or not published)."""
-    stmt = _published_bytes(with_profile).where(
-        _SEG.segment_id == segment_id, _EST.n_devices >= min_devices
-    )
-    rows = session.execute(stmt).all()
+    params = {"segment_id": segment_id, "min_devices": min_devices}
+    rows = session.execute(_one_statement(with_profile), params).all()
     found = _complete(session, rows, with_profile)
     return found[0] if found else None
+
+
+# The read statements are built once, with bound parameters: building a select and its cache
+# key costs more than PostgreSQL takes to answer it.
+
+
+@functools.cache
+def _one_statement(with_profile: bool) -> Any:
+    return _published_bytes(with_profile).where(
+        _SEG.segment_id == bindparam("segment_id"), _EST.n_devices >= bindparam("min_devices")
+    )
+
+
+@functools.cache
+def _page_statement(with_profile: bool, postgres: bool, paged: bool) -> Any:
+    box = (bindparam(name, type_=Float()) for name in _BBOX_PARAMS)
+    stmt = _published_bytes(with_profile, *(() if postgres else (_SEG.geom,)))
+    stmt = stmt.where(_EST.n_devices >= bindparam("min_devices"), *bbox_clauses(postgres, *box))
+    if paged:
+        stmt = stmt.where(_SEG.segment_id > bindparam("after"))
+    return stmt.order_by(_SEG.segment_id).limit(bindparam("limit", type_=Integer()))
+
+
+_BBOX_PARAMS = ("min_lon", "min_lat", "max_lon", "max_lat")
 
 
 def bbox_statement(
@@ -241,15 +264,14 @@ def bbox_statement(
     after: str | None,
     limit: int,
     with_profile: bool,
-) -> Any:
-    """The one statement of a bbox page: (segment_id, body, etag[, geom on SQLite]) of up to
-    `limit` + 1 published segments after `after` (the extra row tells that a next page exists)."""
-    exact_here = session.get_bind().dialect.name != "postgresql"
-    stmt = _published_bytes(with_profile, *((_SEG.geom,) if exact_here else ()))
-    stmt = bbox_filter(session, stmt.where(_EST.n_devices >= min_devices), bbox)
-    if after is not None:
-        stmt = stmt.where(_SEG.segment_id > after)
-    return stmt.order_by(_SEG.segment_id).limit(limit + 1)
+) -> tuple[Any, dict[str, Any]]:
+    """The one statement of a bbox page and its parameters: (segment_id, body, etag[, geom on
+    SQLite]) of up to `limit` + 1 published segments after `after` (the extra row tells that a
+    next page exists)."""
+    postgres = session.get_bind().dialect.name == "postgresql"
+    params: dict[str, Any] = {name: getattr(bbox, name) for name in _BBOX_PARAMS}
+    params.update(min_devices=min_devices, after=after, limit=limit + 1)
+    return _page_statement(with_profile, postgres, after is not None), params
 
 
 def published_features_in_bbox(
@@ -264,8 +286,8 @@ def published_features_in_bbox(
     """One page of published Features intersecting `bbox`, in segment_id order, and the
     cursor of the next page: the same page as `segments.published_in_bbox`."""
     exact_here = session.get_bind().dialect.name != "postgresql"
-    stmt = bbox_statement(session, bbox, min_devices, after, limit, with_profile)
-    rows = session.execute(stmt).all()
+    stmt, params = bbox_statement(session, bbox, min_devices, after, limit, with_profile)
+    rows = session.execute(stmt, params).all()
     more = len(rows) > limit
     rows = rows[:limit]
     next_cursor = rows[-1][0] if more and rows else None

@@ -67,13 +67,15 @@ def api_process(
     workers: int = 1,
     log: Path | None = None,
     factory: str = "app.api.main:create_app",
+    root: Path = ROOT,
 ) -> Iterator[str]:
     """`uvicorn --factory FACTORY` (the API by default; bench/load's modules are importable
     too) as its own process group (the load generator then does not share the API's
-    interpreter); yields the base URL."""
+    interpreter); yields the base URL. `root`: the source tree the app is imported from (another
+    checkout of the project, for a baseline measured in the same run)."""
     port = free_port()
     full = {k: v for k, v in os.environ.items() if not k.startswith("ROADGRADE_")}
-    pythonpath = os.pathsep.join((str(ROOT), str(Path(__file__).resolve().parent)))
+    pythonpath = os.pathsep.join((str(root), str(Path(__file__).resolve().parent)))
     full.update(ROADGRADE_OPERATOR_TOKENS=OPERATOR, PYTHONPATH=pythonpath, **env)
     out = (log or OUT / "api.log").open("wb")
     proc = subprocess.Popen(
@@ -93,7 +95,7 @@ def api_process(
             "warning",
             "--no-access-log",
         ],
-        cwd=ROOT,
+        cwd=root,
         env=full,
         stdout=out,
         stderr=subprocess.STDOUT,

@@ -90,10 +90,11 @@ def raw_sql_times(url: str, paths: list[str], with_profile: bool) -> list[float]
         for path in paths:
             raw_bbox = path.split("bbox=")[1].split("&")[0]
             bbox = parse_bbox(raw_bbox, max_area_deg2=1.0)
-            stmt = store_features.bbox_statement(
+            stmt, params = store_features.bbox_statement(
                 session, bbox, MIN_DEVICES, None, 1000, with_profile
             )
-            sql = str(stmt.compile(session.get_bind(), compile_kwargs={"literal_binds": True}))
+            literal = stmt.params(params)
+            sql = str(literal.compile(session.get_bind(), compile_kwargs={"literal_binds": True}))
             t = time.perf_counter()
             conn.execute(sql).fetchall()
             times.append(time.perf_counter() - t)
@@ -119,6 +120,12 @@ def main() -> None:
     ap.add_argument("--connections", type=int, default=32)
     ap.add_argument("--paths", type=int, default=400)
     ap.add_argument("--span-blocks", type=int, default=5)
+    ap.add_argument(
+        "--baseline-root",
+        type=Path,
+        help="also measure the API of this source tree (e.g. `git archive main` unpacked) on "
+        "the same database and paths",
+    )
     args = ap.parse_args()
     n_segments = 2 * args.grid * (args.grid - 1)
     OUT.mkdir(parents=True, exist_ok=True)
@@ -152,6 +159,14 @@ def main() -> None:
             for kind in kinds:
                 print(f"wrk: API, {kind}, {args.duration_s} s ...", flush=True)
                 api[kind] = wrk_figures(base, files[kind], args)
+        baseline: dict[str, Any] = {}
+        if args.baseline_root is not None:
+            with api_process(env, root=args.baseline_root.resolve()) as b:
+                for kind in kinds:
+                    _, times = fetch_all(b, kinds[kind])
+                    baseline[f"{kind}_sequential_ms"] = round(1000 * statistics.median(times), 2)
+                    print(f"wrk: baseline API, {kind}, {args.duration_s} s ...", flush=True)
+                    baseline[kind] = wrk_figures(b, files[kind], args)
         anchor_file = OUT / "anchor_bodies.json"
         anchor_file.write_text(json.dumps(bodies))
         anchor: dict[str, Any] = {}
@@ -172,6 +187,16 @@ def main() -> None:
             "anchor_rps_over_api_rps": round(b["requests_per_s"] / a["requests_per_s"], 2),
             "api_p99_over_anchor_p99": round(a["p99_ms"] / b["p99_ms"], 2),
         }
+        if baseline:
+            c = baseline[kind]
+            result[kind]["baseline"] = c
+            result[kind]["baseline_sequential_ms"] = baseline[f"{kind}_sequential_ms"]
+            result[kind]["anchor_rps_over_baseline_rps"] = round(
+                b["requests_per_s"] / c["requests_per_s"], 2
+            )
+            result[kind]["api_rps_over_baseline_rps"] = round(
+                a["requests_per_s"] / c["requests_per_s"], 2
+            )
     for profile in ("false", "true"):
         kind = f"bbox_profile_{profile}"
         seq = api[f"{kind}_sequential_ms"]
