@@ -157,6 +157,22 @@ class FleetConfig:
     obd_clock_offset_s: float = 1.5  # max |offset| of the OBD time stamps from the phone clock
     trip_start_epoch_s: float = 1_557_000_000.0  # May 2019, as the paper's data collection
     laps: int = 1  # laps of the loop per trip
+    # share of the phones (devices) with a barometer: most phones have one (issue 9); its
+    # error model and the GNSS altitude's are in app/simulation/heights.py
+    barometer_fraction: float = 0.75
+    # situations where real drives show error (issue 9 item 5; off in the paper's scenarios):
+    lot_loops: int = 0  # tight loops in the parking lot before leaving
+    lot_loop_radius_m: tuple[float, float] = (15.0, 25.0)
+    lot_loop_speed_mps: float = 4.0
+    ramps: bool = False  # a short steep driveway/garage ramp with a reversal, leaving the lot
+    ramp_length_m: tuple[float, float] = (10.0, 30.0)  # each of its up and down legs
+    ramp_grade_deg: tuple[float, float] = (6.0, 12.0)
+    ramp_speed_mps: float = 3.5
+    hill_bottom_turn: bool = False  # the access road comes down a hill into the tight turn
+    hill_grade_deg: tuple[float, float] = (5.0, 8.0)
+    # body pitch follows the road's pitch through the suspension's pitch mode (base
+    # excitation) instead of exactly: the body lags the road on short ramps
+    pitch_base_excitation: bool = False
 
 
 @dataclass(frozen=True)
@@ -173,6 +189,14 @@ _PAPER = Scenario(
     "with 3 phone models, OBD-II speed.",
 )
 
+_HARD_WORLD = WorldConfig(
+    terrain_relief_m=45.0,
+    max_grade_deg=8.0,
+    dem_crs="utm",
+    canopy_fraction=0.16,
+    dem_void_fraction=0.002,
+)
+
 SCENARIOS: dict[str, Scenario] = {
     "paper": _PAPER,
     "gps": replace(
@@ -184,13 +208,7 @@ SCENARIOS: dict[str, Scenario] = {
     "hard": Scenario(
         "hard",
         "Steeper hills, aggressive drivers, one phone in a loose holder, DEM in UTM with voids.",
-        world=WorldConfig(
-            terrain_relief_m=45.0,
-            max_grade_deg=8.0,
-            dem_crs="utm",
-            canopy_fraction=0.16,
-            dem_void_fraction=0.002,
-        ),
+        world=_HARD_WORLD,
         fleet=FleetConfig(aggressive=True, loose_mount_trips=1, lot_slope_deg=2.2),
     ),
     "small": Scenario(
@@ -203,6 +221,39 @@ SCENARIOS: dict[str, Scenario] = {
         "hour",
         "The paper's world, one trip of five laps (over an hour of driving): the benchmark.",
         fleet=FleetConfig(n_trips=1, n_vehicles=1, laps=5, reverse_fraction=0.0),
+    ),
+    "crowd": Scenario(
+        "crowd",
+        "What a crowd gives: steep hills (relief 45 m, grades to 8 deg), no OBD-II, barometers "
+        "in 80 % of the phones, 20 trips by 10 phones, one loose holder, DEM in UTM.",
+        world=_HARD_WORLD,
+        fleet=FleetConfig(
+            n_trips=20,
+            n_vehicles=10,
+            with_obd=False,
+            loose_mount_trips=1,
+            barometer_fraction=0.8,
+        ),
+    ),
+    "situations": Scenario(
+        "situations",
+        "Where real drives show error: a tight loop in the lot, a short steep ramp with a "
+        "reversal, a tight turn at the bottom of a hill, body pitch excited by the road; on a "
+        "small steep world, no OBD-II, barometers in 80 % of the phones.",
+        world=replace(
+            _HARD_WORLD, loop_length_m=2500.0, n_side_roads=4, junction_spacing_m=(300.0, 700.0)
+        ),
+        fleet=FleetConfig(
+            n_trips=4,
+            n_vehicles=2,
+            stationary_s=(20.0, 25.0),
+            with_obd=False,
+            barometer_fraction=0.8,
+            lot_loops=1,
+            ramps=True,
+            hill_bottom_turn=True,
+            pitch_base_excitation=True,
+        ),
     ),
     "demo": Scenario(
         "demo",
