@@ -1,14 +1,14 @@
 -- wrk script of bench/load/read_ratios.py: GET each path of the file READ_PATHS in turn (one
--- path a line), the same sequence against the API and against its anchor.
+-- path a line), the same sequence against the API, the baseline and the anchor (wrk's own
+-- "Non-2xx" line counts the failures).
 
-local threads = {}
-counts = {}
+local n_threads = 0
 local paths = {}
 local i = 0
 
 function setup(thread)
-  thread:set("id", #threads + 1)
-  table.insert(threads, thread)
+  n_threads = n_threads + 1
+  thread:set("id", n_threads)
 end
 
 function init(args)
@@ -21,23 +21,4 @@ end
 function request()
   i = i % #paths + 1
   return wrk.format("GET", paths[i])
-end
-
-function response(status, headers, body)
-  local key = tostring(status)
-  counts[key] = (counts[key] or 0) + 1
-end
-
-function done(summary, latency, requests)
-  local total = {}
-  for _, t in ipairs(threads) do
-    for k, v in pairs(t:get("counts")) do
-      total[k] = (total[k] or 0) + v
-    end
-  end
-  local parts = {}
-  for k, v in pairs(total) do
-    parts[#parts + 1] = string.format('"%s": %d', k, v)
-  end
-  io.write("RESULT {" .. table.concat(parts, ", ") .. "}\n")
 end
