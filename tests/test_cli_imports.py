@@ -4,6 +4,7 @@ interpreter, and the modules it must not have loaded are checked in its `sys.mod
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -34,8 +35,13 @@ _PROBE = textwrap.dedent(
 
 def loaded_by(*args: str) -> set[str]:
     """The top-level and dotted module names loaded by `roadgrade ARGS` (run to its end)."""
+    env = {k: v for k, v in os.environ.items() if k != "TYPER_USE_RICH"}
     proc = subprocess.run(
-        [sys.executable, "-c", _PROBE, *args], capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", _PROBE, *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
     )
     assert proc.returncode in (0, 2), proc.stderr
     line = proc.stdout.rpartition("\nLOADED ")[2]
@@ -49,10 +55,11 @@ def assert_not_loaded(modules: set[str], forbidden: tuple[str, ...]) -> None:
 
 @pytest.mark.parametrize("args", [(), ("--help",), ("estimate", "--help"), ("import", "--help")])
 def test_help_loads_neither_the_service_nor_the_numeric_libraries(args: tuple[str, ...]) -> None:
-    assert_not_loaded(loaded_by(*args), SERVICE + NUMERIC)
+    # nor rich's markdown renderer (typer's rich help), unless TYPER_USE_RICH asks for it
+    assert_not_loaded(loaded_by(*args), (*SERVICE, *NUMERIC, "rich.markdown", "markdown_it"))
 
 
-def test_estimate_loads_no_service_library_and_no_rich(small_world, tmp_path: Path) -> None:
+def test_estimate_loads_no_service_library(small_world, tmp_path: Path) -> None:
     _, world = small_world
     trip = sorted((world / "trips").glob("*.json.gz"))[0]
     out = tmp_path / "out.geojson"
@@ -60,8 +67,7 @@ def test_estimate_loads_no_service_library_and_no_rich(small_world, tmp_path: Pa
         "estimate", "--roads", str(world / "roads.geojson"), "--out", str(out), str(trip)
     )
     assert orjson.loads(out.read_bytes())["type"] == "FeatureCollection"
-    # a progress bar nobody sees (stderr is a pipe here) does not load rich
-    assert_not_loaded(modules, (*SERVICE, "rich", "jinja2", "pydantic_settings"))
+    assert_not_loaded(modules, (*SERVICE, "jinja2", "pydantic_settings", "markdown_it"))
 
 
 def test_parsing_and_aggregating_need_no_scipy_stats() -> None:

@@ -6,6 +6,11 @@ import importlib.util
 import os
 import sys
 
+# typer's rich help formatting imports rich's markdown renderer, a quarter of a second that
+# every `roadgrade --help` would pay; click's plain help says the same. TYPER_USE_RICH=1 turns
+# it back on (typer reads the variable when it is imported, so this comes first).
+os.environ.setdefault("TYPER_USE_RICH", "0")
+
 import typer
 
 app = typer.Typer(

@@ -2,21 +2,13 @@
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 
-def _quiet(n: int = 1, description: str | None = None) -> None:
-    """The step of a progress bar nobody sees."""
-
-
 @contextmanager
 def progress_bar(description: str, total: int) -> Iterator[Callable[..., None]]:
-    if not sys.stderr.isatty():
-        # rich would draw nothing here either; not importing it saves its start-up
-        yield _quiet
-        return
+    # imported here: a command's --help, or a command without a bar, does not pay for rich
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
