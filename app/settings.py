@@ -85,6 +85,12 @@ class ApiSettings(_Group):
         default=30.0, gt=0, description="/v1/grade: largest distance from the point to a segment."
     )
     log_level: str = Field(default="INFO", description="Python logging level.")
+    api_threads: int = Field(
+        default=40,
+        ge=1,
+        le=1000,
+        description="Synchronous handlers an API process runs at once (AnyIO's thread limiter).",
+    )
     read_max_age_s: int = Field(
         default=60,
         ge=0,

@@ -7,6 +7,7 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+from anyio import to_thread
 from fastapi import Depends, FastAPI
 
 from app.api import errors
@@ -62,6 +63,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.ctx = ctx
         app.state.queue = queue
         app.state.ratelimiter = RateLimiter.from_settings(settings)
+        # the thread pool that runs the synchronous handlers: more threads than cores only
+        # contend for the GIL once the database answers in a millisecond
+        to_thread.current_default_thread_limiter().total_tokens = settings.api.api_threads
         queue.start()
         log.info(
             "roadgrade API up: database %s, worker %s", db.dialect, settings.worker.resolved_mode

@@ -126,6 +126,13 @@ def main() -> None:
         help="also measure the API of this source tree (e.g. `git archive main` unpacked) on "
         "the same database and paths",
     )
+    ap.add_argument(
+        "--api-env",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a setting of the API process (repeatable), e.g. ROADGRADE_API_THREADS=8",
+    )
     args = ap.parse_args()
     n_segments = 2 * args.grid * (args.grid - 1)
     OUT.mkdir(parents=True, exist_ok=True)
@@ -144,7 +151,9 @@ def main() -> None:
             "ROADGRADE_WORKER": "none",
             "ROADGRADE_MIN_DEVICES": str(MIN_DEVICES),
             "ROADGRADE_MAX_PAGE_SIZE": "1000",
+            **dict(item.split("=", 1) for item in args.api_env),
         }
+        result["api_env"] = args.api_env
         bodies: dict[str, str] = {}
         api: dict[str, Any] = {}
         files: dict[str, Path] = {}

@@ -57,6 +57,7 @@ NON_DEFAULTS: dict[str, tuple[str, Any]] = {
     "ROADGRADE_POOL_SIZE": ("12", "store.pool_size"),
     "ROADGRADE_MAX_OVERFLOW": ("3", "store.max_overflow"),
     "ROADGRADE_READ_MAX_AGE_S": ("5", "api.read_max_age_s"),
+    "ROADGRADE_API_THREADS": ("6", "api.api_threads"),
     "ROADGRADE_PLAUSIBILITY_MAX_SPEED_MPS": ("40", "plausibility.max_speed_mps"),
     "ROADGRADE_PLAUSIBILITY_MAX_ACCEL_MPS2": ("9", "plausibility.max_accel_mps2"),
     "ROADGRADE_PLAUSIBILITY_MAX_JERK_MPS3": ("20", "plausibility.max_jerk_mps3"),
