@@ -68,3 +68,6 @@ def test_worker_processes_uploads_then_beat_aggregates(
         # nothing changed since the periodic run: no estimate was rewritten
         assert done["n_updated"] == 0
     assert "roadgrade.process_trip" in worker.log()
+    # both aggregations were fanned out into chunk tasks that the worker took
+    assert "roadgrade.aggregate_dirty_chunk" in worker.log()
+    assert "roadgrade.aggregate_chunk" in worker.log()
