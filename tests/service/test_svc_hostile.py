@@ -342,7 +342,9 @@ def test_hostile_upload_gets_its_4xx_in_bounded_memory_and_time(
     assert r.status_code == status, (name, r.text[:300])
     assert text in r.text, (name, r.text[:300])
     assert "Traceback" not in r.text
-    assert elapsed < 10.0, (name, elapsed)  # under tracemalloc, which slows Python ~3x
+    # a bound against hangs, not a speed target: ~1-6 s alone under tracemalloc (which slows
+    # Python ~3x), 11.6 s once on the 2-core machine with an evaluation running beside it
+    assert elapsed < 30.0, (name, elapsed)
     print(f"{name}: {r.status_code} in {elapsed:.2f} s, peak {peak / MIB:.1f} MiB")
     assert peak < max_peak, (name, f"{peak / MIB:.1f} MiB")
 
