@@ -47,6 +47,7 @@ def evaluate_cmd(
     """
     from app.estimation.config import load_params
     from app.evaluation.experiment import (
+        LEVEL_VARIANTS,
         combine,
         evaluate_world,
         world_from_dir,
@@ -65,11 +66,12 @@ def evaluate_cmd(
             else:
                 world = world_from_simulation(scenario, seed, Path(tmp))
             # progress ticks: each processing pass over the fleet (main, GPS, 4 threshold
-            # settings, bad source) ticks once per trip, and three analysis steps
+            # settings, the level variants but the default, bad source) ticks once per
+            # trip, and four analysis steps
             n_steps = (
-                len(world.trips) * 6
+                len(world.trips) * (6 + len(LEVEL_VARIANTS) - 1)
                 + (len(world.bad_source_trips) if world.bad_source_trips else 0)
-                + 3
+                + 4
             )
             with progress_bar(f"evaluating {world.name}", total=n_steps) as step:
                 per_world.append(
