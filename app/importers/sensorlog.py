@@ -130,21 +130,16 @@ def import_sensorlog(
     epoch_log_s, offset_s = _logging_epoch(row, utc_offset_s, notes)
     row.boot_s = _boot_offset(row, epoch_log_s, notes)
     streams: dict[str, dict[str, np.ndarray]] = {}
-    acc = _accelerometer(row, notes)
-    if acc is not None:
-        streams["accelerometer"] = acc
-    gyro = _gyroscope(row, notes)
-    if gyro is not None:
-        streams["gyroscope"] = gyro
-    mag = _magnetometer(row, notes)
-    if mag is not None:
-        streams["magnetometer"] = mag
-    gps = _location(row, notes)
-    if gps is not None:
-        streams["gps"] = gps
-    baro = _barometer(row, notes)
-    if baro is not None:
-        streams["barometer"] = baro
+    for stream_name, read in (
+        ("accelerometer", _accelerometer),
+        ("gyroscope", _gyroscope),
+        ("magnetometer", _magnetometer),
+        ("gps", _location),
+        ("barometer", _barometer),
+    ):
+        stream = read(row, notes)
+        if stream is not None:
+            streams[stream_name] = stream
     require_streams(
         streams,
         {

@@ -18,7 +18,8 @@ import numpy as np
 
 from app.roads.errors import RoadsError
 
-_ONEWAY_WORDS = {
+# the oneway words of a GeoJSON road; OSM adds its own (app.roads.osm)
+ONEWAY_WORDS = {
     "yes": 1,
     "true": 1,
     "1": 1,
@@ -87,8 +88,8 @@ def parse_oneway(value: Any, where: str) -> int:
         return int(value)
     if isinstance(value, int | float) and value in (-1, 0, 1):
         return int(value)
-    if isinstance(value, str) and value.strip().lower() in _ONEWAY_WORDS:
-        return _ONEWAY_WORDS[value.strip().lower()]
+    if isinstance(value, str) and value.strip().lower() in ONEWAY_WORDS:
+        return ONEWAY_WORDS[value.strip().lower()]
     raise RoadsError(
         f"{where}: oneway {value!r} is not understood; use yes/true/1, -1/reverse, no/false/0"
     )

@@ -18,7 +18,7 @@ import numpy as np
 import osmium
 
 from app.roads.errors import RoadsError
-from app.roads.features import RoadFeature, clean_coords
+from app.roads.features import ONEWAY_WORDS, RoadFeature, clean_coords
 
 DRIVABLE_HIGHWAYS = frozenset(
     {
@@ -56,18 +56,7 @@ KEPT_TAGS = (
     "access",
 )
 
-_ONEWAY_TAGS = {
-    "yes": 1,
-    "true": 1,
-    "1": 1,
-    "-1": -1,
-    "reverse": -1,
-    "no": 0,
-    "false": 0,
-    "0": 0,
-    "reversible": 0,
-    "alternating": 0,
-}
+_ONEWAY_TAGS = {**ONEWAY_WORDS, "reversible": 0, "alternating": 0}
 
 
 def osm_oneway(tags: dict[str, str]) -> int:

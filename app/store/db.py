@@ -7,7 +7,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, make_url
+from sqlalchemy import Engine, Update, create_engine, event, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
@@ -114,6 +114,13 @@ class Database:
 
     def dispose(self) -> None:
         self.engine.dispose()
+
+
+def updated_one(session: Session, stmt: Update) -> bool:
+    """Run a conditional UPDATE without synchronising the session's objects; True when it
+    changed exactly one row (the caller won the race the condition settles)."""
+    result = session.execute(stmt.execution_options(synchronize_session=False))
+    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
 
 
 def ping(session: Session) -> bool:

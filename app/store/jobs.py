@@ -10,6 +10,7 @@ from datetime import datetime
 from sqlalchemy import case, func, or_, select, text, update
 from sqlalchemy.orm import Session
 
+from app.store.db import updated_one
 from app.store.models import AggregationChunkRow, AggregationJobRow, JobStatus
 
 ALL_SEGMENTS_KEY = "all"
@@ -60,7 +61,8 @@ def create(
 
 def start(session: Session, job_id: str, now: datetime, lease_until: datetime) -> bool:
     """queued (or running with an expired lease) -> running; False if someone else runs it."""
-    result = session.execute(
+    return updated_one(
+        session,
         update(AggregationJobRow)
         .where(
             AggregationJobRow.job_id == job_id,
@@ -70,10 +72,8 @@ def start(session: Session, job_id: str, now: datetime, lease_until: datetime) -
                 & (AggregationJobRow.lease_until < now),
             ),
         )
-        .values(status=JobStatus.RUNNING, started_at=now, updated_at=now, lease_until=lease_until)
-        .execution_options(synchronize_session=False)
+        .values(status=JobStatus.RUNNING, started_at=now, updated_at=now, lease_until=lease_until),
     )
-    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
 
 
 def progress(
@@ -198,17 +198,16 @@ def finish_chunk(
     session: Session, job_id: str, chunk_index: int, n_done: int, n_updated: int, now: datetime
 ) -> bool:
     """Record a chunk's counts once (a chunk run twice counts once); False if it was done."""
-    result = session.execute(
+    return updated_one(
+        session,
         update(AggregationChunkRow)
         .where(
             AggregationChunkRow.job_id == job_id,
             AggregationChunkRow.chunk_index == chunk_index,
             AggregationChunkRow.status == JobStatus.QUEUED,
         )
-        .values(status=JobStatus.SUCCEEDED, n_done=n_done, n_updated=n_updated, updated_at=now)
-        .execution_options(synchronize_session=False)
+        .values(status=JobStatus.SUCCEEDED, n_done=n_done, n_updated=n_updated, updated_at=now),
     )
-    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
 
 
 def chunk_totals(session: Session, job_id: str) -> tuple[int, int, int]:

@@ -14,6 +14,7 @@ from datetime import datetime
 from sqlalchemy import func, select, text, update
 from sqlalchemy.orm import Session
 
+from app.store.db import updated_one
 from app.store.models import PushMessageRow, PushSessionRow, PushSessionStatus
 
 
@@ -143,17 +144,16 @@ def get_part(session: Session, part_id: int) -> PushSessionRow | None:
 
 def claim_part(session: Session, part_id: int, now: datetime, lease_until: datetime) -> bool:
     """Take a due part for finalisation (one conditional UPDATE: one finaliser wins)."""
-    result = session.execute(
+    return updated_one(
+        session,
         update(PushSessionRow)
         .where(
             PushSessionRow.id == part_id,
             PushSessionRow.status.in_((PushSessionStatus.OPEN, PushSessionStatus.CLOSING)),
             PushSessionRow.due_at <= now,
         )
-        .values(status=PushSessionStatus.CLOSING, due_at=lease_until)
-        .execution_options(synchronize_session=False)
+        .values(status=PushSessionStatus.CLOSING, due_at=lease_until),
     )
-    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
 
 
 def close_part(

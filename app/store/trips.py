@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session, undefer
 
 from app.estimation.products import PassProduct
 from app.store.codec import decode_f32, encode_f32
+from app.store.db import updated_one
 from app.store.models import PassRow, TripResultRow, TripRow, TripStatus
 
 
@@ -36,7 +37,8 @@ def claim(session: Session, trip_id: str, token: str, now: datetime, lease_until
 
     One conditional UPDATE, so two workers racing for the same trip cannot both win.
     """
-    result = session.execute(
+    return updated_one(
+        session,
         update(TripRow)
         .where(
             TripRow.trip_id == trip_id,
@@ -48,10 +50,8 @@ def claim(session: Session, trip_id: str, token: str, now: datetime, lease_until
             lease_until=lease_until,
             attempts=TripRow.attempts + 1,
             updated_at=now,
-        )
-        .execution_options(synchronize_session=False)
+        ),
     )
-    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
 
 
 def finish(
@@ -66,7 +66,8 @@ def finish(
     now: datetime,
 ) -> bool:
     """Record the outcome if `token` still holds the lease (else another run took over)."""
-    result = session.execute(
+    return updated_one(
+        session,
         update(TripRow)
         .where(TripRow.trip_id == trip_id, TripRow.lease_token == token)
         .values(
@@ -78,10 +79,8 @@ def finish(
             lease_until=None,
             processed_at=now,
             updated_at=now,
-        )
-        .execution_options(synchronize_session=False)
+        ),
     )
-    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
 
 
 def release(
@@ -106,16 +105,15 @@ def requeue(session: Session, trip_id: str, now: datetime, *, reset_attempts: bo
     values: dict[str, Any] = {"status": TripStatus.QUEUED, "updated_at": now, "reason": None}
     if reset_attempts:
         values["attempts"] = 0
-    result = session.execute(
+    return updated_one(
+        session,
         update(TripRow)
         .where(
             TripRow.trip_id == trip_id,
             or_(TripRow.lease_until.is_(None), TripRow.lease_until < now),
         )
-        .values(lease_token=None, lease_until=None, **values)
-        .execution_options(synchronize_session=False)
+        .values(lease_token=None, lease_until=None, **values),
     )
-    return bool(result.rowcount == 1)  # type: ignore[attr-defined]
 
 
 def stale_trip_ids(
