@@ -42,19 +42,21 @@ def main() -> int:
             for w in WINDOWS_M:
                 dem[w].merge(dem_errors(world, segs, w)[0])
             print(f"seed {seed} done", flush=True)
-    print("\n3RD cut-off (Hz): AE50 / AE90 (deg)")
-    for c, e in third.items():
-        s = e.summary()
-        print(f"  {c:6.3f}  {s['ae50_deg']:.3f} / {s['ae90_deg']:.3f}")
-    best_c = min(third, key=lambda c: third[c].summary()["ae90_deg"] or np.inf)
-    print(f"best 3RD cut-off: {best_c} Hz")
-    print("\nDEM Eq. 6 distance D (m): AE50 / AE90 (deg)")
-    for w, e in dem.items():
-        s = e.summary()
-        print(f"  {w:6.0f}  {s['ae50_deg']:.3f} / {s['ae90_deg']:.3f}")
-    best_w = min(dem, key=lambda w: dem[w].summary()["ae90_deg"] or np.inf)
-    print(f"best DEM distance: {best_w} m")
+    print_best("3RD cut-off (Hz)", third, "6.3f", "3RD cut-off", "Hz")
+    print_best("DEM Eq. 6 distance D (m)", dem, "6.0f", "DEM distance", "m")
     return 0
+
+
+def print_best(
+    title: str, errors: dict[float, ErrorSample], key_format: str, best: str, unit: str
+) -> None:
+    """AE50 / AE90 of each candidate value, then the value of the lowest AE90."""
+    print(f"\n{title}: AE50 / AE90 (deg)")
+    for key, e in errors.items():
+        s = e.summary()
+        print(f"  {key:{key_format}}  {s['ae50_deg']:.3f} / {s['ae90_deg']:.3f}")
+    chosen = min(errors, key=lambda k: errors[k].summary()["ae90_deg"] or np.inf)
+    print(f"best {best}: {chosen} {unit}")
 
 
 if __name__ == "__main__":

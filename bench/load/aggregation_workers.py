@@ -39,6 +39,7 @@ from app.processing import aggregation  # noqa: E402
 from app.processing.queue import CeleryTaskQueue  # noqa: E402
 from app.store import Database  # noqa: E402
 from app.store.models import AggregationJobRow, SegmentEstimateRow  # noqa: E402
+from workers.launch import worker_command  # noqa: E402
 
 
 def start_workers(n: int, env: dict[str, str]) -> list[subprocess.Popen[bytes]]:
@@ -49,21 +50,7 @@ def start_workers(n: int, env: dict[str, str]) -> list[subprocess.Popen[bytes]]:
         logs.append(log)
         procs.append(
             subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "celery",
-                    "-A",
-                    "workers.celery_app",
-                    "worker",
-                    "--loglevel=INFO",
-                    "--concurrency=1",
-                    "--pool=prefork",
-                    "-n",
-                    f"agg{i}@%h",
-                    "--without-gossip",
-                    "--without-mingle",
-                ],
+                worker_command(f"agg{i}"),
                 cwd=ROOT,
                 env=env,
                 stdout=log.open("wb"),

@@ -7,6 +7,7 @@ The benchmarks are bounded in time (`wrk -d`) and in count (the Lua scripts stop
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
@@ -35,6 +36,27 @@ PG_DEFAULT = os.environ.get(
     "ROADGRADE_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 )
 REDIS_DEFAULT = os.environ.get("ROADGRADE_TEST_REDIS_URL", "redis://127.0.0.1:6379/14")
+
+
+def wrk_arguments(
+    doc: str | None,
+    *,
+    duration_s: int,
+    connections: int,
+    grid: int | None = None,
+    api_workers: int | None = None,
+) -> argparse.ArgumentParser:
+    """The command line of a wrk benchmark, with its docstring as help: --grid (the seeded
+    grid's size, when given), --duration-s and --connections (wrk's), --api-workers (when
+    given); the benchmark adds its own options after these."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawTextHelpFormatter)
+    if grid is not None:
+        ap.add_argument("--grid", type=int, default=grid)
+    ap.add_argument("--duration-s", type=int, default=duration_s)
+    ap.add_argument("--connections", type=int, default=connections)
+    if api_workers is not None:
+        ap.add_argument("--api-workers", type=int, default=api_workers)
+    return ap
 
 
 def free_port() -> int:

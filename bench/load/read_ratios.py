@@ -38,7 +38,7 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
 from bench_service import seed_segments  # noqa: E402
-from common import OUT, api_process, postgis_database, run_wrk, write_result  # noqa: E402
+from common import OUT, api_process, postgis_database, run_wrk, write_result, wrk_arguments  # noqa: E402
 
 from app.api.params import parse_bbox  # noqa: E402
 from app.store import Database  # noqa: E402
@@ -114,10 +114,7 @@ def wrk_figures(base: str, paths_file: Path, args: argparse.Namespace) -> dict[s
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--grid", type=int, default=100)
-    ap.add_argument("--duration-s", type=int, default=15)
-    ap.add_argument("--connections", type=int, default=32)
+    ap = wrk_arguments(__doc__, grid=100, duration_s=15, connections=32)
     ap.add_argument("--paths", type=int, default=400)
     ap.add_argument("--span-blocks", type=int, default=5)
     ap.add_argument(

@@ -2,6 +2,8 @@
 -- seeded street grid (READ_SPAN_DEG square, inside READ_EXTENT_DEG from 7.0E 43.0N), with or
 -- without profiles (READ_PROFILE).
 
+local here = debug.getinfo(1, "S").source:match("^@(.*/)") or "./"
+local report = dofile(here .. "report.lua")
 local threads = {}
 counts = {}
 
@@ -41,15 +43,5 @@ function response(status, headers, body)
 end
 
 function done(summary, latency, requests)
-  local total = {}
-  for _, t in ipairs(threads) do
-    for k, v in pairs(t:get("counts")) do
-      total[k] = (total[k] or 0) + v
-    end
-  end
-  local parts = {}
-  for k, v in pairs(total) do
-    parts[#parts + 1] = string.format('"%s": %d', k, v)
-  end
-  io.write("RESULT {" .. table.concat(parts, ", ") .. "}\n")
+  report.print_counts(threads)
 end

@@ -12,7 +12,6 @@ latency percentiles; results in out/load/reads.json.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -24,7 +23,7 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
 from bench_service import seed_segments  # noqa: E402
-from common import api_process, postgis_database, run_wrk, write_result  # noqa: E402
+from common import api_process, postgis_database, run_wrk, write_result, wrk_arguments  # noqa: E402
 
 from app.store import Database  # noqa: E402
 
@@ -32,11 +31,7 @@ SPACING_DEG = 0.0005  # bench_service.grid_geojson's default
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--grid", type=int, default=225)
-    ap.add_argument("--duration-s", type=int, default=60)
-    ap.add_argument("--connections", type=int, default=8)
-    ap.add_argument("--api-workers", type=int, default=2)
+    ap = wrk_arguments(__doc__, grid=225, duration_s=60, connections=8, api_workers=2)
     ap.add_argument("--span-blocks", type=int, default=5)
     args = ap.parse_args()
 

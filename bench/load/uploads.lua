@@ -6,6 +6,8 @@
 -- the load generator only concatenates bytes. Tokens rotate over many devices.
 -- Environment: LOAD_DIR (prefixes.bin, rest.bin, tokens.txt), LOAD_MAX_REQUESTS.
 
+local here = debug.getinfo(1, "S").source:match("^@(.*/)") or "./"
+local report = dofile(here .. "report.lua")
 local threads = {}
 
 function setup(thread)
@@ -63,16 +65,5 @@ function response(status, headers, body)
 end
 
 function done(summary, latency, requests)
-  local total = {}
-  for _, t in ipairs(threads) do
-    local c = t:get("counts")
-    for k, v in pairs(c) do
-      total[k] = (total[k] or 0) + v
-    end
-  end
-  local parts = {}
-  for k, v in pairs(total) do
-    parts[#parts + 1] = string.format('"%s": %d', k, v)
-  end
-  io.write("RESULT {" .. table.concat(parts, ", ") .. "}\n")
+  report.print_counts(threads)
 end

@@ -17,7 +17,6 @@ Results: out/load/uploads.json.
 
 from __future__ import annotations
 
-import argparse
 import gzip
 import hashlib
 import struct
@@ -40,6 +39,7 @@ from common import (
     postgis_database,
     run_wrk,
     write_result,
+    wrk_arguments,
 )
 
 from app.simulation import generate, get_scenario
@@ -76,10 +76,7 @@ def prepare(folder: Path, doc: dict[str, Any], n: int, run: str) -> tuple[int, i
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--duration-s", type=int, default=300)
-    ap.add_argument("--connections", type=int, default=4)
-    ap.add_argument("--api-workers", type=int, default=2)
+    ap = wrk_arguments(__doc__, duration_s=300, connections=4, api_workers=2)
     ap.add_argument("--devices", type=int, default=64)
     ap.add_argument("--max-requests", type=int, default=20_000)
     args = ap.parse_args()
