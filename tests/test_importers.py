@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import orjson
 import pytest
+from pushdata import push_batches
 from test_importers_hostile import RELATIVE_ALTITUDE_ONLY, without_barometer
 
 from app.importers import (
@@ -567,15 +568,7 @@ def push_messages_from_zip(zip_path: Path, batch_s: float = 1.0) -> list[dict[st
                 continue  # push sends what is measured during the session
             values = {k: float(cols[k][i]) for k in keys}
             samples.append((int(t), {"name": sensor.lower(), "time": int(t), "values": values}))
-    samples.sort(key=lambda s: s[0])
-    t0 = samples[0][0]
-    batches: dict[int, list[dict[str, Any]]] = {}
-    for t, entry in samples:
-        batches.setdefault(int((t - t0) / 1e9 // batch_s), []).append(entry)
-    return [
-        {"messageId": i, "sessionId": "s-1", "deviceId": "dev-42", "payload": payload}
-        for i, (_, payload) in enumerate(sorted(batches.items()))
-    ]
+    return push_batches(samples, "s-1", "dev-42", batch_s)
 
 
 @pytest.fixture(scope="module")

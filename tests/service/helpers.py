@@ -11,7 +11,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -33,6 +32,7 @@ from app.processing.uploads import accept_trip
 from app.store import Database, utcnow
 from app.store import devices as store_devices
 from app.trips.parse import TripLimits
+from workers.launch import worker_command
 
 if TYPE_CHECKING:
     from .conftest import LiveServer, World
@@ -49,6 +49,14 @@ def sql(url: str, statement: str, **params: Any) -> list[Any]:
         rows = list(result) if result.returns_rows else []
     engine.dispose()
     return rows
+
+
+def stored_trip(url: str, trip_id: str) -> tuple[Any, str, str]:
+    """A stored trip's raw upload as kept: (raw_gzip, content_type, device_id)."""
+    ((raw, media, device),) = sql(
+        url, "SELECT raw_gzip, content_type, device_id FROM trips WHERE trip_id = :t", t=trip_id
+    )
+    return raw, media, device
 
 
 def wait_until(
@@ -163,6 +171,29 @@ def constant_estimate(segment_id: str, length_m: float, grade_deg: float) -> Seg
         counts=(5, 4, 4),
         source_weights={"a": 0.5, "b": 0.5},
     )
+
+
+def save_estimates(
+    url: str,
+    estimate: Callable[[int, str, float], tuple[SegmentEstimate, int]],
+    digest: str = "d",
+) -> list[str]:
+    """Store ``estimate(k, segment_id, length_m)`` -> (estimate, n_devices) for the k-th of
+    every segment, in segment id order, in one transaction; the segment ids."""
+    from app.store import segments as store_segments
+
+    db = Database(url)
+    with db.unit_of_work() as s:
+        ids = store_segments.all_ids(s)
+        for k, seg_id in enumerate(ids):
+            seg = store_segments.get(s, seg_id)
+            assert seg is not None
+            est, n_devices = estimate(k, seg_id, seg.length_m)
+            store_segments.save_estimate(
+                s, est, n_devices=n_devices, version="v", digest=digest, now=utcnow()
+            )
+    db.dispose()
+    return ids
 
 
 def publish_constant_grades(db_url: str, grades: dict[str, float | None], hidden: set[str]) -> None:
@@ -309,21 +340,7 @@ class CeleryWorker:
         )
         env.update(env_overrides)
         log_path = tmp_path / f"celery-{name}.log"
-        cmd = [
-            sys.executable,
-            "-m",
-            "celery",
-            "-A",
-            "workers.celery_app",
-            "worker",
-            "--loglevel=INFO",
-            "--concurrency=1",
-            "--pool=prefork",
-            "-n",
-            f"{name}@%h",
-            "--without-gossip",
-            "--without-mingle",
-        ]
+        cmd = worker_command(name)
         if beat:
             cmd += ["-B", "-s", str(tmp_path / f"beat-{name}")]
         proc = subprocess.Popen(

@@ -135,13 +135,19 @@ def test_aggregation_jobs_are_not_duplicated(server: LiveServer) -> None:
         assert op.post("/v1/admin/aggregations", json={"segment_ids": "x"}).status_code == 422
 
 
-def test_reprocess(server: LiveServer) -> None:
+def upload_and_reprocess(server: LiveServer, trip_id: str) -> None:
+    """A trip uploaded by a new device, then requeued by the operator (202, queued)."""
     _, token = server.new_device()
     with server.client(token) as dev:
-        dev.post("/v1/trips", content=trip_bytes(trip_doc("rp")), headers=JSON)
+        dev.post("/v1/trips", content=trip_bytes(trip_doc(trip_id)), headers=JSON)
     with server.operator as op:
-        r = op.post("/v1/admin/trips/rp/reprocess")
-        assert r.status_code == 202 and r.json() == {"trip_id": "rp", "status": "queued"}
+        r = op.post(f"/v1/admin/trips/{trip_id}/reprocess")
+        assert r.status_code == 202 and r.json() == {"trip_id": trip_id, "status": "queued"}
+
+
+def test_reprocess(server: LiveServer) -> None:
+    upload_and_reprocess(server, "rp")
+    with server.operator as op:
         assert op.post("/v1/admin/trips/none/reprocess").status_code == 404
 
 
@@ -179,12 +185,7 @@ def test_reprocess_by_api_and_cli_is_one_trip_manager_call(
     monkeypatch.setattr(
         processing_queue.CeleryTaskQueue, "from_settings", classmethod(lambda cls, s: Recorder())
     )
-    _, token = server.new_device()
-    with server.client(token) as dev:
-        dev.post("/v1/trips", content=trip_bytes(trip_doc("rp2")), headers=JSON)
-    with server.operator as op:
-        r = op.post("/v1/admin/trips/rp2/reprocess")
-        assert r.status_code == 202 and r.json() == {"trip_id": "rp2", "status": "queued"}
+    upload_and_reprocess(server, "rp2")
     monkeypatch.setenv("ROADGRADE_DATABASE_URL", server.settings.store.resolved_database_url)
     monkeypatch.setenv("ROADGRADE_REDIS_URL", "redis://127.0.0.1:1/0")  # never connected
     _register()

@@ -12,11 +12,9 @@ import numpy as np
 import pytest
 
 from app.estimation.products import SegmentEstimate
-from app.store import Database, utcnow
-from app.store import segments as store_segments
 
 from .conftest import LiveServer
-from .helpers import grid_roads, metre_estimate
+from .helpers import grid_roads, metre_estimate, save_estimates
 
 
 def ramp_estimate(segment_id: str, length_m: float) -> SegmentEstimate:
@@ -41,21 +39,9 @@ def ramp_estimate(segment_id: str, length_m: float) -> SegmentEstimate:
 def world(server_factory: Callable[..., LiveServer], db_url: str) -> tuple[LiveServer, list[str]]:
     srv = server_factory(db_url, min_devices=3, max_bbox_deg2=0.01, max_page_size=5)
     srv.import_roads(grid_roads(4))
-    db = Database(db_url)
-    with db.unit_of_work() as s:
-        ids = store_segments.all_ids(s)
-        for k, seg_id in enumerate(ids):
-            seg = store_segments.get(s, seg_id)
-            assert seg is not None
-            store_segments.save_estimate(
-                s,
-                ramp_estimate(seg_id, seg.length_m),
-                n_devices=2 if k == 0 else 3,
-                version="v",
-                digest="d",
-                now=utcnow(),
-            )
-    db.dispose()
+    ids = save_estimates(
+        db_url, lambda k, seg_id, length_m: (ramp_estimate(seg_id, length_m), 2 if k == 0 else 3)
+    )
     return srv, ids
 
 

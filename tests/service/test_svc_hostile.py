@@ -38,6 +38,18 @@ from .tripdata import trip_doc
 
 JSON = {"Content-Type": "application/json"}
 
+
+def sqlite_server(
+    tmp_path_factory: pytest.TempPathFactory, name: str, **overrides: Any
+) -> LiveServer:
+    """A live server on a fresh, migrated SQLite database `name`.db in a temporary folder of
+    its own, with `overrides` of the test settings."""
+    tmp: Path = tmp_path_factory.mktemp(name)
+    url = f"sqlite:///{tmp / f'{name}.db'}"
+    migrate.upgrade(url)
+    return start_server(make_settings(url, tmp, **overrides))
+
+
 # --- 1. schemathesis with every check --------------------------------------------------------
 
 schema = schemathesis.openapi.from_dict(
@@ -47,19 +59,14 @@ schema = schemathesis.openapi.from_dict(
 
 @pytest.fixture(scope="module")
 def checked_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LiveServer, str]]:
-    tmp: Path = tmp_path_factory.mktemp("hostile")
-    url = f"sqlite:///{tmp / 'hostile.db'}"
-    migrate.upgrade(url)
     # the rate limits are tested on their own (test_svc_access); here they would only turn
     # the generated requests into 429s
-    srv = start_server(
-        make_settings(
-            url,
-            tmp,
-            max_bbox_deg2=0.5,
-            rate_limit_uploads_per_min=0,
-            rate_limit_requests_per_min=0,
-        )
+    srv = sqlite_server(
+        tmp_path_factory,
+        "hostile",
+        max_bbox_deg2=0.5,
+        rate_limit_uploads_per_min=0,
+        rate_limit_requests_per_min=0,
     )
     srv.import_roads(grid_roads(3))
     _, token = srv.new_device("fuzzer")
@@ -115,17 +122,12 @@ MIB = 1 << 20
 
 @pytest.fixture(scope="module")
 def capped(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LiveServer, str]]:
-    tmp: Path = tmp_path_factory.mktemp("capped")
-    url = f"sqlite:///{tmp / 'capped.db'}"
-    migrate.upgrade(url)
-    srv = start_server(
-        make_settings(
-            url,
-            tmp,
-            max_upload_bytes=MAX_UPLOAD,
-            max_decompressed_bytes=MAX_DECOMPRESSED,
-            rate_limit_uploads_per_min=0,
-        )
+    srv = sqlite_server(
+        tmp_path_factory,
+        "capped",
+        max_upload_bytes=MAX_UPLOAD,
+        max_decompressed_bytes=MAX_DECOMPRESSED,
+        rate_limit_uploads_per_min=0,
     )
     _, token = srv.new_device("hostile")
     yield srv, token
@@ -438,10 +440,9 @@ HOSTILE_BAROMETERS: dict[str, tuple[Callable[[dict[str, Any]], None], str]] = {
 @pytest.fixture(scope="module")
 def processing(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LiveServer, str]]:
     """The API with its in-process worker, so that uploads are processed."""
-    tmp: Path = tmp_path_factory.mktemp("processing")
-    url = f"sqlite:///{tmp / 'processing.db'}"
-    migrate.upgrade(url)
-    srv = start_server(make_settings(url, tmp, worker="inprocess", rate_limit_uploads_per_min=0))
+    srv = sqlite_server(
+        tmp_path_factory, "processing", worker="inprocess", rate_limit_uploads_per_min=0
+    )
     _, token = srv.new_device("barometer")
     yield srv, token
     srv.stop()

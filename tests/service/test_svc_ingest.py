@@ -21,6 +21,7 @@ import numpy as np
 import orjson
 import pytest
 import sqlalchemy as sa
+from pushdata import push_batches
 from shared_data import require_shared
 
 from app.importers import assemble_sensorlogger_push
@@ -29,12 +30,13 @@ from app.processing.push import push_trip_id
 from app.trips.parse import TripLimits
 
 from .conftest import LiveServer, World
-from .helpers import CeleryWorker
+from .helpers import CeleryWorker, stored_trip
 
 pytestmark = pytest.mark.timeout(180)
 
 PUSH = "/v1/ingest/sensorlogger"
 IOS_ZIP = "sensorlogger-ios-waterways/SensorLogger-2025-04-28_22-04-35.zip"
+DEVICE_NAME = "sl-device-7"  # the deviceId of the pushed messages
 
 
 def read_zip_csv(data: bytes, name: str) -> list[dict[str, str]]:
@@ -56,21 +58,7 @@ def messages_from_export(
             values = {k: float(v) for k, v in row.items() if k not in ("time", "seconds_elapsed")}
             t = int(row["time"])
             samples.append((t, {"name": sensor.lower(), "time": t, "values": values}))
-    return batches(samples, session_id, batch_s)
-
-
-def batches(
-    samples: list[tuple[int, dict[str, Any]]], session_id: str, batch_s: float
-) -> list[dict[str, Any]]:
-    samples.sort(key=lambda s: s[0])
-    t0 = samples[0][0]
-    groups: dict[int, list[dict[str, Any]]] = {}
-    for t, entry in samples:
-        groups.setdefault(int((t - t0) / 1e9 // batch_s), []).append(entry)
-    return [
-        {"messageId": i, "sessionId": session_id, "deviceId": "sl-device-7", "payload": payload}
-        for i, (_, payload) in enumerate(sorted(groups.items()))
-    ]
+    return push_batches(samples, session_id, DEVICE_NAME, batch_s)
 
 
 @pytest.fixture(scope="module")
@@ -151,16 +139,8 @@ def test_a_real_recording_pushed_out_of_order_and_retried_becomes_one_trip(
         part["sensors"]
     )
     # the stored raw trip is the batches themselves; decoding it gives the ordered assembly
-    engine = sa.create_engine(db_url)
-    with engine.connect() as conn:
-        raw, media, owner = conn.execute(
-            sa.text("SELECT raw_gzip, content_type, device_id FROM trips WHERE trip_id = :t"),
-            {"t": trip_id},
-        ).one()
-        kept = conn.execute(
-            sa.text("SELECT count(*) FROM push_messages WHERE body_gzip IS NOT NULL")
-        ).scalar_one()
-    engine.dispose()
+    raw, media, owner = stored_trip(db_url, trip_id)
+    kept = count(db_url, "SELECT count(*) FROM push_messages WHERE body_gzip IS NOT NULL")
     assert media == PUSH_MEDIA_TYPE and owner == device_id
     assert kept == 0  # the trip holds the batches now
     decoded = decode_trip(gzip.decompress(raw), media, TripLimits())
@@ -357,7 +337,7 @@ def drive_messages(doc: dict[str, Any], batch_s: float = 10.0) -> list[dict[str,
             "altitude": g["altitude"][i],
         }
         samples.append((ns, {"name": "location", "time": ns, "values": values}))
-    return batches(samples, "drive-1", batch_s)
+    return push_batches(samples, "drive-1", DEVICE_NAME, batch_s)
 
 
 @pytest.mark.slow
@@ -372,13 +352,7 @@ def test_a_drive_pushed_live_is_processed_into_passes(
         sweep_interval_s=0.3,
         min_devices=1,
     )
-    with srv.operator as op:
-        r = op.post(
-            "/v1/admin/roads",
-            content=small_world.roads_bytes,
-            headers={"Content-Type": "application/geo+json"},
-        )
-        assert r.status_code == 201
+    srv.import_roads(small_world.roads_bytes)
     device_id, token = srv.new_device()
     doc = orjson.loads(gzip.decompress(small_world.trip_paths[0].read_bytes()))
     msgs = drive_messages(doc)

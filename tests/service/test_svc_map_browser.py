@@ -69,13 +69,8 @@ def published(
         min_devices=2,
         aggregation_interval_s=3600,
     )
+    srv.import_roads(small_world.roads_bytes)
     with srv.operator as op:
-        r = op.post(
-            "/v1/admin/roads",
-            content=small_world.roads_bytes,
-            headers={"Content-Type": "application/geo+json"},
-        )
-        assert r.status_code == 201
         tokens = {
             phone: op.post("/v1/admin/devices", json={"label": phone}).json()["token"]
             for phone in sorted(set(small_world.device_of.values()))

@@ -20,12 +20,12 @@ import sqlalchemy as sa
 
 from app.api.responses import GeoJSONResponse
 from app.processing.exports import segment_feature
-from app.store import Database, migrate, utcnow
+from app.store import Database, migrate
 from app.store import segments as store_segments
 from app.store.bbox import BBox
 
 from .conftest import LiveServer
-from .helpers import grid_roads, metre_estimate, sql
+from .helpers import grid_roads, metre_estimate, save_estimates, sql
 
 MIN_DEVICES = 3
 BBOX = BBox(7.3995, 43.6995, 7.4035, 43.7035)
@@ -56,18 +56,12 @@ def noisy_estimate(segment_id: str, length_m: float, seed: int, n_devices: int =
 
 def save_all(url: str, seed: int) -> list[str]:
     """Store an estimate for every segment (the first one below the device threshold)."""
-    db = Database(url)
-    with db.unit_of_work() as s:
-        ids = store_segments.all_ids(s)
-        for k, seg_id in enumerate(ids):
-            seg = store_segments.get(s, seg_id)
-            assert seg is not None
-            est = noisy_estimate(seg_id, seg.length_m, seed + k, 2 if k == 0 else MIN_DEVICES)
-            store_segments.save_estimate(
-                s, est, n_devices=est.n_devices, version="v", digest=f"d{seed}", now=utcnow()
-            )
-    db.dispose()
-    return ids
+
+    def estimate(k: int, seg_id: str, length_m: float) -> tuple[Any, int]:
+        est = noisy_estimate(seg_id, length_m, seed + k, 2 if k == 0 else MIN_DEVICES)
+        return est, est.n_devices
+
+    return save_estimates(url, estimate, digest=f"d{seed}")
 
 
 def reference_feature(url: str, segment_id: str) -> bytes | None:

@@ -15,12 +15,12 @@ import httpx
 import numpy as np
 import orjson
 import pytest
-import sqlalchemy as sa
 from shared_data import require_shared
 
 from app.importers import import_sensorlogger
 
 from .conftest import LiveServer
+from .helpers import stored_trip
 
 ZIP = {"Content-Type": "application/zip"}
 
@@ -51,13 +51,7 @@ def pune_zip() -> bytes:
 
 
 def stored(url: str, trip_id: str) -> tuple[str, dict, str]:
-    engine = sa.create_engine(url)
-    with engine.connect() as conn:
-        raw, media, device = conn.execute(
-            sa.text("SELECT raw_gzip, content_type, device_id FROM trips WHERE trip_id = :t"),
-            {"t": trip_id},
-        ).one()
-    engine.dispose()
+    raw, media, device = stored_trip(url, trip_id)
     return media, orjson.loads(gzip.decompress(raw)), device
 
 
