@@ -167,18 +167,25 @@ class HeightProfile:
         phi = np.cumsum(hat * np.cos(rad)[:, None], axis=0) * step_m
         return cls(x_m, h, cos_int, chain, int(chain.max()) + 1, knots, phi)
 
-    def at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Profile columns at distances `s_m`: (ok mask, h, chain, rows of [C, Phi_0..J])."""
+    def height_at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ok mask, h) at distances `s_m`: inside the grid and on a chain."""
         step = float(self.x_m[1] - self.x_m[0]) if self.x_m.size > 1 else 1.0
         i = np.clip(np.round((s_m - self.x_m[0]) / step).astype(np.int64), 0, self.x_m.size - 1)
         inside = (s_m >= self.x_m[0] - step) & (s_m <= self.x_m[-1] + step)
-        ok = inside & (self.chain[i] >= 0)
-        h = np.interp(s_m, self.x_m, self.h_m)
-        cols = np.column_stack(
-            [np.interp(s_m, self.x_m, self.cos_m)]
-            + [np.interp(s_m, self.x_m, self.phi[:, j]) for j in range(self.phi.shape[1])]
-        )
-        return ok, h, self.chain[i], cols
+        return inside & (self.chain[i] >= 0), np.interp(s_m, self.x_m, self.h_m)
+
+    def at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Profile columns at distances `s_m`: (ok mask, h, chain, rows of [C, Phi_0..J])."""
+        ok, h = self.height_at(s_m)
+        step = float(self.x_m[1] - self.x_m[0]) if self.x_m.size > 1 else 1.0
+        pos = np.clip((s_m - self.x_m[0]) / step, 0.0, self.x_m.size - 1.0)
+        i0 = np.minimum(pos.astype(np.int64), max(self.x_m.size - 2, 0))
+        f = np.clip(pos - i0, 0.0, 1.0)[:, None]
+        i1 = np.minimum(i0 + 1, self.x_m.size - 1)
+        table = np.column_stack([self.cos_m, self.phi])  # (m, 1 + J), linear between grid points
+        cols = table[i0] * (1.0 - f) + table[i1] * f
+        chain = self.chain[np.clip(np.round(pos).astype(np.int64), 0, self.x_m.size - 1)]
+        return ok, h, chain, cols
 
 
 @dataclass
@@ -196,6 +203,7 @@ class _Block:
     field_length_m: float = 0.0
     robust: bool = True
     w: np.ndarray = field(default_factory=lambda: np.zeros(0))  # robust weights
+    _factor: tuple[bytes, np.ndarray] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.w.size != self.y.size:
@@ -211,12 +219,21 @@ class _Block:
         keep = self.w > 0
         X, y, sig = self.X[keep], self.y[keep], self.sigma[keep]
         if self.xy_m is not None:
-            xy = self.xy_m[keep]
-            d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1)
-            K = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
-            K[np.diag_indices_from(K)] += sig**2
-            L = np.linalg.cholesky(K)
-            return np.linalg.solve(L, X), np.linalg.solve(L, y)
+            from scipy.linalg import solve_triangular
+
+            key = keep.tobytes()
+            if self._factor is None or self._factor[0] != key:
+                xy = self.xy_m[keep]
+                d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1)
+                K = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
+                K[np.diag_indices_from(K)] += sig**2
+                # the factor is reused while the same observations are kept
+                self._factor = (key, np.linalg.cholesky(K))
+            L = self._factor[1]
+            return (
+                solve_triangular(L, X, lower=True, check_finite=False),
+                solve_triangular(L, y, lower=True, check_finite=False),
+            )
         Xs, ys = X / sig[:, None], y / sig
         if self.t_s is None or self.tau_s <= 0 or y.size < 2:
             return Xs, ys
@@ -271,18 +288,12 @@ class _Design:
 def _bin_rows(
     t_s: np.ndarray, values: list[np.ndarray], bin_s: float
 ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Average samples (and their design rows) into bins of `bin_s` seconds."""
+    """Average (n,) samples into bins of `bin_s` seconds (times increasing)."""
     if bin_s <= 0:
         return t_s, values
     k = np.floor((t_s - t_s[0]) / bin_s).astype(np.int64)
     _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
-    out = []
-    for v in [t_s, *values]:
-        v2 = v.reshape(v.shape[0], -1)
-        tot = np.zeros((cnt.size, v2.shape[1]))
-        np.add.at(tot, inv, v2)
-        m = tot / cnt[:, None]
-        out.append(m.reshape((cnt.size, *v.shape[1:])))
+    out = [np.bincount(inv, weights=v, minlength=cnt.size) / cnt for v in [t_s, *values]]
     return out[0], out[1:]
 
 
@@ -453,28 +464,33 @@ def _barometer_block(
     t = t[inside]
     height = pressure_to_height_m(baro.pressure_hpa[inside])
     s = on_s(t)  # type: ignore[operator]
-    ok, h, X = design.rows(s)
+    ok, h = design.profile.height_at(s)
     if ok.sum() < params.min_barometer_samples:
         return None
-    t, height, h, X = t[ok], height[ok], h[ok], X[ok]
+    t, s, height, h = t[ok], s[ok], height[ok], h[ok]
     v = np.interp(t, timeline_t_s, speed_mps)
+    # bins of barometer_bin_s: the observation (barometric minus profile height) and the terms
+    # averaged per sample; the profile's smooth columns (C, Phi) taken at the bin's mean s
+    tb, (sb, yb, v2b, hb) = _bin_rows(t, [s, height - h, v * v, h], params.barometer_bin_s)
+    if yb.size < 3:
+        return None
+    okb, _, X = design.rows(sb)
+    tb, sb, yb, v2b, hb, X = tb[okb], sb[okb], yb[okb], v2b[okb], hb[okb], X[okb]
+    if yb.size < 3:
+        return None
     t_mid = 0.5 * (float(t[0]) + float(t[-1]))
     terms = {
-        "baro_constant": np.ones(t.size),
-        "baro_weather_m_per_h": (t - t_mid) / 3600.0,
-        "baro_cabin_m_per_mps2": v * v,
-        "baro_scale": h - h.mean(),
+        "baro_constant": np.ones(tb.size),
+        "baro_weather_m_per_h": (tb - t_mid) / 3600.0,
+        "baro_cabin_m_per_mps2": v2b,
+        "baro_scale": hb - float(h.mean()),
     }
     cols = [design.term(name) for name in terms]
     X = design.widen(X)
     for col, values in zip(cols, terms.values(), strict=True):
         X[:, col] = values
-    y = height - h
-    tb, (yb, Xb) = _bin_rows(t, [y, X], params.barometer_bin_s)
-    if yb.size < 3:
-        return None
     sigma = np.full(yb.size, params.barometer_sigma_m)
-    return _Block("barometer", Xb, yb, sigma, t_s=tb, tau_s=params.barometer_tau_s)
+    return _Block("barometer", X, yb, sigma, t_s=tb, tau_s=params.barometer_tau_s)
 
 
 def _dem_block(
