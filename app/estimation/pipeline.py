@@ -438,16 +438,14 @@ def fit_offset(s: TripState) -> TripState:
     fit) and `level` (the joint fit's report, None when it did not run); 0 and "none" without
     any source (noted).
     """
-    notes: list[str] = []
     p = s.params
-    s.offset_deg, s.offset_method = trip_offset(
-        s.track, s.track_lon_deg, s.track_lat_deg, s.dem, p.offset, notes
-    )
     s.level = None
     if p.height.enabled and p.offset.method == "elevation":
         s.level = _joint_level(s)
     if s.level is None:
-        s.notes.extend(notes)
+        s.offset_deg, s.offset_method = trip_offset(
+            s.track, s.track_lon_deg, s.track_lat_deg, s.dem, p.offset, s.notes
+        )
         return s
     s.offset_deg, s.offset_method = s.level.offset_deg, "heights"
     s.notes.append(
