@@ -149,6 +149,10 @@ def test_fleet_over_http_matches_truth(served: tuple[str, Path], small_world: Wo
     ).json()["summary"]
     assert summary["segments_covered"] >= 1 and summary["anchors_found"] > 0
     assert summary["calibration_quality"] is not None
+    # which height sources carried the trip's level, and its standard error (issue 9)
+    assert summary["offset_method"] == "heights", summary["notes"]
+    assert "gnss" in summary["level_sources"] and summary["offset_se_deg"] is not None
+    assert summary["offset_se_deg"] < 0.5
 
 
 def test_demo_command_runs_end_to_end(tmp_path: Path) -> None:

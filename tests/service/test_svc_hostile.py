@@ -481,6 +481,8 @@ def test_a_hostile_barometer_is_dropped_with_a_note_never_refused(
         without = _finished(dev, f"clean-{name}")
     # the trip fares exactly as it does without the barometer, and says what was dropped
     assert (got["status"], got.get("reason")) == (without["status"], without.get("reason"))
+    # ...and the garbage never drags the offset
+    assert got["summary"]["offset_deg"] == without["summary"]["offset_deg"]
     baro_notes = [n for n in got["summary"]["notes"] if n.startswith("streams.barometer")]
     assert len(baro_notes) == 1 and note in baro_notes[0], got["summary"]["notes"]
     assert baro_notes[0].endswith(
