@@ -80,6 +80,10 @@ def test_trip_only_mode_writes_one_profile_along_the_path(small_world, tmp_path:
     grade = f["properties"]["profile"]["grade_deg"]
     assert len(f["geometry"]["coordinates"]) == len(grade) > 2000
     assert sum(v is not None for v in grade) > 0.9 * len(grade)
+    # what set the profile's level: the phone's own heights, with a standard error
+    level = f["properties"]["level"]
+    assert level["method"] == "heights" and level["offset_se_deg"] is not None
+    assert "gnss" in level["sources"]
 
 
 def test_bad_trip_file_is_one_clear_line(tmp_path: Path) -> None:

@@ -54,6 +54,7 @@ def estimate_cmd(
     from app.estimation.export import (
         feature_collection,
         individual_features,
+        level_summary,
         segment_feature,
         track_feature,
     )
@@ -90,7 +91,7 @@ def estimate_cmd(
         ]
     else:
         feats = [
-            track_feature(r.trip_id, r.track, params.aggregation.output_step_m)
+            track_feature(r.trip_id, r.track, params.aggregation.output_step_m, level_summary(r))
             for r in processed
             if r.track is not None
         ]
@@ -109,7 +110,11 @@ def estimate_cmd(
                 feats_i = individual_features(r, network, params.aggregation.output_step_m)
             else:
                 assert r.track is not None
-                feats_i = [track_feature(r.trip_id, r.track, params.aggregation.output_step_m)]
+                feats_i = [
+                    track_feature(
+                        r.trip_id, r.track, params.aggregation.output_step_m, level_summary(r)
+                    )
+                ]
             (individual / f"{_safe_name(r.trip_id)}.geojson").write_bytes(
                 orjson.dumps(feature_collection(feats_i, trip_id=r.trip_id, **r.summary()))
             )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -80,14 +81,18 @@ def individual_features(result: TripResult, network: Any, step_m: float) -> list
     return feats
 
 
-def track_feature(trip_id: str, track: TrackProfile, step_m: float = 1.0) -> dict[str, Any]:
+def track_feature(
+    trip_id: str, track: TrackProfile, step_m: float = 1.0, level: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """The trip-only profile: a LineString through the profile's points (one coordinate per
-    profile value), distances measured along the trip by its speed (odometer)."""
+    profile value), distances measured along the trip by its speed (odometer). `level`: what
+    set the profile's level (offset, its standard error, the sources' shares), added as is."""
     k = max(round(step_m / track.step_m), 1)
     n = track.grade_deg.size // k
     g = track.grade_deg[: n * k].reshape(n, k)
     cnt = np.isfinite(g).sum(axis=1)
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN bins: NaN, as intended
         grade = np.where(cnt > 0, np.nanmean(g, axis=1), np.nan)
     lon = track.lon_deg[: n * k : k]
     lat = track.lat_deg[: n * k : k]
@@ -103,7 +108,19 @@ def track_feature(trip_id: str, track: TrackProfile, step_m: float = 1.0) -> dic
             "n_trips": 1,
             "profile": {"step_m": float(step_m), "grade_deg": _nullable(grade)},
             "distance": "along the trip, from its speed",
+            **({"level": level} if level is not None else {}),
         },
+    }
+
+
+def level_summary(result: TripResult) -> dict[str, Any]:
+    """What set a trip's level: offset (deg, direction of travel), method, standard error and
+    each height source's share of the weight."""
+    return {
+        "offset_deg": round(result.offset_deg, 4),
+        "method": result.offset_method,
+        "offset_se_deg": None if result.offset_se_deg is None else round(result.offset_se_deg, 4),
+        "sources": {k: v["share"] for k, v in result.level_sources.items()},
     }
 
 
