@@ -186,6 +186,19 @@ class StoreSettings(_Group):
     max_overflow: int = Field(
         default=8, ge=0, description="Connections opened beyond pool_size when all are busy."
     )
+    read_pool_size: int = Field(
+        default=16,
+        ge=1,
+        description="Connections of the API's asyncpg pool for the public segment reads "
+        "(PostgreSQL; they run on the event loop, beside the pool_size connections).",
+    )
+    read_statement_cache: int = Field(
+        default=100,
+        ge=0,
+        description="Prepared statements asyncpg keeps per read connection; 0 behind a "
+        "connection pooler in transaction mode that does not track prepared statements "
+        "(PgBouncer before 1.21).",
+    )
 
     _unset_empty = field_validator("database_url", mode="before")(_empty_is_unset)
 

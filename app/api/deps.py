@@ -19,6 +19,7 @@ from app.processing.queue import TaskQueue
 from app.settings import Settings
 from app.store import Database
 from app.store import devices as store_devices
+from app.store.async_reads import PublishedReads
 
 # The dependencies that only read app.state are coroutines: FastAPI runs a plain function
 # dependency in the thread pool, a hop that costs more than the read itself.
@@ -50,6 +51,11 @@ async def get_queue(request: Request) -> TaskQueue:
 def get_ratelimiter(request: Request) -> RateLimiter:
     limiter: RateLimiter = request.app.state.ratelimiter
     return limiter
+
+
+def reads_of(request: Request) -> PublishedReads:
+    reads: PublishedReads = request.app.state.reads
+    return reads
 
 
 async def get_context(request: Request) -> ProcessingContext:

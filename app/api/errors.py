@@ -20,6 +20,7 @@ from starlette.routing import Match
 from app.processing.aggregation import UnknownSegmentsError
 from app.processing.decode import BodyTooLargeError, MalformedBodyError, UnsupportedBodyError
 from app.processing.uploads import TripConflictError
+from app.store.async_reads import DatabaseUnavailableError
 from app.store.tiles import InvalidTileError
 from app.trips import TripError
 
@@ -112,6 +113,7 @@ def exception_statuses() -> dict[type[Exception], Mapped]:
         RoadsError: Mapped(422, _invalid(["body"], "roads_invalid")),
         UnknownSegmentsError: Mapped(422, _invalid(["body", "segment_ids"], "value_error")),
         OperationalError: DATABASE_UNAVAILABLE,
+        DatabaseUnavailableError: DATABASE_UNAVAILABLE,
         PoolTimeoutError: DATABASE_UNAVAILABLE,
     }
 

@@ -17,6 +17,7 @@ from app.api.routers import admin, exports, health, ingest, map, ogc, segments, 
 from app.processing.context import ProcessingContext
 from app.processing.queue import CeleryTaskQueue, InProcessWorker, NullQueue, TaskQueue
 from app.settings import Settings
+from app.store.async_reads import PublishedReads
 
 log = logging.getLogger("app.api")
 
@@ -65,6 +66,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.ctx = ctx
         app.state.queue = queue
         app.state.ratelimiter = RateLimiter.from_settings(settings)
+        app.state.reads = PublishedReads(db)
+        await app.state.reads.open(
+            max_size=settings.store.read_pool_size,
+            statement_cache_size=settings.store.read_statement_cache,
+        )
         # the thread pool that runs the synchronous handlers: more threads than cores only
         # contend for the GIL once the database answers in a millisecond
         to_thread.current_default_thread_limiter().total_tokens = settings.api.api_threads
@@ -76,6 +82,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             queue.stop()
+            await app.state.reads.close()
             app.state.ratelimiter.close()
             db.dispose()
 

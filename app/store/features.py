@@ -210,7 +210,7 @@ def _published_bytes(with_profile: bool, *extra: Any) -> Any:
     )
 
 
-def _complete(session: Session, rows: Sequence[Any], with_profile: bool) -> list[FeatureBytes]:
+def complete_rows(session: Session, rows: Sequence[Any], with_profile: bool) -> list[FeatureBytes]:
     """FeatureBytes of (segment_id, body, etag) rows, serialising those without a body."""
     missing = [r[0] for r in rows if r[1] is None]
     built = _build_from_columns(session, missing) if missing else {}
@@ -228,8 +228,8 @@ def published_feature(
 ) -> FeatureBytes | None:
     """The Feature of one published segment, or None (unknown, or not published)."""
     params = {"segment_id": segment_id, "min_devices": min_devices}
-    rows = session.execute(_one_statement(with_profile), params).all()
-    found = _complete(session, rows, with_profile)
+    rows = session.execute(one_statement(with_profile), params).all()
+    found = complete_rows(session, rows, with_profile)
     return found[0] if found else None
 
 
@@ -238,14 +238,14 @@ def published_feature(
 
 
 @functools.cache
-def _one_statement(with_profile: bool) -> Any:
+def one_statement(with_profile: bool) -> Any:
     return _published_bytes(with_profile).where(
         _SEG.segment_id == bindparam("segment_id"), _EST.n_devices >= bindparam("min_devices")
     )
 
 
 @functools.cache
-def _page_statement(with_profile: bool, postgres: bool, paged: bool) -> Any:
+def page_statement(with_profile: bool, postgres: bool, paged: bool) -> Any:
     box = (bindparam(name, type_=Float()) for name in _BBOX_PARAMS)
     stmt = _published_bytes(with_profile, *(() if postgres else (_SEG.geom,)))
     stmt = stmt.where(_EST.n_devices >= bindparam("min_devices"), *bbox_clauses(postgres, *box))
@@ -269,9 +269,23 @@ def bbox_statement(
     SQLite]) of up to `limit` + 1 published segments after `after` (the extra row tells that a
     next page exists)."""
     postgres = session.get_bind().dialect.name == "postgresql"
+    params = bbox_parameters(bbox, min_devices, after, limit)
+    return page_statement(with_profile, postgres, after is not None), params
+
+
+def bbox_parameters(bbox: BBox, min_devices: int, after: str | None, limit: int) -> dict[str, Any]:
+    """The bound values of `page_statement` (one row more than `limit`: see `split_page`)."""
     params: dict[str, Any] = {name: getattr(bbox, name) for name in _BBOX_PARAMS}
     params.update(min_devices=min_devices, after=after, limit=limit + 1)
-    return _page_statement(with_profile, postgres, after is not None), params
+    return params
+
+
+def split_page(rows: Sequence[Any], limit: int) -> tuple[list[Any], str | None]:
+    """The page's rows and the cursor of the next page (the last row's segment_id when the
+    statement found more than `limit` rows, else None)."""
+    more = len(rows) > limit
+    page = list(rows[:limit])
+    return page, (page[-1][0] if more and page else None)
 
 
 def published_features_in_bbox(
@@ -287,12 +301,9 @@ def published_features_in_bbox(
     cursor of the next page: the same page as `segments.published_in_bbox`."""
     exact_here = session.get_bind().dialect.name != "postgresql"
     stmt, params = bbox_statement(session, bbox, min_devices, after, limit, with_profile)
-    rows = session.execute(stmt, params).all()
-    more = len(rows) > limit
-    rows = rows[:limit]
-    next_cursor = rows[-1][0] if more and rows else None
+    rows, next_cursor = split_page(session.execute(stmt, params).all(), limit)
     if exact_here:
         # the SQL filter was the bounding boxes' overlap; the line itself is tested here
         box = shapely.box(bbox.min_lon, bbox.min_lat, bbox.max_lon, bbox.max_lat)
         rows = [r for r in rows if shapely.intersects(r[3], box)]
-    return _complete(session, rows, with_profile), next_cursor
+    return complete_rows(session, rows, with_profile), next_cursor

@@ -8,7 +8,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response
 
-from app.api.deps import ContextDep, DatabaseDep, SessionDep, SettingsDep
+from app.api.deps import ContextDep, SessionDep, SettingsDep, reads_of, settings_of
 from app.api.errors import InvalidParameterError, NotFoundError
 from app.api.params import BBoxDep
 from app.api.responses import GeoJSONResponse, conditional_response, feature_collection_bytes
@@ -39,31 +39,29 @@ def _decode_cursor(cursor: str) -> str:
         422: {"description": "Bad bbox, cursor or limit"},
     },
 )
-def list_segments(
+async def list_segments(
     request: Request,
-    db: DatabaseDep,
-    settings: SettingsDep,
     bbox: BBoxDep,
     profile: Annotated[bool, Query(description="Include each segment's full profile")] = False,
     limit: Annotated[int | None, Query(ge=1, description="Page size")] = None,
     cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
 ) -> Response:
     """Published segments intersecting the bbox (GeoJSON), paged by segment_id."""
+    # app state read directly, not as dependencies: each one solved costs more than the read
+    settings = settings_of(request)
     page = settings.api.page_size if limit is None else limit
     if page > settings.api.max_page_size:
         raise InvalidParameterError(
             ["query", "limit"], f"limit must be <= {settings.api.max_page_size}"
         )
     after = None if cursor is None else _decode_cursor(cursor)
-    with db.reading() as session:
-        features, next_id = store_features.published_features_in_bbox(
-            session,
-            bbox,
-            min_devices=settings.privacy.min_devices,
-            after=after,
-            limit=page,
-            with_profile=profile,
-        )
+    features, next_id = await reads_of(request).page(
+        bbox,
+        min_devices=settings.privacy.min_devices,
+        after=after,
+        limit=page,
+        with_profile=profile,
+    )
     links = [{"rel": "self", "href": str(request.url)}]
     next_cursor = None if next_id is None else _encode_cursor(next_id)
     if next_cursor is not None:
@@ -94,14 +92,10 @@ def list_segments(
         404: {"description": "Unknown segment, or no published estimate yet"},
     },
 )
-def get_segment(
-    request: Request, segment_id: str, db: DatabaseDep, settings: SettingsDep
-) -> Response:
+async def get_segment(request: Request, segment_id: str) -> Response:
     """One segment with its profile (grade, per-bin spread and observation count)."""
-    with db.reading() as session:
-        feature = store_features.published_feature(
-            session, segment_id, min_devices=settings.privacy.min_devices
-        )
+    settings = settings_of(request)
+    feature = await reads_of(request).feature(segment_id, min_devices=settings.privacy.min_devices)
     if feature is None:
         raise NotFoundError(f"no published estimate for segment {segment_id!r}")
     return conditional_response(

@@ -1,0 +1,185 @@
+"""The public reads of published features for coroutine handlers.
+
+On PostgreSQL the two hot reads (one segment, a bbox page) run over an asyncpg pool: the same
+Core statements as `app.store.features` (compiled once for asyncpg's `$n` parameters and
+prepared by the server once per connection), answered on the event loop with no thread-pool
+hop, no SQLAlchemy execution and no ORM. Elsewhere (SQLite, the embedded default) the same
+reads run over SQLAlchemy in a worker thread. Both give the same `FeatureBytes`, byte for
+byte; a row whose cached body is missing or stale is serialised from its columns in a worker
+thread (`features._complete`), as the synchronous read does.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from typing import Any
+
+import anyio.to_thread
+from sqlalchemy import make_url
+
+from app.store import features
+from app.store.bbox import BBox
+from app.store.db import Database
+
+# What an unreachable server, a killed backend or an exhausted pool raises under asyncpg:
+# answered like SQLAlchemy's OperationalError (503, retry).
+ACQUIRE_TIMEOUT_S = 10.0
+
+
+class DatabaseUnavailableError(Exception):
+    """The database did not answer a read (connection refused or lost, pool exhausted)."""
+
+
+@functools.cache
+def _compiled(kind: str, with_profile: bool, paged: bool = False) -> tuple[str, tuple[str, ...]]:
+    """(SQL with $n parameters, the name of each $n) of a read statement."""
+    from sqlalchemy.dialects.postgresql import asyncpg as asyncpg_dialect
+
+    stmt = (
+        features.one_statement(with_profile)
+        if kind == "one"
+        else features.page_statement(with_profile, True, paged)
+    )
+    compiled = stmt.compile(dialect=asyncpg_dialect.dialect())
+    names = tuple(compiled.positiontup or ())
+    literals = {k: v for k, v in compiled.params.items() if v is not None}
+    _LITERALS[(kind, with_profile, paged)] = literals
+    return compiled.string, names
+
+
+_LITERALS: dict[tuple[str, bool, bool], dict[str, Any]] = {}
+
+
+def _arguments(kind: str, with_profile: bool, paged: bool, values: dict[str, Any]) -> list[Any]:
+    _, names = _compiled(kind, with_profile, paged)
+    literals = _LITERALS[(kind, with_profile, paged)]
+    return [values[name] if name in values else literals[name] for name in names]
+
+
+def asyncpg_dsn(url: str) -> str:
+    """The libpq-style DSN asyncpg takes for a SQLAlchemy PostgreSQL URL."""
+    u = make_url(url)
+    return u.set(drivername="postgresql").render_as_string(hide_password=False)
+
+
+async def _keep_session(_conn: Any) -> None:
+    """The pool's reset on release: nothing to send. These connections only ever run the
+    read statements above (no SET, LISTEN, advisory lock or cursor to undo), and asyncpg
+    rolls back an open transaction itself before calling this; its default reset would be a
+    second round trip (`RESET ALL`, `UNLISTEN *`, ...) per read."""
+
+
+class PublishedReads:
+    """One segment's Feature and a bbox page of Features, for coroutine handlers.
+
+    `open()` makes the asyncpg pool (PostgreSQL only, `max_size` connections, none opened
+    before the first read); without it, or on SQLite, the reads run in a worker thread.
+    """
+
+    def __init__(self, db: Database) -> None:
+        self.db = db
+        self._pool: Any = None
+
+    @property
+    def on_event_loop(self) -> bool:
+        """True when the reads run over asyncpg (no worker thread)."""
+        return self._pool is not None
+
+    async def open(self, *, max_size: int, statement_cache_size: int = 100) -> None:
+        if not self.db.is_postgresql or self._pool is not None:
+            return
+        import asyncpg
+
+        self._pool = await asyncpg.create_pool(
+            asyncpg_dsn(self.db.url),
+            min_size=0,
+            max_size=max_size,
+            statement_cache_size=statement_cache_size,
+            reset=_keep_session,
+        )
+
+    async def close(self) -> None:
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            await pool.close()
+
+    async def _fetch(self, sql: str, args: Sequence[Any]) -> list[tuple[Any, ...]]:
+        import asyncpg
+
+        try:
+            async with self._pool.acquire(timeout=ACQUIRE_TIMEOUT_S) as conn:
+                records = await conn.fetch(sql, *args)
+        except (asyncpg.PostgresConnectionError, asyncpg.InterfaceError) as exc:
+            raise DatabaseUnavailableError(str(exc)) from exc
+        except (TimeoutError, OSError) as exc:
+            raise DatabaseUnavailableError(f"{type(exc).__name__}: {exc}") from exc
+        except asyncpg.PostgresError as exc:
+            # a backend terminated by the administrator, a server shutting down
+            if exc.sqlstate and exc.sqlstate.startswith(("08", "57")):
+                raise DatabaseUnavailableError(str(exc)) from exc
+            raise
+        return [tuple(r) for r in records]
+
+    async def _complete(
+        self, rows: list[tuple[Any, ...]], with_profile: bool
+    ) -> list[features.FeatureBytes]:
+        if all(r[1] is not None for r in rows):
+            return [features.FeatureBytes(r[0], bytes(r[1]), r[2]) for r in rows]
+
+        def complete() -> list[features.FeatureBytes]:
+            with self.db.reading() as session:
+                return features.complete_rows(session, rows, with_profile)
+
+        return await anyio.to_thread.run_sync(complete)
+
+    async def feature(
+        self, segment_id: str, *, min_devices: int, with_profile: bool = True
+    ) -> features.FeatureBytes | None:
+        """As `features.published_feature`."""
+        if self._pool is None:
+
+            def read() -> features.FeatureBytes | None:
+                with self.db.reading() as session:
+                    return features.published_feature(
+                        session, segment_id, min_devices=min_devices, with_profile=with_profile
+                    )
+
+            return await anyio.to_thread.run_sync(read)
+        sql, _ = _compiled("one", with_profile)
+        args = _arguments(
+            "one", with_profile, False, {"segment_id": segment_id, "min_devices": min_devices}
+        )
+        found = await self._complete(await self._fetch(sql, args), with_profile)
+        return found[0] if found else None
+
+    async def page(
+        self,
+        bbox: BBox,
+        *,
+        min_devices: int,
+        after: str | None,
+        limit: int,
+        with_profile: bool,
+    ) -> tuple[list[features.FeatureBytes], str | None]:
+        """As `features.published_features_in_bbox`."""
+        if self._pool is None:
+
+            def read() -> tuple[list[features.FeatureBytes], str | None]:
+                with self.db.reading() as session:
+                    return features.published_features_in_bbox(
+                        session,
+                        bbox,
+                        min_devices=min_devices,
+                        after=after,
+                        limit=limit,
+                        with_profile=with_profile,
+                    )
+
+            return await anyio.to_thread.run_sync(read)
+        paged = after is not None
+        values = features.bbox_parameters(bbox, min_devices, after, limit)
+        sql, _ = _compiled("page", with_profile, paged)
+        rows = await self._fetch(sql, _arguments("page", with_profile, paged, values))
+        rows, next_cursor = features.split_page(rows, limit)
+        return await self._complete(rows, with_profile), next_cursor
