@@ -3,6 +3,7 @@ settings from the environment; `roadgrade serve` passes its own."""
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -75,6 +76,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # contend for the GIL once the database answers in a millisecond
         to_thread.current_default_thread_limiter().total_tokens = settings.api.api_threads
         queue.start()
+        # Everything built so far (routes, models, settings, engines) lives as long as the
+        # process: out of the collector's generations, a full collection no longer walks it,
+        # which shortens the pauses that make a busy process's slowest answers.
+        gc.freeze()
         log.info(
             "roadgrade API up: database %s, worker %s", db.dialect, settings.worker.resolved_mode
         )

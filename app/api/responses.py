@@ -9,7 +9,7 @@ import orjson
 from fastapi import Request
 from fastapi.responses import Response
 
-from app.store.features import JSON_OPTIONS
+from app.store.features import JSON_OPTIONS, FeatureBytes, etag_of
 
 
 class FastJSONResponse(Response):
@@ -26,9 +26,26 @@ class GeoJSONResponse(FastJSONResponse):
 def feature_collection_bytes(features: Sequence[bytes], **members: Any) -> bytes:
     """`{"type": "FeatureCollection", "features": [...], **members}` from serialised Features:
     the bytes `GeoJSONResponse` would render for the same objects."""
+    return _collection(features, _members_tail(members))
+
+
+def _members_tail(members: dict[str, Any]) -> bytes:
     tail = orjson.dumps(members, option=JSON_OPTIONS) if members else b"{}"
-    rest = b"," + tail[1:] if members else b"}"
-    return b'{"type":"FeatureCollection","features":[' + b",".join(features) + b"]" + rest
+    return b"," + tail[1:] if members else b"}"
+
+
+def _collection(features: Sequence[bytes], tail: bytes) -> bytes:
+    return b'{"type":"FeatureCollection","features":[' + b",".join(features) + b"]" + tail
+
+
+def feature_collection(features: Sequence[FeatureBytes], **members: Any) -> tuple[bytes, str]:
+    """`feature_collection_bytes` of the Features' bodies, and a strong ETag of those bytes
+    built from the Features' own ETags and the other members (a hash over a few hundred
+    bytes instead of the whole page): the body is a function of exactly these parts."""
+    tail = _members_tail(members)
+    body = _collection([f.body for f in features], tail)
+    parts = b"\n".join(f.etag.encode("ascii") for f in features) + b"\n" + tail
+    return body, etag_of(parts)
 
 
 def _matches(if_none_match: str, etag: str) -> bool:

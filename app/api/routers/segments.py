@@ -11,10 +11,9 @@ from fastapi import APIRouter, Query, Request, Response
 from app.api.deps import ContextDep, SessionDep, SettingsDep, reads_of, settings_of
 from app.api.errors import InvalidParameterError, NotFoundError
 from app.api.params import BBoxDep
-from app.api.responses import GeoJSONResponse, conditional_response, feature_collection_bytes
+from app.api.responses import GeoJSONResponse, conditional_response, feature_collection
 from app.api.schemas import GradePublic, SegmentCollection, SegmentFeature
 from app.processing.lookup import grade_at
-from app.store import features as store_features
 
 router = APIRouter(prefix="/v1", tags=["segments"])
 
@@ -68,16 +67,13 @@ async def list_segments(
         links.append(
             {"rel": "next", "href": str(request.url.include_query_params(cursor=next_cursor))}
         )
-    body = feature_collection_bytes(
-        [f.body for f in features],
-        numberReturned=len(features),
-        next_cursor=next_cursor,
-        links=links,
+    body, etag = feature_collection(
+        features, numberReturned=len(features), next_cursor=next_cursor, links=links
     )
     return conditional_response(
         request,
         body,
-        store_features.etag_of(body),
+        etag,
         media_type=GeoJSONResponse.media_type,
         max_age_s=settings.api.read_max_age_s,
     )
