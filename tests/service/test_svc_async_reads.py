@@ -97,8 +97,8 @@ async def _async_reads(url: str, ids: list[str]) -> tuple[dict[str, Any], bool]:
 
 def test_asyncpg_reads_are_the_sync_reads_feature_for_feature(published_db: str) -> None:
     ids = [r[0] for r in sql(published_db, "SELECT segment_id FROM segments ORDER BY 1")]
-    expected = _sync_reads(published_db, ids + ["no-such-segment"])
-    got, on_loop = asyncio.run(_async_reads(published_db, ids + ["no-such-segment"]))
+    expected = _sync_reads(published_db, [*ids, "no-such-segment"])
+    got, on_loop = asyncio.run(_async_reads(published_db, [*ids, "no-such-segment"]))
     assert on_loop
     assert got == expected
     assert got["no-such-segment"] is None
@@ -110,10 +110,18 @@ def test_stale_cache_rows_are_serialised_from_the_columns(published_db: str) -> 
     ids = [r[0] for r in sql(published_db, "SELECT segment_id FROM segments ORDER BY 1")]
     expected = _sync_reads(published_db, ids)
     engine = sa.create_engine(published_db)
-    with engine.begin() as conn:  # half the cache stale, a quarter gone
-        conn.execute(sa.text("UPDATE segment_features SET input_digest = 'old' WHERE random() < 0.5"))
-        conn.execute(sa.text("DELETE FROM segment_features WHERE random() < 0.25"))
+    stale = "SELECT segment_id FROM segment_features ORDER BY segment_id LIMIT 8"
+    gone = "SELECT segment_id FROM segment_features ORDER BY segment_id DESC LIMIT 5"
+    with engine.begin() as conn:  # a third of the cache stale, a fifth gone
+        conn.execute(
+            sa.text(
+                f"UPDATE segment_features SET input_digest = 'old' WHERE segment_id IN ({stale})"
+            )
+        )
+        conn.execute(sa.text(f"DELETE FROM segment_features WHERE segment_id IN ({gone})"))
     engine.dispose()
+    n_stale = "SELECT count(*) FROM segment_features WHERE input_digest = 'old'"
+    assert sql(published_db, n_stale)[0][0] == 8
     got, _ = asyncio.run(_async_reads(published_db, ids))
     assert got == expected
 
