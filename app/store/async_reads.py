@@ -22,9 +22,8 @@ from app.store import features
 from app.store.bbox import BBox
 from app.store.db import Database
 
-# What an unreachable server, a killed backend or an exhausted pool raises under asyncpg:
-# answered like SQLAlchemy's OperationalError (503, retry).
-ACQUIRE_TIMEOUT_S = 10.0
+# Longest wait for a new connection to the server (s); then the read is a 503 "retry".
+CONNECT_TIMEOUT_S = 10.0
 
 
 class DatabaseUnavailableError(Exception):
@@ -97,6 +96,7 @@ class PublishedReads:
             max_size=max_size,
             statement_cache_size=statement_cache_size,
             reset=_keep_session,
+            timeout=CONNECT_TIMEOUT_S,
         )
 
     async def close(self) -> None:
@@ -108,8 +108,9 @@ class PublishedReads:
         import asyncpg
 
         try:
-            async with self._pool.acquire(timeout=ACQUIRE_TIMEOUT_S) as conn:
-                records = await conn.fetch(sql, *args)
+            # no timeout per acquire (a timer per read): a busy pool frees a connection within
+            # a read's time; connecting is bounded by the pool's connect timeout
+            records = await self._pool.fetch(sql, *args)
         except (asyncpg.PostgresConnectionError, asyncpg.InterfaceError) as exc:
             raise DatabaseUnavailableError(str(exc)) from exc
         except (TimeoutError, OSError) as exc:

@@ -5,8 +5,10 @@ process, then with two, in the same run, on PostGIS and Redis.
         [--chunk 50] [--workers 1,2]
 
 Seeds N segments with `--passes` synthetic processed passes each (bench/load/aggregation.py),
-then for each worker count: the estimates deleted, that many `celery worker --concurrency=1`
-processes started, one aggregation job requested (split into chunks of `--chunk` segments,
+then for each worker count (in the order given; repeat counts, e.g. `--workers 1,2,2,1`, to
+see the order's effect: medians per count): the estimates deleted, that many
+`celery worker --concurrency=1` processes started, one aggregation job requested (split into
+chunks of `--chunk` segments,
 ROADGRADE_AGGREGATION_CHUNK_SEGMENTS) and timed from the request until the job succeeded.
 Reports the time with two workers as a ratio to one, and checks that every run stored the same
 estimates. Results: out/load/aggregation_workers.json.
@@ -18,6 +20,7 @@ import argparse
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -130,7 +133,7 @@ def main() -> None:
             ROADGRADE_AGGREGATION_INTERVAL_S="3600",  # no periodic run during the timing
             PYTHONPATH=str(ROOT),
         )
-        runs: dict[int, Any] = {}
+        runs: dict[int, list[dict[str, Any]]] = {}
         reference: dict[str, Any] | None = None
         for n in counts:
             redis.Redis.from_url(args.redis_url).flushdb()
@@ -145,17 +148,20 @@ def main() -> None:
             got = estimates(db)
             same = reference is None or got == reference
             reference = reference or got
-            runs[n] = {
+            run = {
                 "seconds": round(seconds, 2),
                 "segments_per_s": round(args.segments / seconds, 1),
                 "job": state,
                 "same_estimates_as_first_run": same,
             }
-            print(json.dumps(runs[n]), flush=True)
+            runs.setdefault(n, []).append(run)
+            print(json.dumps(run), flush=True)
         db.dispose()
     result["runs"] = runs
+    result["median_s"] = {n: statistics.median(r["seconds"] for r in rs) for n, rs in runs.items()}
     if 1 in runs and 2 in runs:
-        result["one_worker_over_two_workers"] = round(runs[1]["seconds"] / runs[2]["seconds"], 2)
+        ratio = result["median_s"][1] / result["median_s"][2]
+        result["one_worker_over_two_workers"] = round(ratio, 2)
     path = write_result("aggregation_workers", result)
     print(json.dumps(result, indent=2))
     print(f"written to {path}")
