@@ -125,6 +125,10 @@ def main() -> None:
         truths = truths_for(segs, rng)
         for k in range(args.passes):
             add_trip(db, f"bench-trip-{k}", segs, truths, rng)
+        # the planner's statistics of the freshly written tables, as autovacuum would have
+        # them on a running server (without, the first run's plans differ from the next's)
+        with db.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
+            conn.execute(sa.text("VACUUM ANALYZE"))
         env = {k: v for k, v in os.environ.items() if not k.startswith("ROADGRADE_")}
         env.update(
             ROADGRADE_DATABASE_URL=url,
