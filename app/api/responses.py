@@ -9,7 +9,7 @@ import orjson
 from fastapi import Request
 from fastapi.responses import Response
 
-from app.store.features import JSON_OPTIONS, FeatureBytes, etag_of
+from app.store.features import JSON_OPTIONS, JoinedPage, etag_of
 
 
 class FastJSONResponse(Response):
@@ -38,14 +38,13 @@ def _collection(features: Sequence[bytes], tail: bytes) -> bytes:
     return b'{"type":"FeatureCollection","features":[' + b",".join(features) + b"]" + tail
 
 
-def feature_collection(features: Sequence[FeatureBytes], **members: Any) -> tuple[bytes, str]:
-    """`feature_collection_bytes` of the Features' bodies, and a strong ETag of those bytes
+def feature_collection(page: JoinedPage, **members: Any) -> tuple[bytes, str]:
+    """`feature_collection_bytes` of the page's Features, and a strong ETag of those bytes
     built from the Features' own ETags and the other members (a hash over a few hundred
     bytes instead of the whole page): the body is a function of exactly these parts."""
     tail = _members_tail(members)
-    body = _collection([f.body for f in features], tail)
-    parts = b"\n".join(f.etag.encode("ascii") for f in features) + b"\n" + tail
-    return body, etag_of(parts)
+    body = b'{"type":"FeatureCollection","features":[' + page.bodies + b"]" + tail
+    return body, etag_of(page.etags.encode("ascii") + b"\n" + tail)
 
 
 def _matches(if_none_match: str, etag: str) -> bool:

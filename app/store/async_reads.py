@@ -35,11 +35,12 @@ def _compiled(kind: str, with_profile: bool, paged: bool = False) -> tuple[str, 
     """(SQL with $n parameters, the name of each $n) of a read statement."""
     from sqlalchemy.dialects.postgresql import asyncpg as asyncpg_dialect
 
-    stmt = (
-        features.one_statement(with_profile)
-        if kind == "one"
-        else features.page_statement(with_profile, True, paged)
-    )
+    if kind == "one":
+        stmt = features.one_statement(with_profile)
+    elif kind == "joined":
+        stmt = features.joined_page_statement(with_profile, paged)
+    else:
+        stmt = features.page_statement(with_profile, True, paged)
     compiled = stmt.compile(dialect=asyncpg_dialect.dialect())
     names = tuple(compiled.positiontup or ())
     literals = {k: v for k, v in compiled.params.items() if v is not None}
@@ -162,13 +163,18 @@ class PublishedReads:
         after: str | None,
         limit: int,
         with_profile: bool,
-    ) -> tuple[list[features.FeatureBytes], str | None]:
-        """As `features.published_features_in_bbox`."""
+    ) -> features.JoinedPage:
+        """`features.published_features_in_bbox`'s page, joined (`features.JoinedPage`).
+
+        Over asyncpg the server joins the page (`features.joined_page_statement`: one value
+        to send and decode instead of a row per Feature); a page with a body missing from the
+        cache is read again row by row and completed from the columns.
+        """
         if self._pool is None:
 
-            def read() -> tuple[list[features.FeatureBytes], str | None]:
+            def read() -> features.JoinedPage:
                 with self.db.reading() as session:
-                    return features.published_features_in_bbox(
+                    items, next_cursor = features.published_features_in_bbox(
                         session,
                         bbox,
                         min_devices=min_devices,
@@ -176,11 +182,20 @@ class PublishedReads:
                         limit=limit,
                         with_profile=with_profile,
                     )
+                return features.JoinedPage.of(items, next_cursor)
 
             return await anyio.to_thread.run_sync(read)
         paged = after is not None
         values = features.bbox_parameters(bbox, min_devices, after, limit)
+        values["page_size"] = limit
+        sql, _ = _compiled("joined", with_profile, paged)
+        [(n_rows, n_missing, last_id, bodies, etags)] = await self._fetch(
+            sql, _arguments("joined", with_profile, paged, values)
+        )
+        next_cursor = last_id if n_rows > limit else None
+        if not n_missing:
+            return features.JoinedPage(bodies or b"", etags or "", min(n_rows, limit), next_cursor)
         sql, _ = _compiled("page", with_profile, paged)
         rows = await self._fetch(sql, _arguments("page", with_profile, paged, values))
         rows, next_cursor = features.split_page(rows, limit)
-        return await self._complete(rows, with_profile), next_cursor
+        return features.JoinedPage.of(await self._complete(rows, with_profile), next_cursor)

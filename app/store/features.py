@@ -23,7 +23,18 @@ from typing import Any, cast
 import numpy as np
 import orjson
 import shapely
-from sqlalchemy import Float, Integer, Table, and_, bindparam, delete, insert, select, update
+from sqlalchemy import (
+    Float,
+    Integer,
+    Table,
+    and_,
+    bindparam,
+    delete,
+    func,
+    insert,
+    select,
+    update,
+)
 from sqlalchemy.orm import Session
 
 from app.store.bbox import BBox, bbox_clauses
@@ -81,6 +92,26 @@ class FeatureBytes:
     segment_id: str
     body: bytes
     etag: str
+
+
+@dataclass(frozen=True)
+class JoinedPage:
+    """A page of Features joined for the FeatureCollection: their bodies separated by commas,
+    their ETags by newlines, how many, and the cursor of the next page."""
+
+    bodies: bytes
+    etags: str
+    count: int
+    next_cursor: str | None
+
+    @classmethod
+    def of(cls, items: Sequence[FeatureBytes], next_cursor: str | None) -> JoinedPage:
+        return cls(
+            b",".join(f.body for f in items),
+            "\n".join(f.etag for f in items),
+            len(items),
+            next_cursor,
+        )
 
 
 @dataclass(frozen=True)
@@ -255,6 +286,35 @@ def page_statement(with_profile: bool, postgres: bool, paged: bool) -> Any:
 
 
 _BBOX_PARAMS = ("min_lon", "min_lat", "max_lon", "max_lat")
+
+
+@functools.cache
+def joined_page_statement(with_profile: bool, paged: bool) -> Any:
+    """PostgreSQL: `page_statement`'s page joined by the server into one row (row count,
+    bodies missing from the cache, the last id of the page, bodies joined by commas, ETags by
+    newlines), so that a page is one value to send instead of a row per Feature. Bound:
+    `page_statement`'s parameters and `page_size` (its `limit` is `page_size` + 1)."""
+    from sqlalchemy import LargeBinary, String, literal
+    from sqlalchemy.dialects.postgresql import aggregate_order_by
+
+    page = page_statement(with_profile, True, paged).subquery()
+    segment_id, body, etag = list(page.c)[:3]
+    rn = func.row_number().over(order_by=segment_id).label("rn")
+    numbered = select(segment_id.label("segment_id"), body.label("body"), etag.label("etag"), rn)
+    n = numbered.subquery()
+    size = bindparam("page_size", type_=Integer())
+    in_page = n.c.rn <= size
+    return select(
+        func.count(),
+        func.count().filter(and_(in_page, n.c.body.is_(None))),
+        func.max(n.c.segment_id).filter(n.c.rn == size),
+        func.string_agg(n.c.body, aggregate_order_by(literal(b",", LargeBinary()), n.c.rn)).filter(
+            in_page
+        ),
+        func.string_agg(n.c.etag, aggregate_order_by(literal("\n", String()), n.c.rn)).filter(
+            in_page
+        ),
+    )
 
 
 def bbox_statement(

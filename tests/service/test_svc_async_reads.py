@@ -60,10 +60,10 @@ def _sync_reads(url: str, ids: list[str]) -> dict[str, Any]:
             after = None
             pages = []
             while True:
-                page, after = store_features.published_features_in_bbox(
+                items, after = store_features.published_features_in_bbox(
                     s, BBOX, min_devices=MIN_DEVICES, after=after, limit=4, with_profile=profile
                 )
-                pages.append(page)
+                pages.append(store_features.JoinedPage.of(items, after))
                 if after is None:
                     break
             out[f"pages_{profile}"] = pages
@@ -82,10 +82,11 @@ async def _async_reads(url: str, ids: list[str]) -> tuple[dict[str, Any], bool]:
             after = None
             pages = []
             while True:
-                page, after = await reads.page(
+                page = await reads.page(
                     BBOX, min_devices=MIN_DEVICES, after=after, limit=4, with_profile=profile
                 )
                 pages.append(page)
+                after = page.next_cursor
                 if after is None:
                     break
             out[f"pages_{profile}"] = pages
@@ -103,7 +104,7 @@ def test_asyncpg_reads_are_the_sync_reads_feature_for_feature(published_db: str)
     assert got == expected
     assert got["no-such-segment"] is None
     assert sum(v is None for k, v in got.items() if not k.startswith("pages")) > 1  # hidden
-    assert len(got["pages_True"]) > 1 and all(got["pages_True"])
+    assert len(got["pages_True"]) > 1 and all(p.count for p in got["pages_True"])
 
 
 def test_stale_cache_rows_are_serialised_from_the_columns(published_db: str) -> None:
@@ -180,3 +181,18 @@ def test_an_unreachable_server_is_a_database_unavailable_error(pg_url: str) -> N
     assert asyncpg_dsn("postgresql+psycopg://u:p@h:5433/db?sslmode=require") == (
         "postgresql://u:p@h:5433/db?sslmode=require"
     )
+
+
+def test_an_empty_bbox_page_over_asyncpg(published_db: str) -> None:
+    async def run() -> Any:
+        reads = PublishedReads(Database(published_db))
+        await reads.open(max_size=1)
+        try:
+            return await reads.page(
+                BBox(0.0, 0.0, 0.01, 0.01), min_devices=0, after=None, limit=5, with_profile=True
+            )
+        finally:
+            await reads.close()
+            reads.db.dispose()
+
+    assert asyncio.run(run()) == store_features.JoinedPage.of([], None)

@@ -54,7 +54,7 @@ async def list_segments(
             ["query", "limit"], f"limit must be <= {settings.api.max_page_size}"
         )
     after = None if cursor is None else _decode_cursor(cursor)
-    features, next_id = await reads_of(request).page(
+    found = await reads_of(request).page(
         bbox,
         min_devices=settings.privacy.min_devices,
         after=after,
@@ -62,13 +62,13 @@ async def list_segments(
         with_profile=profile,
     )
     links = [{"rel": "self", "href": str(request.url)}]
-    next_cursor = None if next_id is None else _encode_cursor(next_id)
+    next_cursor = None if found.next_cursor is None else _encode_cursor(found.next_cursor)
     if next_cursor is not None:
         links.append(
             {"rel": "next", "href": str(request.url.include_query_params(cursor=next_cursor))}
         )
     body, etag = feature_collection(
-        features, numberReturned=len(features), next_cursor=next_cursor, links=links
+        found, numberReturned=found.count, next_cursor=next_cursor, links=links
     )
     return conditional_response(
         request,
