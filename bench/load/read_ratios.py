@@ -1,7 +1,7 @@
 """Reads as ratios to their anchors, measured in the same run, on PostGIS.
 
     ./.venv/bin/python bench/load/read_ratios.py [--grid 100] [--duration-s 15]
-        [--connections 32] [--paths 400] [--span-blocks 5]
+        [--connections 32] [--paths 400] [--span-blocks 5] [--rounds 3]
 
 Seeds a street grid of 2 * grid * (grid - 1) published segments (bench_service.seed_segments;
 100: 19,800, 225: 100,800), starts the API (one uvicorn process), records the bytes it answers
@@ -12,8 +12,10 @@ blocks with and without profiles), then runs wrk on each kind against
 - the anchor: a plain FastAPI app under the same uvicorn answering each recorded path with the
   same bytes (bench/load/anchor_app.py),
 
-and reports the API's requests/s and latency as a ratio to the anchor's. A second anchor, for
-the bbox pages: the page's SQL statement run raw (psycopg, no SQLAlchemy, no HTTP), one after
+in turns (API, anchor, API, anchor, ... `--rounds` times per kind, both servers up, so that a
+change in the machine's load moves both alike), and reports the medians of the API's
+requests/s and latency as a ratio to the anchor's. A second anchor, for
+the bbox pages: the page's row statement run raw (psycopg, no SQLAlchemy, no HTTP), one after
 the other, against the same pages fetched one after the other through the API. Results:
 out/load/read_ratios.json. Nothing here is a pass/fail threshold.
 """
@@ -113,10 +115,24 @@ def wrk_figures(base: str, paths_file: Path, args: argparse.Namespace) -> dict[s
     return {k: f.get(k) for k in ("requests_per_s", "p50_ms", "p90_ms", "p99_ms", "non_2xx")}
 
 
+def median_figures(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The median of each figure over the rounds, and the rounds themselves."""
+    out: dict[str, Any] = {
+        k: statistics.median(r[k] for r in runs)
+        for k in ("requests_per_s", "p50_ms", "p90_ms", "p99_ms")
+    }
+    out["non_2xx"] = sum(r.get("non_2xx") or 0 for r in runs)
+    out["rounds"] = runs
+    return out
+
+
 def main() -> None:
     ap = wrk_arguments(__doc__, grid=100, duration_s=15, connections=32)
     ap.add_argument("--paths", type=int, default=400)
     ap.add_argument("--span-blocks", type=int, default=5)
+    ap.add_argument(
+        "--rounds", type=int, default=3, help="wrk runs per server and kind, taken in turns"
+    )
     ap.add_argument(
         "--baseline-root",
         type=Path,
@@ -153,6 +169,7 @@ def main() -> None:
         result["api_env"] = args.api_env
         bodies: dict[str, str] = {}
         api: dict[str, Any] = {}
+        anchor: dict[str, Any] = {}
         files: dict[str, Path] = {}
         with api_process(env, workers=1) as base:
             kinds = record_paths(base, ids, args)
@@ -162,9 +179,21 @@ def main() -> None:
                 api[f"{kind}_sequential_ms"] = round(1000 * statistics.median(times), 2)
                 files[kind] = OUT / f"paths_{kind}.txt"
                 files[kind].write_text("\n".join(paths) + "\n")
-            for kind in kinds:
-                print(f"wrk: API, {kind}, {args.duration_s} s ...", flush=True)
-                api[kind] = wrk_figures(base, files[kind], args)
+            anchor_file = OUT / "anchor_bodies.json"
+            anchor_file.write_text(json.dumps(bodies))
+            # both servers up at once, measured in turns (API, anchor, API, anchor, ...) for
+            # each kind, so that a change in the machine's load moves both alike; medians
+            with api_process(
+                {"ANCHOR_BODIES": str(anchor_file)}, factory="anchor_app:create_app"
+            ) as a:
+                for kind in kinds:
+                    rounds: dict[str, list[dict[str, Any]]] = {"api": [], "anchor": []}
+                    for r in range(args.rounds):
+                        for who, url in (("api", base), ("anchor", a)):
+                            print(f"wrk: {who}, {kind}, round {r + 1}, {args.duration_s} s")
+                            rounds[who].append(wrk_figures(url, files[kind], args))
+                    api[kind] = median_figures(rounds["api"])
+                    anchor[kind] = median_figures(rounds["anchor"])
         baseline: dict[str, Any] = {}
         if args.baseline_root is not None:
             with api_process(env, root=args.baseline_root.resolve()) as b:
@@ -173,13 +202,6 @@ def main() -> None:
                     baseline[f"{kind}_sequential_ms"] = round(1000 * statistics.median(times), 2)
                     print(f"wrk: baseline API, {kind}, {args.duration_s} s ...", flush=True)
                     baseline[kind] = wrk_figures(b, files[kind], args)
-        anchor_file = OUT / "anchor_bodies.json"
-        anchor_file.write_text(json.dumps(bodies))
-        anchor: dict[str, Any] = {}
-        with api_process({"ANCHOR_BODIES": str(anchor_file)}, factory="anchor_app:create_app") as a:
-            for kind in kinds:
-                print(f"wrk: anchor, {kind}, {args.duration_s} s ...", flush=True)
-                anchor[kind] = wrk_figures(a, files[kind], args)
         raw: dict[str, float] = {}
         for profile in ("false", "true"):
             kind = f"bbox_profile_{profile}"
