@@ -66,20 +66,26 @@ def free_port() -> int:
 
 
 @contextmanager
-def postgis_database(name: str, base_url: str = PG_DEFAULT) -> Iterator[str]:
-    """A fresh, migrated database on the PostGIS server; dropped at the end."""
+def postgis_database(name: str, base_url: str = PG_DEFAULT, keep: bool = False) -> Iterator[str]:
+    """A fresh, migrated database on the PostGIS server; dropped at the end.
+
+    `keep`: the database is named after `name` alone, kept at the end and used again (migrated
+    to the head) by the next run with the same name: the caller checks what it holds."""
     admin = sa.create_engine(base_url, isolation_level="AUTOCOMMIT")
-    db = f"roadgrade_load_{name}_{os.getpid()}"
+    db = f"roadgrade_load_{name}" if keep else f"roadgrade_load_{name}_{os.getpid()}"
     with admin.connect() as conn:
-        conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{db}" WITH (FORCE)'))
-        conn.execute(sa.text(f'CREATE DATABASE "{db}"'))
+        exists = conn.execute(sa.text("SELECT 1 FROM pg_database WHERE datname = :d"), {"d": db})
+        if not keep or exists.first() is None:
+            conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{db}" WITH (FORCE)'))
+            conn.execute(sa.text(f'CREATE DATABASE "{db}"'))
     url = sa.make_url(base_url).set(database=db).render_as_string(hide_password=False)
     try:
         migrate.upgrade(url)
         yield url
     finally:
-        with admin.connect() as conn:
-            conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{db}" WITH (FORCE)'))
+        if not keep:
+            with admin.connect() as conn:
+                conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{db}" WITH (FORCE)'))
         admin.dispose()
 
 

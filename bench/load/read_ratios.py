@@ -34,6 +34,7 @@ from typing import Any
 import httpx
 import numpy as np
 import psycopg
+from sqlalchemy import text
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -134,6 +135,11 @@ def main() -> None:
         "--rounds", type=int, default=3, help="wrk runs per server and kind, taken in turns"
     )
     ap.add_argument(
+        "--keep-database",
+        action="store_true",
+        help="keep the seeded database (roadgrade_load_ratios_grid<N>) and use it again next time",
+    )
+    ap.add_argument(
         "--baseline-root",
         type=Path,
         help="also measure the API of this source tree (e.g. `git archive main` unpacked) on "
@@ -150,13 +156,18 @@ def main() -> None:
     n_segments = 2 * args.grid * (args.grid - 1)
     OUT.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {"segments": n_segments, "connections": args.connections}
-    with postgis_database("ratios") as url:
-        print(f"seeding {n_segments} published segments on PostGIS ...", flush=True)
+    name = f"ratios_grid{args.grid}" if args.keep_database else "ratios"
+    with postgis_database(name, keep=args.keep_database) as url:
         t0 = time.monotonic()
         db = Database(url)
-        seed_segments(db, args.grid)
         with db.unit_of_work(write=False) as s:
             ids = store_segments.all_ids(s)
+            n_features = s.execute(text("SELECT count(*) FROM segment_features")).scalar()
+        if len(ids) != n_segments or n_features != n_segments:
+            print(f"seeding {n_segments} published segments on PostGIS ...", flush=True)
+            seed_segments(db, args.grid)
+            with db.unit_of_work(write=False) as s:
+                ids = store_segments.all_ids(s)
         db.dispose()
         result["seed_s"] = round(time.monotonic() - t0, 1)
         env = {
@@ -189,9 +200,9 @@ def main() -> None:
                 for kind in kinds:
                     rounds: dict[str, list[dict[str, Any]]] = {"api": [], "anchor": []}
                     for r in range(args.rounds):
-                        for who, url in (("api", base), ("anchor", a)):
+                        for who, server in (("api", base), ("anchor", a)):
                             print(f"wrk: {who}, {kind}, round {r + 1}, {args.duration_s} s")
-                            rounds[who].append(wrk_figures(url, files[kind], args))
+                            rounds[who].append(wrk_figures(server, files[kind], args))
                     api[kind] = median_figures(rounds["api"])
                     anchor[kind] = median_figures(rounds["anchor"])
         baseline: dict[str, Any] = {}
