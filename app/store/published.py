@@ -8,6 +8,7 @@ or trip id is read here.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import shapely
-from sqlalchemy import Select, func, select
+from sqlalchemy import Integer, Select, String, bindparam, func, select
 from sqlalchemy.orm import Session
 
 from app.store.codec import decode_f32
@@ -69,9 +70,22 @@ class SegmentSummary:
     profile: Profile | None
 
 
+def _median_deg(values: np.ndarray) -> float | None:
+    """The median of the finite values (degrees), None when there is none: the same number
+    as ``np.median`` (float32 arithmetic for the mean of the two middle values), without its
+    per-call overhead, which showed on every page of 10 features GDAL asks for."""
+    known = np.sort(values[np.isfinite(values)])
+    n = known.size
+    if n == 0:
+        return None
+    middle = n // 2
+    if n % 2:
+        return float(known[middle])
+    return float((known[middle - 1] + known[middle]) / np.float32(2))
+
+
 def _summary(row: Any, with_profile: bool) -> SegmentSummary:
     spread = decode_f32(row.spread_deg)
-    known = spread[np.isfinite(spread)]
     profile = None
     if with_profile:
         profile = Profile(
@@ -87,17 +101,19 @@ def _summary(row: Any, with_profile: bool) -> SegmentSummary:
         coverage=float(row.coverage),
         mean_grade_deg=row.mean_grade_deg,
         max_grade_deg=row.max_grade_deg,
-        spread_median_deg=float(np.median(known)) if known.size else None,
+        spread_median_deg=_median_deg(spread),
         updated_at=row.updated_at,
         profile=profile,
     )
 
 
-def _select(min_devices: int, with_profile: bool) -> Select[Any]:
+def _select_columns(with_profile: bool) -> Select[Any]:
     columns = _SUMMARY_COLUMNS + (_PROFILE_COLUMNS if with_profile else ())
-    return (
-        select(*columns).join(_E, _E.segment_id == _S.segment_id).where(_E.n_devices >= min_devices)
-    )
+    return select(*columns).join(_E, _E.segment_id == _S.segment_id)
+
+
+def _select(min_devices: int, with_profile: bool) -> Select[Any]:
+    return _select_columns(with_profile).where(_E.n_devices >= min_devices)
 
 
 def _in_bbox(session: Session, stmt: Select[Any], bbox: BBox | None) -> Select[Any]:
@@ -153,6 +169,23 @@ def count(session: Session, *, min_devices: int, bbox: BBox | None = None) -> in
     return int(session.scalar(stmt) or 0)
 
 
+@functools.cache
+def _cursor_page(with_profile: bool) -> Select[Any]:
+    """The statement of a page without bbox after a keyset cursor (what a long read asks
+    for every page), built once: parameters `min_devices`, `after`, `offset`, `limit`."""
+    after = bindparam("after", type_=String())
+    return (
+        _select_columns(with_profile)
+        .where(_E.n_devices >= bindparam("min_devices", type_=Integer()))
+        # on both keys of the join, so that both primary-key scans start at the cursor (with
+        # the segments' key alone, PostgreSQL's merge join read every estimate before it)
+        .where(_S.segment_id > after, _E.segment_id > after)
+        .order_by(_S.segment_id)
+        .offset(bindparam("offset", type_=Integer()))
+        .limit(bindparam("limit", type_=Integer()))
+    )
+
+
 def page(
     session: Session,
     *,
@@ -166,14 +199,18 @@ def page(
     """Published segments intersecting `bbox`, in segment_id order: `limit` of them, from
     `offset` among those whose id sorts after `after` (a keyset cursor: the next page of a
     long read costs what the first does, where an offset rescans what it skips)."""
-    stmt = _select(min_devices, with_profile).order_by(_S.segment_id)
     if _needs_exact_test(session, bbox):
         assert bbox is not None
         ids = [i for i in _exact_ids(session, bbox, min_devices) if after is None or i > after]
         chosen = ids[offset : offset + limit]
         return by_ids(session, chosen, min_devices=min_devices, with_profile=with_profile)
+    if after is not None and bbox is None:
+        params = {"min_devices": min_devices, "after": after, "offset": offset, "limit": limit}
+        rows = session.execute(_cursor_page(with_profile), params)
+        return [_summary(row, with_profile) for row in rows]
+    stmt = _select(min_devices, with_profile).order_by(_S.segment_id)
     if after is not None:
-        stmt = stmt.where(_S.segment_id > after)
+        stmt = stmt.where(_S.segment_id > after, _E.segment_id > after)
     stmt = _in_bbox(session, stmt, bbox).offset(offset).limit(limit)
     return [_summary(row, with_profile) for row in session.execute(stmt)]
 

@@ -12,7 +12,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request
 
-from app.api.deps import SessionDep, SettingsDep
+from app.api.deps import DatabaseDep, SessionDep, SettingsDep
 from app.api.errors import BadRequestError, InvalidParameterError, NotFoundError
 from app.api.params import BBOX_FORMAT, parse_bbox
 from app.api.responses import FastJSONResponse, GeoJSONResponse
@@ -131,7 +131,7 @@ def collection_schema(collection_id: str) -> FastJSONResponse:
 def items(
     collection_id: str,
     request: Request,
-    session: SessionDep,
+    db: DatabaseDep,
     settings: SettingsDep,
     bbox: OgcBBoxDep,
     limit: Annotated[
@@ -148,7 +148,12 @@ def items(
     query = ogc.ItemsQuery(
         bbox=bbox, limit=min(limit, MAX_LIMIT), offset=offset, profile=profile, after=after
     )
-    doc = ogc.items(session, _base_url(request), query, min_devices=settings.privacy.min_devices)
+    # no transaction: a cursor page is one statement, and numberMatched's count is a
+    # statement of its own under READ COMMITTED anyway (one round trip, not three)
+    with db.reading() as session:
+        doc = ogc.items(
+            session, _base_url(request), query, min_devices=settings.privacy.min_devices
+        )
     return GeoJSONResponse(doc)
 
 
