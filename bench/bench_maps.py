@@ -102,8 +102,8 @@ def seed(
             {"grade": blob, "spread": blob, "n_obs": blob, "anchors": blob, "published": published},
         )
     with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as conn:
-        conn.execute(sa.text("VACUUM ANALYZE segments"))
-        conn.execute(sa.text("VACUUM ANALYZE segment_estimates"))
+        for table in ("segments", "segment_estimates", "map_lines"):  # what autovacuum would do
+            conn.execute(sa.text(f"VACUUM ANALYZE {table}"))
         query = "SELECT count(*) FROM segment_estimates WHERE n_devices >= 3"
         count = int(conn.execute(sa.text(query)).scalar() or 0)
     engine.dispose()

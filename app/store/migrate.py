@@ -16,6 +16,9 @@ MIGRATIONS_DIR = PROJECT_ROOT / "migrations"
 
 # Tables that PostGIS itself owns; autogenerate and model checks must leave them alone.
 POSTGIS_TABLES = frozenset({"spatial_ref_sys"})
+# Tables that exist on PostgreSQL only, derived from the mapped ones and kept by triggers
+# (migration 0007: what the vector tiles draw); not mapped, so autogenerate leaves them alone.
+POSTGRESQL_DERIVED_TABLES = frozenset({"map_lines"})
 # Indexes that exist on PostgreSQL only (`Index.ddl_if(dialect="postgresql")` in the models).
 POSTGRESQL_ONLY_INDEXES = frozenset({"ix_segments_geom"})
 
@@ -26,7 +29,7 @@ def include_object_for(dialect_name: str) -> Callable[..., bool]:
     def include_object(
         obj: Any, name: str | None, type_: str, reflected: bool, compare_to: Any
     ) -> bool:
-        if type_ == "table" and name in POSTGIS_TABLES:
+        if type_ == "table" and name in POSTGIS_TABLES | POSTGRESQL_DERIVED_TABLES:
             return False
         return not (
             type_ == "index" and dialect_name != "postgresql" and name in POSTGRESQL_ONLY_INDEXES

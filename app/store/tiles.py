@@ -1,8 +1,9 @@
 """Mapbox vector tiles of the road network and its published segments, XYZ Web Mercator.
 
 Tile geometry comes from morecantile's ``WebMercatorQuad`` (the OGC tile matrix set of XYZ
-tiles). On PostgreSQL one statement per tile selects, projects, simplifies, clips and encodes
-(ST_AsMVTGeom / ST_AsMVT over the stored mean grade: the SQL lives here); on SQLite,
+tiles). On PostgreSQL one statement per tile selects, simplifies, clips and encodes
+(ST_AsMVTGeom / ST_AsMVT over `map_lines`, the lines already in Web Mercator with their stored
+summary: the SQL lives here); on SQLite,
 `mapbox_vector_tile` does, with the same projection, simplification, clipping to the tile plus
 its buffer and rounding to tile units, so that both answer the same tile. A zoom level's
 `TileBudget` caps the features and sets the simplification.
@@ -128,86 +129,71 @@ def render_tile(session: Session, tile: morecantile.Tile, *, min_devices: int) -
     return _render_python(session, tile, budget, min_devices)
 
 
-# One statement per tile. The candidates (lines long enough for the zoom whose box meets the
-# tile's lon/lat box with its buffer, with their estimate if any) are read once for both
-# layers; each layer keeps its longest lines up to the cap, projected, simplified in metres
-# (the budget's tile units at this zoom), clipped and encoded by PostGIS. A deep tile holds a
-# few thousand lines at most: their estimates are looked up by primary key one by one (the
-# LATERAL ... OFFSET 0 keeps the planner from turning it into a hash join that reads every
-# estimate); a low-zoom tile over many lines joins them by hash.
-_POSTGIS_TILE_SQL = """
-    WITH candidates AS MATERIALIZED (
-        SELECT s.segment_id, s.length_m, s.geom, e.n_trips, e.n_devices, e.mean_grade_deg,
-               e.max_grade_deg
-        FROM segments s {estimates}
-        WHERE s.geom && ST_MakeEnvelope(:west, :south, :east, :north, 4326)
-          AND s.length_m >= :min_length_m
-    ), published AS (
-        SELECT segment_id, n_trips, n_devices,
-               round(length_m::numeric, 1)::float8 AS length_m,
-               round(mean_grade_deg::numeric, 3)::float8 AS grade_deg,
-               round((100 * tan(radians(mean_grade_deg)))::numeric, 2)::float8 AS grade_pct,
-               round(max_grade_deg::numeric, 3)::float8 AS max_grade_deg,
-               ST_AsMVTGeom(
-                   ST_Simplify(ST_Transform(geom, 3857), :tolerance_m),
-                   ST_TileEnvelope(:z, :x, :y), :extent, :buffer, true
-               ) AS geom
-        FROM candidates
-        WHERE n_devices >= :min_devices
-        ORDER BY length_m DESC, segment_id COLLATE "C"
-        LIMIT :max_features
-    ), roads AS (
-        SELECT ST_AsMVTGeom(
-                   ST_Simplify(ST_Transform(geom, 3857), :tolerance_m),
-                   ST_TileEnvelope(:z, :x, :y), :extent, :buffer, true
-               ) AS geom
-        FROM candidates
-        WHERE n_devices IS NULL OR n_devices < :min_devices
-        ORDER BY length_m DESC, segment_id COLLATE "C"
-        LIMIT :max_features
+# One statement per tile, on `map_lines` (migration 0007: each segment's line in Web Mercator,
+# its length, its estimate's device count and the attributes as the tile shows them, kept by
+# triggers), so a tile joins nothing, projects nothing and rounds nothing. Each layer keeps its
+# longest lines (ties by id in byte order, as on SQLite) whose box meets the tile's with its
+# buffer, up to the zoom's cap; PostGIS simplifies (the budget's tile units, in metres at this
+# zoom), clips and encodes them. The tile's numbers are written into the statement (never
+# bound parameters), so that PostgreSQL plans each tile with them: a deep tile reads its few
+# hundred lines through the GiST index, a low-zoom tile over many lines walks the length
+# index and stops at the cap, and a prepared generic plan never picks one for the other.
+_LAYER_SQL = """
+    coalesce((SELECT ST_AsMVT(t, '{layer}', {extent}, 'geom') FROM (
+        SELECT {columns}ST_AsMVTGeom(ST_Simplify(m.geom_3857, {tolerance_m!r}),
+                                     ST_TileEnvelope({z}, {x}, {y}), {extent}, {buffer}, true)
+               AS geom
+        FROM map_lines m
+        WHERE m.geom_3857 && ST_MakeEnvelope({left!r}, {bottom!r}, {right!r}, {top!r}, 3857)
+          AND m.length_m >= {min_length_m!r} AND {which}
+        ORDER BY m.length_m DESC, m.segment_id COLLATE "C"
+        LIMIT {max_features}
+    ) t WHERE t.geom IS NOT NULL), ''::bytea)"""
+# the published layer's attributes (PROPERTIES, in order) as map_lines holds them
+_PUBLISHED_COLUMNS = (
+    "m.segment_id, m.n_trips, m.n_devices, m.shown_length_m AS length_m, m.grade_deg, "
+    "m.grade_pct, m.max_grade_deg, "
+)
+
+
+def _tile_statement(tile: morecantile.Tile, budget: TileBudget, min_devices: int) -> str:
+    """The tile's statement, its numbers written in (all computed here from integers, so
+    nothing from the request is ever spliced into SQL)."""
+    bounds, world = TMS.xy_bounds(tile), TMS.xy_bbox
+    span_m = bounds.right - bounds.left
+    grow_m = span_m * BUFFER / EXTENT
+    common = {
+        "extent": EXTENT,
+        "buffer": BUFFER,
+        "z": int(tile.z),
+        "x": int(tile.x),
+        "y": int(tile.y),
+        "tolerance_m": float(budget.simplify_units * span_m / EXTENT),
+        # the tile plus its buffer, within the matrix set's extent (as `tile_bbox`)
+        "left": float(max(bounds.left - grow_m, world.left)),
+        "bottom": float(max(bounds.bottom - grow_m, world.bottom)),
+        "right": float(min(bounds.right + grow_m, world.right)),
+        "top": float(min(bounds.top + grow_m, world.top)),
+        "min_length_m": float(budget.min_length_m(tile)),
+        "max_features": int(budget.max_features),
+    }
+    k = int(min_devices)
+    roads = _LAYER_SQL.format(
+        layer=ROADS_LAYER,
+        columns="",
+        which=f"(m.n_devices IS NULL OR m.n_devices < {k})",
+        **common,
     )
-    SELECT coalesce((SELECT ST_AsMVT(r, :roads_layer, :extent, 'geom')
-                     FROM roads r WHERE r.geom IS NOT NULL), ''::bytea)
-        || coalesce((SELECT ST_AsMVT(p, :layer, :extent, 'geom')
-                     FROM published p WHERE p.geom IS NOT NULL), ''::bytea)
-    """
-_BY_KEY = """LEFT JOIN LATERAL (
-            SELECT x.n_trips, x.n_devices, x.mean_grade_deg, x.max_grade_deg
-            FROM segment_estimates x WHERE x.segment_id = s.segment_id OFFSET 0
-        ) e ON true"""
-_BY_HASH = "LEFT JOIN segment_estimates e ON e.segment_id = s.segment_id"
-_POSTGIS_TILE = {
-    by_key: text(_POSTGIS_TILE_SQL.format(estimates=_BY_KEY if by_key else _BY_HASH))
-    for by_key in (True, False)
-}
-INDEX_JOIN_MIN_ZOOM = 12  # from here on a tile's estimates are looked up by key
+    published = _LAYER_SQL.format(
+        layer=LAYER, columns=_PUBLISHED_COLUMNS, which=f"m.n_devices >= {k}", **common
+    )
+    return f"SELECT {roads}\n    || {published}"
 
 
 def _render_postgis(
     session: Session, tile: morecantile.Tile, budget: TileBudget, min_devices: int
 ) -> bytes:
-    box = tile_bbox(tile)
-    bounds = TMS.xy_bounds(tile)
-    result = session.execute(
-        _POSTGIS_TILE[tile.z >= INDEX_JOIN_MIN_ZOOM],
-        {
-            "west": box.min_lon,
-            "south": box.min_lat,
-            "east": box.max_lon,
-            "north": box.max_lat,
-            "z": tile.z,
-            "x": tile.x,
-            "y": tile.y,
-            "tolerance_m": budget.simplify_units * (bounds.right - bounds.left) / EXTENT,
-            "min_length_m": budget.min_length_m(tile),
-            "min_devices": min_devices,
-            "max_features": budget.max_features,
-            "extent": EXTENT,
-            "buffer": BUFFER,
-            "layer": LAYER,
-            "roads_layer": ROADS_LAYER,
-        },
-    ).scalar()
+    result = session.execute(text(_tile_statement(tile, budget, min_devices))).scalar()
     return bytes(result or b"")
 
 

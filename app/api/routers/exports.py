@@ -127,10 +127,11 @@ def segment_osm(segment_id: str, session: SessionDep, settings: SettingsDep) -> 
     },
 )
 def vector_tile(
-    z: int, x: int, y: int, request: Request, session: SessionDep, settings: SettingsDep
+    z: int, x: int, y: int, request: Request, db: DatabaseDep, settings: SettingsDep
 ) -> Response:
     """The road network and its published segments as a vector tile (Web Mercator, XYZ)."""
-    data = exports.vector_tile(session, z, x, y, min_devices=settings.privacy.min_devices)
+    with db.reading() as session:  # one statement: no transaction round trips
+        data = exports.vector_tile(session, z, x, y, min_devices=settings.privacy.min_devices)
     return _cached(request, data, MVT_MEDIA_TYPE)
 
 
