@@ -128,8 +128,31 @@ async function withBasemap(style) {
   }
 }
 
+// The style's source names the TileJSON; it is read here with the style (both preloaded by
+// the page) and written into the source, so that MapLibre asks for the tiles as soon as it has
+// the style instead of fetching the TileJSON first.
+function withTileJSON(style, tilejson) {
+  const sources = { ...style.sources };
+  const source = sources[SOURCE];
+  if (source && tilejson && source.url && source.url.endsWith("/v1/tiles.json")) {
+    const { url: _url, ...rest } = source;
+    sources[SOURCE] = {
+      ...rest,
+      tiles: tilejson.tiles,
+      minzoom: tilejson.minzoom,
+      maxzoom: tilejson.maxzoom,
+      bounds: tilejson.bounds,
+      attribution: tilejson.attribution,
+    };
+  }
+  return { ...style, sources };
+}
+
 performance.mark("roadgrade:module");
-const style = await getJSON("/v1/style.json");
+const [style, tilejson] = await Promise.all([
+  getJSON("/v1/style.json"),
+  getJSON("/v1/tiles.json").catch(() => null), // without it, MapLibre reads the style's url
+]);
 // [west, south, east, north] of the published segments (null before any is published)
 const extent = style.metadata["roadgrade:published_bounds"];
 const ramp = style.metadata["roadgrade:grade_ramp_pct"];
@@ -137,13 +160,14 @@ drawLegend(ramp);
 
 const map = new MapLibreMap({
   container: "map",
-  style: await withBasemap(style),
+  style: await withBasemap(withTileJSON(style, tilejson)),
   hash: true, // the address keeps the view: #zoom/lat/lon; else the published extent
   bounds: window.location.hash || !extent ? undefined : [[extent[0], extent[1]], [extent[2], extent[3]]],
   fitBoundsOptions: { padding: 40 },
   fadeDuration: 0,
   attributionControl: false,
-  canvasContextAttributes: { preserveDrawingBuffer: true }, // lets tests read the pixels
+  // no preserveDrawingBuffer: keeping the drawing buffer costs a copy of the canvas every
+  // frame (with software WebGL, most of a frame); screenshots read the composited page anyway
 });
 performance.mark("roadgrade:map-created");
 map.addControl(new ScaleControl({ unit: "metric" }), "bottom-right");
