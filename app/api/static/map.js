@@ -166,8 +166,7 @@ const map = new MapLibreMap({
   fitBoundsOptions: { padding: 40 },
   fadeDuration: 0,
   attributionControl: false,
-  // no preserveDrawingBuffer: keeping the drawing buffer costs a copy of the canvas every
-  // frame (with software WebGL, most of a frame); screenshots read the composited page anyway
+  canvasContextAttributes: { preserveDrawingBuffer: true }, // lets tests read the pixels
 });
 performance.mark("roadgrade:map-created");
 map.addControl(new ScaleControl({ unit: "metric" }), "bottom-right");
