@@ -10,7 +10,8 @@
    that holds all of it (time and size; the z8 feature cap applies).
 3. The map page in headless Chromium (SwiftShader WebGL) on the `--ogr-segments` database: time
    from navigation to the first drawn tile of ours (the page's ``data-first-tile-ms``) and to
-   the first idle map.
+   the first idle map, in a fresh browser (its GPU process starts for the page) and in a
+   browser that has drawn WebGL before (a user's running browser).
 
 The grid and its estimates are written with SQL (generate_series), not the store's functions:
 100,000 segments through the ORM would take minutes and measure the seeding, not the reads.
@@ -182,30 +183,65 @@ def bench_tiles(base: str, n_segments: int, n_tiles: int, spacing_deg: float) ->
     }
 
 
+WARM_UP_HTML = (
+    "<canvas id=c></canvas><script>"
+    "document.getElementById('c').getContext('webgl').clear(0);</script>"
+)
+
+
+def _first_tile(page: Any, base: str) -> tuple[float, float]:
+    """(ms from navigation to the first drawn tile of ours, ms to the idle map)."""
+    t0 = time.perf_counter()
+    page.goto(f"{base}/", wait_until="commit")
+    page.wait_for_selector("body[data-first-tile-ms]", state="attached", timeout=60_000)
+    first = float(page.get_attribute("body", "data-first-tile-ms") or "nan")
+    page.wait_for_selector("body[data-loaded='true']", state="attached", timeout=60_000)
+    return first, (time.perf_counter() - t0) * 1000
+
+
 def bench_page(base: str, tmp: Path, runs: int = 3) -> dict[str, Any]:
+    """Each run: a fresh browser whose first page is the map (cold: Chromium starts its GPU
+    process and SwiftShader for the page's WebGL context), then the same map in a new tab of
+    a browser that has drawn WebGL before, in another tab already closed (warm: as in a
+    browser the user already runs)."""
     from playwright.sync_api import sync_playwright
 
     from tests.service.test_svc_map_browser import CHROMIUM_ARGS
 
-    first_tile, idle = [], []
+    cold, cold_idle, warm, warm_idle = [], [], [], []
     with sync_playwright() as p:
         for _ in range(runs):
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             try:
                 page = browser.new_page(viewport={"width": 1400, "height": 850})
-                t0 = time.perf_counter()
-                page.goto(f"{base}/", wait_until="commit")
-                page.wait_for_selector("body[data-first-tile-ms]", state="attached", timeout=60_000)
-                first_tile.append(float(page.get_attribute("body", "data-first-tile-ms") or "nan"))
-                page.wait_for_selector("body[data-loaded='true']", state="attached", timeout=60_000)
-                idle.append((time.perf_counter() - t0) * 1000)
+                first, idle = _first_tile(page, base)
+                cold.append(first)
+                cold_idle.append(idle)
                 page.screenshot(path=str(tmp / "bench-page.png"))
+                page.close()
             finally:
                 browser.close()
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                other = browser.new_page()
+                other.set_content(WARM_UP_HTML)
+                other.close()
+                page = browser.new_page(viewport={"width": 1400, "height": 850})
+                first, idle = _first_tile(page, base)
+                warm.append(first)
+                warm_idle.append(idle)
+            finally:
+                browser.close()
+
+    def summary(values: list[float]) -> dict[str, float]:
+        return {"median": round(float(np.median(values))), "max": round(max(values))}
+
     return {
         "runs": runs,
-        "first_tile_ms": {"median": float(np.median(first_tile)), "max": max(first_tile)},
-        "idle_ms": {"median": round(float(np.median(idle))), "max": round(max(idle))},
+        "first_tile_ms": summary(cold),
+        "idle_ms": summary(cold_idle),
+        "warm_browser_first_tile_ms": summary(warm),
+        "warm_browser_idle_ms": summary(warm_idle),
     }
 
 
