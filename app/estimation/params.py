@@ -76,6 +76,14 @@ class PitchParams:
     # complementary filter for the body roll that couples yaw into pitch: accelerometer roll
     # below 1 / (2 pi tau), integrated gyro roll rate above
     roll_time_constant_s: float = 2.0
+    # longitudinal acceleration from the accelerometer (not in the paper): the forward specific
+    # force less gravity along the gyro's body pitch, f_y - g sin(P), above this frequency, the
+    # speed's derivative below it (0: the speed's derivative alone, as the paper)
+    accel_fusion_cutoff_hz: float = 0.05
+    accel_fusion_lowpass_hz: float = 2.0  # the fused acceleration's vibration removed above this
+    # which steps use the fused acceleration: "dynamics" (dive/squat, anchor selection),
+    # "all" (also the accelerometer pitch, Eq. 4)
+    accel_fusion_scope: str = "all"
 
 
 @dataclass(frozen=True)

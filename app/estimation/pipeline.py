@@ -43,6 +43,7 @@ from app.estimation.passes import DemSegmentCache, paper_offsets_per_pass, pass_
 from app.estimation.pitch import (
     VehicleSignals,
     accel_pitch,
+    fused_acceleration,
     gyro_pitch,
     roll_estimate,
     to_vehicle_frame,
@@ -274,8 +275,12 @@ def vehicle_pitch(s: TripState) -> TripState:
     Specific force and bias-corrected rate rotated by R_PC (rate zeroed while stationary);
     body roll R from a complementary filter (`pitch.roll_time_constant_s`); pitch from the
     gyroscope, Eq. 1 with roll coupling (dP/dt = w_x cos R + w_z sin R, arbitrary level), and
-    from the accelerometer, Eq. 2-5. Sets `vehicle`, `roll_rad` (n,), `gyro_pitch_deg` (n,),
-    `acc_pitch_deg` (n,).
+    from the accelerometer, Eq. 2-5. With `pitch.accel_fusion_cutoff_hz` > 0 (not in the
+    paper) `accel_mps2` becomes the accelerometer's forward force less gravity along the gyro
+    pitch above that frequency, the speed's derivative below (`pitch.fused_acceleration`): the
+    later steps (dive and squat, anchor selection) see the car's real stops and starts, not
+    GNSS speed's smoothed ones. Sets `vehicle`, `roll_rad` (n,), `gyro_pitch_deg` (n,),
+    `acc_pitch_deg` (n,), updates `accel_mps2`.
     """
     tl, al = s.timeline, s.alignment
     s.vehicle = to_vehicle_frame(
@@ -291,6 +296,14 @@ def vehicle_pitch(s: TripState) -> TripState:
     )
     s.roll_rad = roll_estimate(s.vehicle, s.params.pitch.roll_time_constant_s)
     s.gyro_pitch_deg = gyro_pitch(s.vehicle, s.roll_rad)
+    pp = s.params.pitch
+    if pp.accel_fusion_cutoff_hz > 0:
+        fused = fused_acceleration(
+            s.vehicle, s.gyro_pitch_deg, pp.accel_fusion_cutoff_hz, pp.accel_fusion_lowpass_hz
+        )
+        s.accel_mps2 = fused
+        if pp.accel_fusion_scope == "all":
+            s.vehicle.accel_mps2 = fused
     s.acc_pitch_deg = accel_pitch(s.vehicle)
     return s
 

@@ -15,7 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.estimation.preprocess import lowpass_slow
+from app.estimation.preprocess import lowpass, lowpass_slow
+
+GRAVITY_MPS2 = 9.80665
 
 
 @dataclass
@@ -88,3 +90,32 @@ def accel_pitch(sig: VehicleSignals) -> np.ndarray:
     gy = sig.f[:, 1] - sig.accel_mps2
     gz = sig.f[:, 2]
     return np.degrees(np.arctan2(gy, np.hypot(gx, gz)))
+
+
+def fused_acceleration(
+    sig: VehicleSignals,
+    gyro_pitch_deg: np.ndarray,
+    cutoff_hz: float,
+    lowpass_hz: float,
+) -> np.ndarray:
+    """Longitudinal acceleration (m/s^2) from the accelerometer, anchored to the speed's.
+
+    The forward specific force is f_y = a + g sin(P), P the body's pitch (road grade plus dive
+    and squat), which Eq. 1 gives up to a level and a slow drift. So a = f_y - g sin(P_gyro)
+    is exact at high frequency and off by g (P - P_gyro) at low frequency, where the speed's
+    derivative (OBD-II or GNSS, smoothed) is right; the two are joined at `cutoff_hz`:
+
+        a_fused = a_imu - LP(a_imu - a_speed),   a_imu = f_y - g sin(P_gyro)
+
+    with a zero-phase low-pass LP, then low-passed at `lowpass_hz` (vibration) and zero
+    while stationary. Not in the paper, whose a (Eq. 2) is the speed's derivative: from GNSS
+    speed (1 Hz, smoothed at 0.2 Hz) that smears every stop and start over seconds.
+
+    gyro_pitch_deg : (n,) Eq. 1's pitch (deg, arbitrary level), dive and squat still in it.
+    Returns (n,) m/s^2.
+    """
+    a_imu = sig.f[:, 1] - GRAVITY_MPS2 * np.sin(np.radians(gyro_pitch_deg))
+    fused = a_imu - lowpass_slow(a_imu - sig.accel_mps2, cutoff_hz, sig.rate_hz)
+    fused = lowpass(fused, lowpass_hz, sig.rate_hz)
+    fused[sig.stationary] = 0.0
+    return np.asarray(fused, dtype=float)
