@@ -638,6 +638,29 @@ def pass_level_deg(
     return float(beta[1]), float(np.sqrt(cov[1, 1]))
 
 
+def slip_shrunk_level_deg(delta_deg: float, se_deg: float, params: HeightParams) -> float:
+    """A pass's level change (deg) to apply, given the barometer's `delta_deg` +- `se_deg`.
+
+    The trip's one offset holds for every pass unless the phone moved in its holder. So the
+    pass's true level change is 0 with probability 1 - pi, or a slip ~ N(0, S^2) with
+    probability pi (pi = `pass_slip_prior`, S = `pass_slip_sigma_deg`), and the barometer
+    measures it with error N(0, s^2), s^2 = se^2 + m^2 (m = `pass_model_sigma_deg`: what the
+    pass's few hundred metres cannot separate, cabin pressure and HVAC steps). Returns the
+    posterior mean, P(slip | delta) * delta * S^2 / (S^2 + s^2): about 0 for the usual pass,
+    about delta for a pass after a slip. With pi <= 0, `delta_deg` unchanged.
+    """
+    pi = params.pass_slip_prior
+    if pi <= 0:
+        return delta_deg
+    big = params.pass_slip_sigma_deg**2
+    s2 = se_deg**2 + params.pass_model_sigma_deg**2
+    # log-likelihood ratio slip : no slip of the measured delta
+    llr = 0.5 * np.log(s2 / (s2 + big)) + 0.5 * delta_deg**2 * (1.0 / s2 - 1.0 / (s2 + big))
+    log_odds = float(np.log(pi / (1.0 - pi)) + llr)
+    p_slip = 1.0 / (1.0 + np.exp(-np.clip(log_odds, -50.0, 50.0)))
+    return p_slip * delta_deg * big / (big + s2)
+
+
 def corrected_barometer_height(
     barometer: BarometerSeries,
     timeline_t_s: np.ndarray,

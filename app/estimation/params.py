@@ -234,6 +234,14 @@ class HeightParams:
     # each pass's own level from the barometer (its anchors leave it off by a few tenths)
     pass_levels: bool = True
     pass_prior_deg: float = 0.3
+    # ...applied only where the phone moved in its holder: a pass's level keeps the trip's
+    # offset (the usual case) or is off by a slip of degrees (prior probability pass_slip_prior,
+    # N(0, pass_slip_sigma_deg)); the barometer's level of a pass is trusted to
+    # pass_model_sigma_deg beyond its fit's standard error (cabin and HVAC terms a pass cannot
+    # separate). 0 probability: the Gaussian prior alone.
+    pass_slip_prior: float = 0.05
+    pass_slip_sigma_deg: float = 1.0
+    pass_model_sigma_deg: float = 0.1
     pass_min_barometer_samples: int = 5
     pass_min_length_m: float = 60.0
     pass_barometer_sigma_m: float = 0.15  # over a pass: noise and a little wander

@@ -36,6 +36,7 @@ from app.estimation.height import (
     corrected_barometer_height,
     fit_level,
     pass_level_deg,
+    slip_shrunk_level_deg,
 )
 from app.estimation.offset import dem_along_track, dem_weight, trip_offset
 from app.estimation.params import EstimationParams
@@ -556,7 +557,8 @@ def level_passes(s: TripState) -> TripState:
         )
         if fit is None:
             continue
-        p.indiv_deg = (p.indiv_deg - p.direction * fit[0]).astype(np.float32)
+        delta = slip_shrunk_level_deg(fit[0], fit[1], hp)
+        p.indiv_deg = (p.indiv_deg - p.direction * delta).astype(np.float32)
     return s
 
 
