@@ -83,7 +83,7 @@ class PitchParams:
     accel_fusion_lowpass_hz: float = 2.0  # the fused acceleration's vibration removed above this
     # which steps use the fused acceleration: "dynamics" (dive/squat, anchor selection),
     # "all" (also the accelerometer pitch, Eq. 4)
-    accel_fusion_scope: str = "all"
+    accel_fusion_scope: Literal["dynamics", "all"] = "all"
 
 
 @dataclass(frozen=True)
