@@ -176,3 +176,26 @@ def test_trip_that_never_moves_is_rejected() -> None:
 
 def test_perfect_phone_is_really_perfect() -> None:
     assert PERFECT_PHONE.gyro_turn_on_bias_dps == 0.0
+
+
+def test_the_fused_acceleration_sees_stops_and_starts_that_gnss_speed_smears() -> None:
+    """No OBD-II: the speed's derivative from 1 Hz GNSS speed is smoothed over seconds; the
+    accelerometer's forward force less gravity along the gyro pitch is not (pitch.py)."""
+    doc, truth = synthetic_doc(
+        straight_path(3.0, stops_m=(400.0, 800.0, 1200.0)), seed=8, with_obd=False
+    )
+    fused = estimate_trip(parse_trip(doc), keep_signals=True)
+    plain = estimate_trip(
+        parse_trip(doc),
+        params=EstimationParams().with_overrides({"pitch.accel_fusion_cutoff_hz": 0.0}),
+        keep_signals=True,
+    )
+    errs = []
+    for res in (fused, plain):
+        sig = res.signals
+        a_true = np.interp(sig.t_s, truth["t_s"], truth["accel_mps2"])
+        busy = (sig.speed_mps > 1.0) & (np.abs(a_true) > 0.5)
+        assert busy.sum() > 1000
+        errs.append(float(np.percentile(np.abs(sig.accel_mps2 - a_true)[busy], 90)))
+    assert errs[0] < 0.1
+    assert errs[0] < 0.5 * errs[1]

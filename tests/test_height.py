@@ -165,3 +165,18 @@ def test_a_phone_handled_all_along_supports_nothing() -> None:
     i0, i1, events = supported_span(np.full(n, 10.0), rates, rate_hz, EndsParams())
     assert events > 10
     assert (i1 - i0) / rate_hz < 10.0
+
+
+def test_a_pass_level_is_applied_after_a_slip_and_not_for_barometer_noise() -> None:
+    from app.estimation.height import slip_shrunk_level_deg
+
+    p = HeightParams()
+    # a few hundredths of a degree: the barometer's own error over a pass, the offset kept
+    assert abs(slip_shrunk_level_deg(0.06, 0.02, p)) < 0.005
+    assert abs(slip_shrunk_level_deg(-0.12, 0.02, p)) < 0.02
+    # a degree: the phone slipped in its holder, the pass takes the barometer's level
+    assert slip_shrunk_level_deg(1.0, 0.02, p) == pytest.approx(1.0, abs=0.02)
+    assert slip_shrunk_level_deg(-0.8, 0.02, p) == pytest.approx(-0.8, abs=0.03)
+    # no slip prior: the barometer's level as it is
+    no_slip = HeightParams(pass_slip_prior=0.0)
+    assert slip_shrunk_level_deg(0.06, 0.02, no_slip) == 0.06
