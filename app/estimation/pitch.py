@@ -114,8 +114,26 @@ def fused_acceleration(
     gyro_pitch_deg : (n,) Eq. 1's pitch (deg, arbitrary level), dive and squat still in it.
     Returns (n,) m/s^2.
     """
-    a_imu = sig.f[:, 1] - GRAVITY_MPS2 * np.sin(np.radians(gyro_pitch_deg))
-    fused = a_imu - lowpass_slow(a_imu - sig.accel_mps2, cutoff_hz, sig.rate_hz)
-    fused = lowpass(fused, lowpass_hz, sig.rate_hz)
+    # computed on block means at about 10x `lowpass_hz` (the boxcar is the anti-alias filter,
+    # as in `lowpass_slow`) and interpolated back at the block centres: zero phase, and a
+    # tenth of the work of filtering every 200 Hz sample
+    n = sig.t_s.size
+    factor = max(int(sig.rate_hz // (10.0 * lowpass_hz)), 1)
+    m = n // factor
+    if m < 64:
+        factor, m = 1, n
+    k = m * factor
+
+    def blocks(x: np.ndarray) -> np.ndarray:
+        return np.asarray(x[:k], dtype=float).reshape(m, factor).mean(axis=1)
+
+    rate = sig.rate_hz / factor
+    a_imu = blocks(sig.f[:, 1]) - GRAVITY_MPS2 * np.sin(np.radians(blocks(gyro_pitch_deg)))
+    fused = a_imu - lowpass_slow(a_imu - blocks(sig.accel_mps2), cutoff_hz, rate)
+    fused = lowpass(fused, lowpass_hz, rate)
+    if factor > 1:
+        centres = (np.arange(m) + 0.5) * factor - 0.5
+        fused = np.interp(np.arange(n, dtype=float), centres, fused)
+    fused = np.asarray(fused, dtype=float)
     fused[sig.stationary] = 0.0
-    return np.asarray(fused, dtype=float)
+    return fused
