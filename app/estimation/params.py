@@ -95,7 +95,7 @@ class AnchorParams:
     # (`PitchParams.accel_fusion_cutoff_hz`) it is good while braking and pulling away too:
     # tuning seeds 1-3, crowd Indiv-Prof AE90 0.264 (0.7, 0.15) -> 0.224, paper 0.198 -> 0.177;
     # (2.0, 0.5) was a little better still in the simulator (0.211, 0.172) but worse on the
-    # real comma2k19 drive (AE50 0.149 -> 0.180)
+    # real comma2k19 drive (AE50 0.152 -> 0.189)
     acc_thresh_mps2: float = 1.3
     jerk_thresh_mps3: float = 0.3
     bin_m: float = 2.0  # bin_acc
