@@ -76,14 +76,28 @@ class PitchParams:
     # complementary filter for the body roll that couples yaw into pitch: accelerometer roll
     # below 1 / (2 pi tau), integrated gyro roll rate above
     roll_time_constant_s: float = 2.0
+    # longitudinal acceleration from the accelerometer (not in the paper): the forward specific
+    # force less gravity along the gyro's body pitch, f_y - g sin(P), above this frequency, the
+    # speed's derivative below it (0: the speed's derivative alone, as the paper)
+    accel_fusion_cutoff_hz: float = 0.05
+    accel_fusion_lowpass_hz: float = 2.0  # the fused acceleration's vibration removed above this
+    # which steps use the fused acceleration: "dynamics" (dive/squat, anchor selection),
+    # "all" (also the accelerometer pitch, Eq. 4)
+    accel_fusion_scope: Literal["dynamics", "all"] = "all"
 
 
 @dataclass(frozen=True)
 class AnchorParams:
     """Sec. 4.1.1: anchor snapshots."""
 
-    acc_thresh_mps2: float = 0.7  # paper's best setting (Table 1)
-    jerk_thresh_mps3: float = 0.15
+    # Table 1's fourth setting; the paper's best (0.7, 0.15) rejected the accelerometer pitch
+    # wherever a speed-derived acceleration was poor. With the fused acceleration
+    # (`PitchParams.accel_fusion_cutoff_hz`) it is good while braking and pulling away too:
+    # tuning seeds 1-3, crowd Indiv-Prof AE90 0.264 (0.7, 0.15) -> 0.224, paper 0.198 -> 0.177;
+    # (2.0, 0.5) was a little better still in the simulator (0.211, 0.172) but worse on the
+    # real comma2k19 drive (AE50 0.152 -> 0.189)
+    acc_thresh_mps2: float = 1.3
+    jerk_thresh_mps3: float = 0.3
     bin_m: float = 2.0  # bin_acc
     min_speed_mps: float = 0.0  # stops are anchors too: at rest the accelerometer sees only gravity
     min_samples_per_bin: int = 5
@@ -226,6 +240,14 @@ class HeightParams:
     # each pass's own level from the barometer (its anchors leave it off by a few tenths)
     pass_levels: bool = True
     pass_prior_deg: float = 0.3
+    # ...applied only where the phone moved in its holder: a pass's level keeps the trip's
+    # offset (the usual case) or is off by a slip of degrees (prior probability pass_slip_prior,
+    # N(0, pass_slip_sigma_deg)); the barometer's level of a pass is trusted to
+    # pass_model_sigma_deg beyond its fit's standard error (cabin and HVAC terms a pass cannot
+    # separate). 0 probability: the Gaussian prior alone.
+    pass_slip_prior: float = 0.05
+    pass_slip_sigma_deg: float = 1.0
+    pass_model_sigma_deg: float = 0.1
     pass_min_barometer_samples: int = 5
     pass_min_length_m: float = 60.0
     pass_barometer_sigma_m: float = 0.15  # over a pass: noise and a little wander
