@@ -17,8 +17,8 @@ from celery import Task, signals
 # The numeric core (numpy, scipy, the per-trip estimator, CRH) imported here, in the worker's
 # main process: prefork pool children start with it loaded (copy-on-write) instead of paying
 # 1-2 s of imports in their first task.
-import app.aggregation.segment
-import app.estimation.pipeline
+from app.aggregation import segment as _crh  # noqa: F401
+from app.estimation import pipeline as _estimator  # noqa: F401
 from app.processing.context import ProcessingContext
 from app.processing.jobs import Job, job_table
 from app.processing.queue import CeleryTaskQueue
