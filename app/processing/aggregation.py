@@ -65,50 +65,58 @@ def _digest(ctx: ProcessingContext, inp: store_segments.AggregationInput) -> str
 
 
 def aggregate_one(ctx: ProcessingContext, segment_id: str) -> SegmentOutcome:
-    """Re-aggregate one segment (CRH over its passes) and store the estimate."""
+    """Re-aggregate one segment (CRH over its passes) and store the estimate.
+
+    Few statements per segment, each reading only what is used: the segment's columns with
+    its lock taken (one statement), the stored estimate's digest with its features', the
+    passes' ids and offsets (skipped when there is no estimate to compare with), their arrays
+    when the digest changed, then the estimate and its features written from the values in
+    hand (no re-read), and the dirty flag cleared unless it already was.
+    """
     from app.aggregation.segment import aggregate_segment
 
     with ctx.db.unit_of_work() as session:
-        seg = store_segments.get(session, segment_id)
-        if seg is None:
-            return "missing"
-        if not store_segments.try_lock_segment(session, segment_id):
-            return "locked"  # another worker is aggregating it right now
-        generation = seg.dirty_gen
-        light = store_segments.aggregation_input(
-            session, segment_id, ALGORITHM_VERSION, with_arrays=False
+        target = store_segments.lock_for_aggregation(session, segment_id)
+        if isinstance(target, str):
+            return target  # "missing", or "locked": another worker is aggregating it now
+        stored = store_segments.estimate_state(session, segment_id)
+        # without a stored estimate there is no digest to compare: read the arrays at once
+        inp = store_segments.aggregation_input(
+            session, segment_id, ALGORITHM_VERSION, with_arrays=stored is None
         )
-        digest = _digest(ctx, light)
-        existing = store_segments.get_estimate(session, segment_id)
-        if existing is not None and existing.input_digest == digest:
-            # the published feature is rebuilt with the estimate; one missing (a database
-            # migrated while this ran) is rebuilt here
-            store_features.refresh_stale(session, [segment_id])
-            store_segments.clear_dirty(session, segment_id, generation)
+        digest = _digest(ctx, inp)
+        if stored is not None and stored.input_digest == digest:
+            if not stored.features_fresh:
+                # the published feature is rebuilt with the estimate; one missing (a database
+                # migrated while this ran) is rebuilt here
+                store_features.refresh(session, [segment_id])
+            store_segments.settle(session, target)
             return "unchanged"
         estimate = None
-        inp = light
-        if light.pass_ids:
-            inp = store_segments.aggregation_input(session, segment_id, ALGORITHM_VERSION)
+        if inp.pass_ids:
+            if not inp.passes:
+                inp = store_segments.aggregation_input(session, segment_id, ALGORITHM_VERSION)
             # offsets_deg=None: each pass carries its own Sec. 4.2 offset (per pass for the
             # paper's method, the trip's for the DEM method).
-            result = aggregate_segment(segment_id, seg.length_m, inp.passes, None, ctx.params)
+            result = aggregate_segment(segment_id, target.length_m, inp.passes, None, ctx.params)
             assert not isinstance(result, tuple)
             estimate = result
         if estimate is None:
-            if existing is not None:
+            if stored is not None:
                 store_segments.delete_estimate(session, segment_id)
-            store_segments.clear_dirty(session, segment_id, generation)
+            store_segments.settle(session, target)
             return "empty"
-        store_segments.save_estimate(
+        store_segments.write_estimate(
             session,
+            target,
             estimate,
+            stored=stored,
             n_devices=len(inp.devices),
             version=ALGORITHM_VERSION,
             digest=digest,
             now=utcnow(),
         )
-        store_segments.clear_dirty(session, segment_id, generation)
+        store_segments.settle(session, target)
         return "updated"
 
 

@@ -199,6 +199,50 @@ def refresh(session: Session, segment_ids: Iterable[str], now: datetime | None =
     return len(rows)
 
 
+def _upsert_statement(dialect_name: str) -> Any:
+    """INSERT of one cached feature that replaces the segment's row if it has one (one
+    statement instead of `refresh`'s delete and insert)."""
+    from sqlalchemy.dialects import postgresql, sqlite
+
+    stmt: Any = (postgresql.insert if dialect_name == "postgresql" else sqlite.insert)(_FEATURES)
+    replaced = {c.name: stmt.excluded[c.name] for c in _FEATURES.c if c.name != "segment_id"}
+    return stmt.on_conflict_do_update(index_elements=[_FEAT.segment_id], set_=replaced)
+
+
+_UPSERTS = {name: _upsert_statement(name) for name in ("postgresql", "sqlite")}
+
+
+def store_written(
+    session: Session,
+    segment: dict[str, Any],
+    estimate: dict[str, Any],
+    now: datetime,
+) -> None:
+    """Serialise the features of an estimate this transaction has just written, from the
+    values it wrote instead of reading them back, and store them (insert or replace).
+
+    `segment` holds the segment's columns as read (`segment_id`, `road_id`, `length_m`,
+    `geom`), `estimate` the estimate's columns as bound to the INSERT or UPDATE. Every column
+    a feature shows round-trips exactly (strings, integers, float64, bytes, microsecond UTC
+    times), so the bytes are those `refresh` would build from the stored row; the row is
+    assembled in `_SOURCE_COLUMNS`' order and serialised by the same `_build`."""
+    row = [
+        (segment if column.table is SegmentRow.__table__ else estimate)[column.name]
+        for column in _SOURCE_COLUMNS
+    ]
+    built = _build(row)
+    values = {
+        "segment_id": built.segment_id,
+        "input_digest": built.input_digest,
+        "feature_json": built.plain,
+        "etag": etag_of(built.plain),
+        "profile_feature_json": built.with_profile,
+        "profile_etag": etag_of(built.with_profile),
+        "built_at": now,
+    }
+    session.execute(_UPSERTS[session.get_bind().dialect.name], values)
+
+
 def discard(session: Session, segment_ids: Sequence[str]) -> None:
     """Forget the cached features of `segment_ids` (their estimates are going)."""
     for start in range(0, len(segment_ids), _CHUNK):

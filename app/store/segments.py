@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol, cast
 
 import numpy as np
 import shapely
-from sqlalchemy import case, delete, func, select, text, update
+from sqlalchemy import Table, bindparam, case, delete, func, insert, select, text, update
 from sqlalchemy.orm import Session
 
 from app.estimation.products import PassProduct, SegmentEstimate, grade_summary
@@ -20,6 +21,7 @@ from app.store.models import (
     PassRow,
     RoadImportRow,
     SegmentEstimateRow,
+    SegmentFeatureRow,
     SegmentRow,
     TripResultRow,
     TripRow,
@@ -217,9 +219,195 @@ def try_lock_segment(session: Session, segment_id: str) -> bool:
         return True
     got = session.scalar(
         text("SELECT pg_try_advisory_xact_lock(hashtextextended(:key, 0))"),
-        {"key": f"roadgrade.segment:{segment_id}"},
+        {"key": _lock_key(segment_id)},
     )
     return bool(got)
+
+
+def _lock_key(segment_id: str) -> str:
+    """The text whose hash is the segment's advisory lock key (PostgreSQL)."""
+    return f"roadgrade.segment:{segment_id}"
+
+
+# --- one segment's aggregation: light statements (app.processing.aggregation.aggregate_one) --
+
+_PASS = PassRow.__table__
+_SEGMENTS = cast(Table, SegmentRow.__table__)
+_ESTIMATES = cast(Table, SegmentEstimateRow.__table__)
+_FEATURES = cast(Table, SegmentFeatureRow.__table__)
+
+
+@dataclass(frozen=True)
+class AggregationTarget:
+    """The columns of a segment its aggregation uses, read with its lock taken.
+
+    `dirty_gen` is the generation the aggregation reflects (`settle`); `segment_id`,
+    `road_id`, `length_m` and `geom` go into the cached features (`features.store_written`).
+    """
+
+    segment_id: str
+    road_id: str
+    length_m: float
+    geom: shapely.LineString
+    dirty: bool
+    dirty_gen: int
+    clean_gen: int
+
+    def feature_columns(self) -> dict[str, Any]:
+        return {
+            "segment_id": self.segment_id,
+            "road_id": self.road_id,
+            "length_m": self.length_m,
+            "geom": self.geom,
+        }
+
+
+@functools.cache
+def _target_statement(postgres: bool) -> Any:
+    columns = (
+        _SEGMENTS.c.segment_id,
+        _SEGMENTS.c.road_id,
+        _SEGMENTS.c.length_m,
+        _SEGMENTS.c.geom,
+        _SEGMENTS.c.dirty,
+        _SEGMENTS.c.dirty_gen,
+        _SEGMENTS.c.clean_gen,
+    )
+    stmt = select(*columns).where(_SEGMENTS.c.segment_id == bindparam("segment_id"))
+    if postgres:
+        # evaluated for the segment's row only: an unknown segment takes no lock
+        lock = func.pg_try_advisory_xact_lock(func.hashtextextended(bindparam("lock_key"), 0))
+        stmt = stmt.add_columns(lock.label("locked"))
+    return stmt
+
+
+def lock_for_aggregation(
+    session: Session, segment_id: str
+) -> AggregationTarget | Literal["missing", "locked"]:
+    """The segment's `AggregationTarget` with its aggregation lock taken for the current
+    transaction, in one statement (`get` then `try_lock_segment`, without the ORM row):
+    "missing" for an unknown segment, "locked" when another transaction holds its lock (the
+    same PostgreSQL advisory lock as `try_lock_segment`; on SQLite the write transaction's
+    BEGIN IMMEDIATE is the lock)."""
+    postgres = session.get_bind().dialect.name == "postgresql"
+    params = {"segment_id": segment_id}
+    if postgres:
+        params["lock_key"] = _lock_key(segment_id)
+    row = session.execute(_target_statement(postgres), params).first()
+    if row is None:
+        return "missing"
+    if postgres and not row.locked:
+        return "locked"
+    return AggregationTarget(
+        segment_id=row.segment_id,
+        road_id=row.road_id,
+        length_m=row.length_m,
+        geom=row.geom,
+        dirty=bool(row.dirty),
+        dirty_gen=int(row.dirty_gen),
+        clean_gen=int(row.clean_gen),
+    )
+
+
+@dataclass(frozen=True)
+class StoredEstimateState:
+    """What aggregation needs of a stored estimate: its input digest, and whether its cached
+    features are fresh (built for that digest) or missing."""
+
+    input_digest: str
+    feature_digest: str | None  # the cached features' digest; None when there are none
+
+    @property
+    def features_fresh(self) -> bool:
+        return self.feature_digest == self.input_digest
+
+    @property
+    def has_features(self) -> bool:
+        return self.feature_digest is not None
+
+
+@functools.cache
+def _estimate_state_statement() -> Any:
+    return (
+        select(_ESTIMATES.c.input_digest, _FEATURES.c.input_digest.label("feature_digest"))
+        .select_from(
+            _ESTIMATES.outerjoin(_FEATURES, _FEATURES.c.segment_id == _ESTIMATES.c.segment_id)
+        )
+        .where(_ESTIMATES.c.segment_id == bindparam("segment_id"))
+    )
+
+
+def estimate_state(session: Session, segment_id: str) -> StoredEstimateState | None:
+    """The segment's stored estimate's digest and its features' (one statement), or None
+    without an estimate: `get_estimate` and `features.refresh_stale`'s check together."""
+    row = session.execute(_estimate_state_statement(), {"segment_id": segment_id}).first()
+    if row is None:
+        return None
+    return StoredEstimateState(row.input_digest, row.feature_digest)
+
+
+def estimate_values(
+    est: SegmentEstimate, *, n_devices: int, version: str, digest: str, now: datetime
+) -> dict[str, Any]:
+    """The estimate's stored columns, as `save_estimate` sets them."""
+    grade_blob = encode_f32(est.grade_deg)
+    # the summary of the profile as stored (float32), which is what readers decode
+    mean_grade_deg, max_grade_deg = grade_summary(decode_f32(grade_blob))
+    return {
+        "segment_id": est.segment_id,
+        "algorithm_version": version,
+        "method": est.method,
+        "length_m": float(est.length_m),
+        "step_m": float(est.step_m),
+        "grade_deg": grade_blob,
+        "spread_deg": encode_f32(est.spread_deg),
+        "n_obs": encode_f32(est.n_obs),
+        "anchors_deg": encode_f32(est.anchors_deg),
+        "n_trips": int(est.n_trips),
+        "n_sources": int(est.n_sources),
+        "n_devices": int(n_devices),
+        "coverage": float(est.coverage),
+        "mean_grade_deg": mean_grade_deg,
+        "max_grade_deg": max_grade_deg,
+        "source_weights": {str(k): float(v) for k, v in est.source_weights.items()},
+        "input_digest": digest,
+        "updated_at": now,
+    }
+
+
+def write_estimate(
+    session: Session,
+    target: AggregationTarget,
+    est: SegmentEstimate,
+    *,
+    stored: StoredEstimateState | None,
+    n_devices: int,
+    version: str,
+    digest: str,
+    now: datetime,
+) -> None:
+    """Store the estimate and its cached features (`save_estimate`'s rows, the same bytes) in
+    two statements: an UPDATE when `stored` says the estimate exists (read under the
+    segment's lock, so it still does), else an INSERT, the same statements as the ORM's flush
+    (the same map_lines triggers fire); then the features, serialised from the values written
+    instead of being read back, inserted or replaced in one statement."""
+    values = estimate_values(est, n_devices=n_devices, version=version, digest=digest, now=now)
+    if stored is None:
+        session.execute(insert(_ESTIMATES), values)
+    else:
+        changed = {k: v for k, v in values.items() if k != "segment_id"}
+        session.execute(
+            update(_ESTIMATES).where(_ESTIMATES.c.segment_id == est.segment_id).values(changed)
+        )
+    features.store_written(session, target.feature_columns(), values, now)
+
+
+def settle(session: Session, target: AggregationTarget) -> None:
+    """`clear_dirty` at the target's generation, skipped when the segment was clean at that
+    generation when its lock was taken: the UPDATE would write what is there (a pass written
+    since then has set `dirty` itself, and a newer generation keeps it set)."""
+    if target.dirty or target.clean_gen != target.dirty_gen:
+        clear_dirty(session, target.segment_id, target.dirty_gen)
 
 
 # --- aggregation inputs --------------------------------------------------------------------
@@ -241,11 +429,16 @@ def aggregation_input(
 
     `with_arrays=False` reads only ids and offsets (enough for the input digest, cheap).
     """
+    # plain Core rows (no ORM hydration): `row_to_pass` reads a Row's columns by name
     cols: tuple[Any, ...] = (
-        (PassRow,) if with_arrays else (PassRow.id, PassRow.trip_id, PassRow.offset_deg)
+        tuple(_PASS.c) if with_arrays else (PassRow.id, PassRow.trip_id, PassRow.offset_deg)
     )
     stmt = (
-        select(*cols, TripResultRow.offset_deg, TripRow.device_id)
+        select(
+            *cols,
+            TripResultRow.offset_deg.label("trip_offset_deg"),
+            TripRow.device_id.label("trip_device_id"),
+        )
         .join(
             TripResultRow,
             (TripResultRow.trip_id == PassRow.trip_id)
@@ -267,9 +460,8 @@ def aggregation_input(
     for row in session.execute(stmt):
         trip_offset, device_id = row[-2], row[-1]
         if with_arrays:
-            pass_row: PassRow = row[0]
-            passes.append(row_to_pass(pass_row))
-            pass_id, trip_id, pass_offset = pass_row.id, pass_row.trip_id, pass_row.offset_deg
+            passes.append(row_to_pass(row))
+            pass_id, trip_id, pass_offset = row.id, row.trip_id, row.offset_deg
         else:
             pass_id, trip_id, pass_offset = row[0], row[1], row[2]
         offsets[trip_id] = float(trip_offset)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import delete, func, or_, select, update
+from sqlalchemy import Row, delete, func, or_, select, update
 from sqlalchemy.orm import Session, undefer
 
 from app.estimation.products import PassProduct
@@ -201,7 +201,9 @@ def pass_to_row(p: PassProduct, trip_id: str, version: str, index: int) -> PassR
     )
 
 
-def row_to_pass(row: PassRow) -> PassProduct:
+def row_to_pass(row: PassRow | Row[Any, *tuple[Any, ...]]) -> PassProduct:
+    """The pass of a stored row: an ORM `PassRow`, or a Core row of the passes table's
+    columns (aggregation reads those, without hydrating ORM objects)."""
     return PassProduct(
         trip_id=row.trip_id,
         source_id=row.source_id,
