@@ -395,11 +395,19 @@ def write_estimate(
     if stored is None:
         session.execute(insert(_ESTIMATES), values)
     else:
-        changed = {k: v for k, v in values.items() if k != "segment_id"}
-        session.execute(
-            update(_ESTIMATES).where(_ESTIMATES.c.segment_id == est.segment_id).values(changed)
-        )
+        session.execute(_update_estimate_statement(), {f"new_{k}": v for k, v in values.items()})
     features.store_written(session, target.feature_columns(), values, now)
+
+
+@functools.cache
+def _update_estimate_statement() -> Any:
+    """UPDATE of every column of one estimate, built once (bound: `new_<column>`)."""
+    key = _ESTIMATES.c.segment_id
+    return (
+        update(_ESTIMATES)
+        .where(key == bindparam(f"new_{key.name}", type_=key.type))
+        .values({c: bindparam(f"new_{c.name}", type_=c.type) for c in _ESTIMATES.c if c is not key})
+    )
 
 
 def settle(session: Session, target: AggregationTarget) -> None:
