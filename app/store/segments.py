@@ -321,10 +321,6 @@ class StoredEstimateState:
     def features_fresh(self) -> bool:
         return self.feature_digest == self.input_digest
 
-    @property
-    def has_features(self) -> bool:
-        return self.feature_digest is not None
-
 
 @functools.cache
 def _estimate_state_statement() -> Any:
