@@ -196,3 +196,26 @@ def test_an_empty_bbox_page_over_asyncpg(published_db: str) -> None:
             reads.db.dispose()
 
     assert asyncio.run(run()) == store_features.JoinedPage.of([], None)
+
+
+def test_reads_without_prepared_statement_cache(published_db: str) -> None:
+    """ROADGRADE_READ_STATEMENT_CACHE=0 (behind a pooler in transaction mode): same answers."""
+    seg_id = sql(published_db, "SELECT segment_id FROM segment_features ORDER BY 1 LIMIT 1")[0][0]
+    expected = _sync_reads(published_db, [seg_id])
+
+    async def run() -> tuple[Any, Any]:
+        reads = PublishedReads(Database(published_db))
+        await reads.open(max_size=2, statement_cache_size=0)
+        try:
+            one = await reads.feature(seg_id, min_devices=MIN_DEVICES)
+            page = await reads.page(
+                BBOX, min_devices=MIN_DEVICES, after=None, limit=4, with_profile=True
+            )
+            return one, page
+        finally:
+            await reads.close()
+            reads.db.dispose()
+
+    one, page = asyncio.run(run())
+    assert one == expected[seg_id]
+    assert page == expected["pages_True"][0]
