@@ -99,16 +99,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         responses=DATABASE_UNAVAILABLE,
     )
     errors.install(app)
+    # The public routes' per-address limit is a dependency only when it is on: solving even a
+    # dependency that does nothing costs ~9 % of a segment read. Their 429 is documented
+    # either way (the OpenAPI document does not depend on the settings).
+    public = [Depends(limit_public)] if settings.rate_limits.public_per_min > 0 else []
     app.include_router(trips.router)
-    app.include_router(
-        segments.router, dependencies=[Depends(limit_public)], responses=RATE_LIMITED
-    )
+    app.include_router(segments.router, dependencies=public, responses=RATE_LIMITED)
     app.include_router(admin.router)
     app.include_router(health.router)
     app.include_router(ingest.router)
     app.include_router(ingest.admin_router)
-    app.include_router(exports.router, dependencies=[Depends(limit_public)], responses=RATE_LIMITED)
-    app.include_router(ogc.router, dependencies=[Depends(limit_public)], responses=RATE_LIMITED)
-    app.include_router(map.router, dependencies=[Depends(limit_public)])
+    app.include_router(exports.router, dependencies=public, responses=RATE_LIMITED)
+    app.include_router(ogc.router, dependencies=public, responses=RATE_LIMITED)
+    app.include_router(map.router, dependencies=public, responses=RATE_LIMITED)
     document_dependency_responses(app.routes)
     return app
