@@ -63,6 +63,23 @@ def asyncpg_dsn(url: str) -> str:
     return u.set(drivername="postgresql").render_as_string(hide_password=False)
 
 
+def _unavailable(exc: Exception) -> DatabaseUnavailableError | None:
+    """A DatabaseUnavailableError for what an unreachable server, a lost connection or a
+    terminated backend raises under asyncpg; None for any other exception."""
+    import asyncpg
+
+    if isinstance(exc, (asyncpg.PostgresConnectionError, asyncpg.InterfaceError)):
+        return DatabaseUnavailableError(str(exc))
+    if isinstance(exc, (TimeoutError, OSError)):
+        return DatabaseUnavailableError(f"{type(exc).__name__}: {exc}")
+    if isinstance(exc, asyncpg.PostgresError):
+        # a backend terminated by the administrator, a server shutting down
+        sqlstate = getattr(exc, "sqlstate", None) or ""
+        if sqlstate.startswith(("08", "57")):
+            return DatabaseUnavailableError(str(exc))
+    return None
+
+
 async def _keep_session(_conn: Any) -> None:
     """The pool's reset on release: nothing to send. These connections only ever run the
     read statements above (no SET, LISTEN, advisory lock or cursor to undo), and asyncpg
@@ -106,22 +123,26 @@ class PublishedReads:
             await pool.close()
 
     async def _fetch(self, sql: str, args: Sequence[Any]) -> list[tuple[Any, ...]]:
-        import asyncpg
-
         try:
             # no timeout per acquire (a timer per read): a busy pool frees a connection within
             # a read's time; connecting is bounded by the pool's connect timeout
             records = await self._pool.fetch(sql, *args)
-        except (asyncpg.PostgresConnectionError, asyncpg.InterfaceError) as exc:
-            raise DatabaseUnavailableError(str(exc)) from exc
-        except (TimeoutError, OSError) as exc:
-            raise DatabaseUnavailableError(f"{type(exc).__name__}: {exc}") from exc
-        except asyncpg.PostgresError as exc:
-            # a backend terminated by the administrator, a server shutting down
-            if exc.sqlstate and exc.sqlstate.startswith(("08", "57")):
-                raise DatabaseUnavailableError(str(exc)) from exc
-            raise
+        except Exception as exc:
+            unavailable = _unavailable(exc)
+            if unavailable is None:
+                raise
+            raise unavailable from exc
         return [tuple(r) for r in records]
+
+    async def _fetch_one(self, sql: str, args: Sequence[Any]) -> tuple[Any, ...] | None:
+        try:
+            record = await self._pool.fetchrow(sql, *args)
+        except Exception as exc:
+            unavailable = _unavailable(exc)
+            if unavailable is None:
+                raise
+            raise unavailable from exc
+        return None if record is None else tuple(record)
 
     async def _complete(
         self, rows: list[tuple[Any, ...]], with_profile: bool
@@ -152,7 +173,12 @@ class PublishedReads:
         args = _arguments(
             "one", with_profile, False, {"segment_id": segment_id, "min_devices": min_devices}
         )
-        found = await self._complete(await self._fetch(sql, args), with_profile)
+        row = await self._fetch_one(sql, args)
+        if row is None:
+            return None
+        if row[1] is not None:
+            return features.FeatureBytes(row[0], row[1], row[2])
+        found = await self._complete([row], with_profile)
         return found[0] if found else None
 
     async def page(
