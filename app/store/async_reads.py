@@ -12,7 +12,9 @@ thread (`features._complete`), as the synchronous read does.
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import anyio.to_thread
@@ -30,9 +32,19 @@ class DatabaseUnavailableError(Exception):
     """The database did not answer a read (connection refused or lost, pool exhausted)."""
 
 
+@dataclass(frozen=True)
+class _Compiled:
+    sql: str  # with $n parameters
+    names: tuple[str, ...]  # the bound name of each $n
+    literals: dict[str, Any]  # the values the statement binds itself (e.g. the SRID)
+
+    def arguments(self, values: dict[str, Any]) -> list[Any]:
+        return [values[n] if n in values else self.literals[n] for n in self.names]
+
+
 @functools.cache
-def _compiled(kind: str, with_profile: bool, paged: bool = False) -> tuple[str, tuple[str, ...]]:
-    """(SQL with $n parameters, the name of each $n) of a read statement."""
+def _compiled(kind: str, with_profile: bool, paged: bool = False) -> _Compiled:
+    """A read statement compiled for asyncpg."""
     from sqlalchemy.dialects.postgresql import asyncpg as asyncpg_dialect
 
     if kind == "one":
@@ -42,19 +54,8 @@ def _compiled(kind: str, with_profile: bool, paged: bool = False) -> tuple[str, 
     else:
         stmt = features.page_statement(with_profile, True, paged)
     compiled = stmt.compile(dialect=asyncpg_dialect.dialect())
-    names = tuple(compiled.positiontup or ())
     literals = {k: v for k, v in compiled.params.items() if v is not None}
-    _LITERALS[(kind, with_profile, paged)] = literals
-    return compiled.string, names
-
-
-_LITERALS: dict[tuple[str, bool, bool], dict[str, Any]] = {}
-
-
-def _arguments(kind: str, with_profile: bool, paged: bool, values: dict[str, Any]) -> list[Any]:
-    _, names = _compiled(kind, with_profile, paged)
-    literals = _LITERALS[(kind, with_profile, paged)]
-    return [values[name] if name in values else literals[name] for name in names]
+    return _Compiled(compiled.string, tuple(compiled.positiontup or ()), literals)
 
 
 def asyncpg_dsn(url: str) -> str:
@@ -78,6 +79,18 @@ def _unavailable(exc: Exception) -> DatabaseUnavailableError | None:
         if sqlstate.startswith(("08", "57")):
             return DatabaseUnavailableError(str(exc))
     return None
+
+
+@contextmanager
+def _mapped_errors() -> Iterator[None]:
+    """Raise `_unavailable`'s DatabaseUnavailableError for a database that did not answer."""
+    try:
+        yield
+    except Exception as exc:
+        unavailable = _unavailable(exc)
+        if unavailable is None:
+            raise
+        raise unavailable from exc
 
 
 async def _keep_session(_conn: Any) -> None:
@@ -122,26 +135,18 @@ class PublishedReads:
         if pool is not None:
             await pool.close()
 
-    async def _fetch(self, sql: str, args: Sequence[Any]) -> list[tuple[Any, ...]]:
-        try:
-            # no timeout per acquire (a timer per read): a busy pool frees a connection within
-            # a read's time; connecting is bounded by the pool's connect timeout
-            records = await self._pool.fetch(sql, *args)
-        except Exception as exc:
-            unavailable = _unavailable(exc)
-            if unavailable is None:
-                raise
-            raise unavailable from exc
+    async def _fetch(self, statement: _Compiled, values: dict[str, Any]) -> list[tuple[Any, ...]]:
+        # no timeout per acquire (a timer per read): a busy pool frees a connection within a
+        # read's time; connecting is bounded by the pool's connect timeout
+        with _mapped_errors():
+            records = await self._pool.fetch(statement.sql, *statement.arguments(values))
         return [tuple(r) for r in records]
 
-    async def _fetch_one(self, sql: str, args: Sequence[Any]) -> tuple[Any, ...] | None:
-        try:
-            record = await self._pool.fetchrow(sql, *args)
-        except Exception as exc:
-            unavailable = _unavailable(exc)
-            if unavailable is None:
-                raise
-            raise unavailable from exc
+    async def _fetch_one(
+        self, statement: _Compiled, values: dict[str, Any]
+    ) -> tuple[Any, ...] | None:
+        with _mapped_errors():
+            record = await self._pool.fetchrow(statement.sql, *statement.arguments(values))
         return None if record is None else tuple(record)
 
     async def _complete(
@@ -169,11 +174,9 @@ class PublishedReads:
                     )
 
             return await anyio.to_thread.run_sync(read)
-        sql, _ = _compiled("one", with_profile)
-        args = _arguments(
-            "one", with_profile, False, {"segment_id": segment_id, "min_devices": min_devices}
+        row = await self._fetch_one(
+            _compiled("one", with_profile), {"segment_id": segment_id, "min_devices": min_devices}
         )
-        row = await self._fetch_one(sql, args)
         if row is None:
             return None
         if row[1] is not None:
@@ -214,14 +217,12 @@ class PublishedReads:
         paged = after is not None
         values = features.bbox_parameters(bbox, min_devices, after, limit)
         values["page_size"] = limit
-        sql, _ = _compiled("joined", with_profile, paged)
         [(n_rows, n_missing, last_id, bodies, etags)] = await self._fetch(
-            sql, _arguments("joined", with_profile, paged, values)
+            _compiled("joined", with_profile, paged), values
         )
         next_cursor = last_id if n_rows > limit else None
         if not n_missing:
             return features.JoinedPage(bodies or b"", etags or "", min(n_rows, limit), next_cursor)
-        sql, _ = _compiled("page", with_profile, paged)
-        rows = await self._fetch(sql, _arguments("page", with_profile, paged, values))
+        rows = await self._fetch(_compiled("page", with_profile, paged), values)
         rows, next_cursor = features.split_page(rows, limit)
         return features.JoinedPage.of(await self._complete(rows, with_profile), next_cursor)
