@@ -199,6 +199,19 @@ class StoreSettings(_Group):
         "connection pooler in transaction mode that does not track prepared statements "
         "(PgBouncer before 1.21).",
     )
+    read_memo_mb: float = Field(
+        default=64.0,
+        ge=0,
+        description="Megabytes of public read answers each API process keeps (PostgreSQL; "
+        "invalidated through LISTEN/NOTIFY by every change to what they show); 0 turns it "
+        "off (needed behind a pooler in transaction mode, where LISTEN does not hold).",
+    )
+    read_memo_ttl_s: float = Field(
+        default=30.0,
+        gt=0,
+        description="The longest (s) a kept answer is served, a bound should a notification "
+        "ever be lost unnoticed.",
+    )
 
     _unset_empty = field_validator("database_url", mode="before")(_empty_is_unset)
 

@@ -71,6 +71,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await app.state.reads.open(
             max_size=settings.store.read_pool_size,
             statement_cache_size=settings.store.read_statement_cache,
+            memo_bytes=int(settings.store.read_memo_mb * 1e6),
+            memo_ttl_s=settings.store.read_memo_ttl_s,
         )
         # the thread pool that runs the synchronous handlers: more threads than cores only
         # contend for the GIL once the database answers in a millisecond

@@ -143,6 +143,19 @@ class SegmentCollection(BaseModel):
     links: list[dict[str, str]]
 
 
+class ReadMemoPublic(BaseModel):
+    """The read memo of the API process that answered (`app.store.memo`; PostgreSQL only)."""
+
+    listening: bool
+    size_bytes: int
+    hits: int
+    misses: int
+    kept: int
+    refused: int
+    invalidations: int
+    clears: int
+
+
 class StatsPublic(BaseModel):
     trips: dict[str, int]
     segments: int
@@ -151,3 +164,4 @@ class StatsPublic(BaseModel):
     published_segments: int
     min_devices: int
     algorithm_version: str
+    read_memo: ReadMemoPublic | None = None

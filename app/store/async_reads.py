@@ -7,13 +7,21 @@ hop, no SQLAlchemy execution and no ORM. Elsewhere (SQLite, the embedded default
 reads run over SQLAlchemy in a worker thread. Both give the same `FeatureBytes`, byte for
 byte; a row whose cached body is missing or stale is serialised from its columns in a worker
 thread (`features._complete`), as the synchronous read does.
+
+On PostgreSQL the answers are also kept in the process (`app.store.memo.ReadMemo`) for as
+long as a dedicated connection `LISTEN`s on `CHANNEL`: triggers (migration 0008) notify it of
+every statement that changes what the reads return, and the memo drops what it concerns. While
+that connection is down (lost, not yet connected, or failing its heartbeat) the memo is empty
+and every read goes to the database.
 """
 
 from __future__ import annotations
 
+import asyncio
 import functools
+import logging
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,9 +31,22 @@ from sqlalchemy import make_url
 from app.store import features
 from app.store.bbox import BBox
 from app.store.db import Database
+from app.store.memo import ReadMemo
+
+log = logging.getLogger(__name__)
 
 # Longest wait for a new connection to the server (s); then the read is a 503 "retry".
 CONNECT_TIMEOUT_S = 10.0
+# The channel the published-read triggers notify (migration 0008): a JSON array of the
+# segment ids a statement changed, or "*" for anything.
+CHANNEL = "roadgrade_published"
+# The listener proves its connection alive this often (s); a connection that does not answer
+# within the same time is dropped (and the memo with it).
+HEARTBEAT_S = 5.0
+# How the listener's session shows in pg_stat_activity.
+LISTENER_APPLICATION_NAME = "roadgrade-read-memo"
+# Waits between attempts to connect the listener again (s): doubling up to the last.
+RECONNECT_S = (0.5, 30.0)
 
 
 class DatabaseUnavailableError(Exception):
@@ -100,37 +121,142 @@ async def _keep_session(_conn: Any) -> None:
     second round trip (`RESET ALL`, `UNLISTEN *`, ...) per read."""
 
 
+class _Listener:
+    """The connection that LISTENs on `CHANNEL` and feeds the memo's invalidations; it
+    reconnects on its own, and the memo serves nothing while it is not listening."""
+
+    def __init__(self, dsn: str, memo: ReadMemo) -> None:
+        self.dsn = dsn
+        self.memo = memo
+        self.first_attempt = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+
+    def start(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(self._run(), name="read-memo-listen")
+
+    async def stop(self) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with suppress(asyncio.CancelledError):
+                await task
+        self.memo.stop_listening()
+
+    def _notified(self, _conn: Any, _pid: int, _channel: str, payload: str) -> None:
+        if payload == "*":
+            self.memo.invalidate_all()
+            return
+        try:
+            import orjson
+
+            ids = orjson.loads(payload)
+            if not isinstance(ids, list):
+                raise ValueError("not a list")
+        except ValueError:
+            log.warning("read memo: unreadable notification %.80r; clearing the memo", payload)
+            self.memo.invalidate_all()
+            return
+        self.memo.invalidate(str(i) for i in ids)
+
+    async def _run(self) -> None:
+        wait_s = RECONNECT_S[0]
+        while True:
+            try:
+                await self._listen_once()
+                log.warning("read memo: listener connection lost; reads go to the database")
+                wait_s = RECONNECT_S[0]
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # unreachable server, failed heartbeat, lost connection
+                log.warning("read memo: not listening (%s: %s)", type(exc).__name__, exc)
+            finally:
+                self.memo.stop_listening()
+                self.first_attempt.set()
+            await asyncio.sleep(wait_s)
+            wait_s = min(2 * wait_s, RECONNECT_S[1])
+
+    async def _listen_once(self) -> None:
+        """One listening connection, until it is lost or fails its heartbeat (raises)."""
+        import asyncpg
+
+        conn = await asyncpg.connect(
+            self.dsn,
+            timeout=CONNECT_TIMEOUT_S,
+            server_settings={"application_name": LISTENER_APPLICATION_NAME},
+        )
+        lost = asyncio.Event()
+        try:
+            conn.add_termination_listener(lambda _c: lost.set())
+            await conn.add_listener(CHANNEL, self._notified)
+            # only now: a change committed before LISTEN took effect was never notified
+            self.memo.start_listening()
+            self.first_attempt.set()
+            log.info("read memo: listening on %s", CHANNEL)
+            while not lost.is_set():
+                try:
+                    await asyncio.wait_for(lost.wait(), HEARTBEAT_S)
+                except TimeoutError:
+                    await asyncio.wait_for(conn.fetchval("SELECT 1"), HEARTBEAT_S)
+        finally:
+            self.memo.stop_listening()
+            if not conn.is_closed():
+                conn.terminate()
+
+
 class PublishedReads:
     """One segment's Feature and a bbox page of Features, for coroutine handlers.
 
     `open()` makes the asyncpg pool (PostgreSQL only, `max_size` connections, none opened
-    before the first read); without it, or on SQLite, the reads run in a worker thread.
+    before the first read) and, with `memo_bytes` > 0, the memo and its listener; without
+    it, or on SQLite, the reads run in a worker thread.
     """
 
     def __init__(self, db: Database) -> None:
         self.db = db
         self._pool: Any = None
+        self.memo: ReadMemo | None = None
+        self._listener: _Listener | None = None
 
     @property
     def on_event_loop(self) -> bool:
         """True when the reads run over asyncpg (no worker thread)."""
         return self._pool is not None
 
-    async def open(self, *, max_size: int, statement_cache_size: int = 100) -> None:
+    async def open(
+        self,
+        *,
+        max_size: int,
+        statement_cache_size: int = 100,
+        memo_bytes: int = 0,
+        memo_ttl_s: float = 30.0,
+    ) -> None:
+        """`memo_bytes`: the memo's size (0: no memo); `memo_ttl_s`: the longest it serves an
+        answer. Waits for the listener's first attempt (at most the connect timeout)."""
         if not self.db.is_postgresql or self._pool is not None:
             return
         import asyncpg
 
+        dsn = asyncpg_dsn(self.db.url)
         self._pool = await asyncpg.create_pool(
-            asyncpg_dsn(self.db.url),
+            dsn,
             min_size=0,
             max_size=max_size,
             statement_cache_size=statement_cache_size,
             reset=_keep_session,
             timeout=CONNECT_TIMEOUT_S,
         )
+        if memo_bytes > 0:
+            self.memo = ReadMemo(memo_bytes, memo_ttl_s)
+            self._listener = _Listener(dsn, self.memo)
+            self._listener.start()
+            # on a timeout it keeps trying; the reads go to the database meanwhile
+            with suppress(TimeoutError):
+                await asyncio.wait_for(self._listener.first_attempt.wait(), CONNECT_TIMEOUT_S)
 
     async def close(self) -> None:
+        listener, self._listener = self._listener, None
+        if listener is not None:
+            await listener.stop()
         pool, self._pool = self._pool, None
         if pool is not None:
             await pool.close()
@@ -174,15 +300,28 @@ class PublishedReads:
                     )
 
             return await anyio.to_thread.run_sync(read)
+        memo, key = self.memo, (segment_id, min_devices, with_profile)
+        ticket = None
+        if memo is not None:
+            kept = memo.segment(key)
+            if kept is not None:
+                return kept
+            ticket = memo.ticket()
         row = await self._fetch_one(
             _compiled("one", with_profile), {"segment_id": segment_id, "min_devices": min_devices}
         )
         if row is None:
             return None
         if row[1] is not None:
-            return features.FeatureBytes(row[0], row[1], row[2])
-        found = await self._complete([row], with_profile)
-        return found[0] if found else None
+            found = features.FeatureBytes(row[0], row[1], row[2])
+        else:
+            completed = await self._complete([row], with_profile)
+            if not completed:
+                return None
+            found = completed[0]
+        if memo is not None:
+            memo.put_segment(key, found, ticket)
+        return found
 
     async def page(
         self,
@@ -214,6 +353,22 @@ class PublishedReads:
                 return features.JoinedPage.of(items, next_cursor)
 
             return await anyio.to_thread.run_sync(read)
+        memo = self.memo
+        key = (bbox, min_devices, after, limit, with_profile)
+        ticket = None
+        if memo is not None:
+            kept = memo.page(key)
+            if kept is not None:
+                return kept
+            ticket = memo.ticket()
+        found = await self._page(bbox, min_devices, after, limit, with_profile)
+        if memo is not None:
+            memo.put_page(key, found, ticket)
+        return found
+
+    async def _page(
+        self, bbox: BBox, min_devices: int, after: str | None, limit: int, with_profile: bool
+    ) -> features.JoinedPage:
         paged = after is not None
         values = features.bbox_parameters(bbox, min_devices, after, limit)
         values["page_size"] = limit

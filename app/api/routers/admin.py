@@ -17,6 +17,7 @@ from app.api.deps import (
     QueueDep,
     SessionDep,
     SettingsDep,
+    reads_of,
 )
 from app.api.errors import NotFoundError
 from app.api.responses import FastJSONResponse
@@ -26,6 +27,7 @@ from app.api.schemas import (
     DeviceCreate,
     DeviceIssued,
     DevicePublic,
+    ReadMemoPublic,
     ReprocessAccepted,
     RoadImportPublic,
     StatsPublic,
@@ -153,9 +155,18 @@ def reprocess_trip(
 
 
 @router.get("/stats", response_model=StatsPublic)
-def stats(_: OperatorDep, session: SessionDep, settings: SettingsDep) -> StatsPublic:
-    """Counts for dashboards and the demo's progress bar."""
+def stats(
+    request: Request, _: OperatorDep, session: SessionDep, settings: SettingsDep
+) -> StatsPublic:
+    """Counts for dashboards and the demo's progress bar; `read_memo`: the answering API
+    process's memo of public reads (absent where there is none)."""
     total, published = store_segments.estimate_counts(session, settings.privacy.min_devices)
+    memo = reads_of(request).memo
+    read_memo = None
+    if memo is not None:
+        read_memo = ReadMemoPublic(
+            listening=memo.listening, size_bytes=memo.size_bytes, **memo.stats.__dict__
+        )
     return StatsPublic(
         trips=store_trips.status_counts(session),
         segments=store_segments.count(session),
@@ -164,6 +175,7 @@ def stats(_: OperatorDep, session: SessionDep, settings: SettingsDep) -> StatsPu
         published_segments=published,
         min_devices=settings.privacy.min_devices,
         algorithm_version=ALGORITHM_VERSION,
+        read_memo=read_memo,
     )
 
 

@@ -1,0 +1,237 @@
+"""A process-local memo of the public reads' answers, invalidated by the database.
+
+The published features are already serialised in the database (`segment_features`), so a
+read is one round trip; this memo saves that round trip for the answers a process has given
+recently. It is only correct while something tells it, promptly, every change to what the
+reads return: on PostgreSQL that is a `LISTEN` connection (`app.store.async_reads`) fed by
+triggers on `segments`, `segment_estimates` and `segment_features` (migration 0008), which
+call `invalidate` with the segment ids a statement changed, or `invalidate_all`.
+
+Rules that keep it from serving what the database no longer holds:
+
+- Nothing is kept or served unless `listening` is set; losing the listener clears the memo.
+- An answer read from the database is kept only if no invalidation that could concern it
+  arrived since the read began (`ticket()` before the read, `put_*(..., ticket)` after): a
+  read that raced a write and saw the old rows is dropped, not kept.
+- One segment's answer is dropped by an invalidation of that segment; every bbox page is
+  dropped by any invalidation (a page's membership depends on segments it does not hold).
+- Each answer lives at most `ttl_s`: a bound on staleness should a notification ever be lost
+  without the listener noticing (the API's `Cache-Control: max-age` already allows more).
+- The memo holds at most `max_bytes` of bodies, least recently used first out.
+
+Pure Python: no database, no web imports. Not thread-safe: it is used from the event loop.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Hashable, Iterable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+from app.store.features import FeatureBytes, JoinedPage
+
+K = TypeVar("K", bound=Hashable)
+V = TypeVar("V")
+
+# invalidated segment ids remembered for the race rule; beyond this many the memo forgets
+# them and refuses every read in flight instead (a bulk import changes more than this)
+MAX_TRACKED_IDS = 200_000
+
+
+@dataclass
+class MemoStats:
+    """Counters since the process started (for tests and operators)."""
+
+    hits: int = 0
+    misses: int = 0
+    kept: int = 0
+    refused: int = 0  # answers not kept: an invalidation arrived during their read
+    invalidations: int = 0
+    clears: int = 0
+
+
+@dataclass(frozen=True)
+class _Entry(Generic[V]):
+    value: V
+    size_bytes: int
+    expires_s: float  # time.monotonic() deadline
+
+
+class _Lru(Generic[K, V]):
+    def __init__(self) -> None:
+        self.items: OrderedDict[K, _Entry[V]] = OrderedDict()
+        self.size_bytes = 0
+
+    def get(self, key: K, now_s: float) -> V | None:
+        entry = self.items.get(key)
+        if entry is None:
+            return None
+        if entry.expires_s <= now_s:
+            self.pop(key)
+            return None
+        self.items.move_to_end(key)
+        return entry.value
+
+    def put(self, key: K, entry: _Entry[V]) -> None:
+        self.pop(key)
+        self.items[key] = entry
+        self.size_bytes += entry.size_bytes
+
+    def pop(self, key: K) -> None:
+        entry = self.items.pop(key, None)
+        if entry is not None:
+            self.size_bytes -= entry.size_bytes
+
+    def pop_oldest(self) -> None:
+        _, entry = self.items.popitem(last=False)
+        self.size_bytes -= entry.size_bytes
+
+    def clear(self) -> None:
+        self.items.clear()
+        self.size_bytes = 0
+
+
+SegmentKey = tuple[str, int, bool]  # (segment_id, min_devices, with_profile)
+PageKey = tuple[object, ...]  # the page's parameters
+
+
+class ReadMemo:
+    """Recent answers of `PublishedReads.feature` and `.page` (see the module docstring).
+
+    `max_bytes`: the bodies kept at most (bytes); `ttl_s`: the longest an answer is served
+    (s); `clock`: seconds, monotonic (a parameter for tests).
+    """
+
+    def __init__(
+        self,
+        max_bytes: int,
+        ttl_s: float,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.max_bytes = max_bytes
+        self.ttl_s = ttl_s
+        self.stats = MemoStats()
+        self._clock = clock
+        self._segments: _Lru[SegmentKey, FeatureBytes] = _Lru()
+        self._pages: _Lru[PageKey, JoinedPage] = _Lru()
+        self._variants: dict[str, set[SegmentKey]] = {}  # segment id -> its kept keys
+        self._listening = False
+        self._tick = 0  # counts invalidations
+        self._last_any = 0  # tick of the last invalidation of anything
+        self._last_all = 0  # tick of the last clear (refuses every read in flight)
+        self._last_by_id: dict[str, int] = {}
+
+    # --- the listener's side ----------------------------------------------------------------
+
+    @property
+    def listening(self) -> bool:
+        return self._listening
+
+    def start_listening(self) -> None:
+        """The listener is (again) connected: what changed while it was not is unknown."""
+        self.invalidate_all()
+        self._listening = True
+
+    def stop_listening(self) -> None:
+        """The listener is lost: nothing is served or kept until it is back."""
+        self._listening = False
+        self.invalidate_all()
+
+    def invalidate(self, segment_ids: Iterable[str]) -> None:
+        """Those segments' rows changed: drop their answers and every page."""
+        self._tick += 1
+        self._last_any = self._tick
+        self.stats.invalidations += 1
+        for segment_id in segment_ids:
+            self._last_by_id[segment_id] = self._tick
+            for key in self._variants.pop(segment_id, ()):
+                self._segments.pop(key)
+        self._pages.clear()
+        if len(self._last_by_id) > MAX_TRACKED_IDS:
+            self._last_by_id.clear()
+            self._last_all = self._tick
+
+    def invalidate_all(self) -> None:
+        """Anything may have changed (a TRUNCATE, a lost or new listener)."""
+        self._tick += 1
+        self._last_any = self._last_all = self._tick
+        self.stats.clears += 1
+        self._segments.clear()
+        self._pages.clear()
+        self._variants.clear()
+        self._last_by_id.clear()
+
+    # --- the reads' side --------------------------------------------------------------------
+
+    def ticket(self) -> int | None:
+        """Taken before a database read: what `put_*` needs to tell whether it raced a
+        write. None when the memo is off (not listening)."""
+        return self._tick if self._listening else None
+
+    def segment(self, key: SegmentKey) -> FeatureBytes | None:
+        if not self._listening:
+            return None
+        found = self._segments.get(key, self._clock())
+        self._count(found is not None)
+        return found
+
+    def page(self, key: PageKey) -> JoinedPage | None:
+        if not self._listening:
+            return None
+        found = self._pages.get(key, self._clock())
+        self._count(found is not None)
+        return found
+
+    def put_segment(self, key: SegmentKey, value: FeatureBytes, ticket: int | None) -> None:
+        segment_id = key[0]
+        if ticket is None:
+            return
+        if not self._may_keep(ticket) or self._last_by_id.get(segment_id, 0) > ticket:
+            self.stats.refused += 1
+            return
+        self._segments.put(key, self._entry(value, len(value.body) + len(value.etag)))
+        self._variants.setdefault(segment_id, set()).add(key)
+        self.stats.kept += 1
+        self._evict()
+
+    def put_page(self, key: PageKey, value: JoinedPage, ticket: int | None) -> None:
+        if ticket is None:
+            return
+        if not self._may_keep(ticket) or self._last_any > ticket:
+            self.stats.refused += 1
+            return
+        self._pages.put(key, self._entry(value, len(value.bodies) + len(value.etags)))
+        self.stats.kept += 1
+        self._evict()
+
+    @property
+    def size_bytes(self) -> int:
+        return self._segments.size_bytes + self._pages.size_bytes
+
+    def _may_keep(self, ticket: int) -> bool:
+        return self._listening and self._last_all <= ticket
+
+    def _entry(self, value: V, size_bytes: int) -> _Entry[V]:
+        return _Entry(value, size_bytes, self._clock() + self.ttl_s)
+
+    def _count(self, hit: bool) -> None:
+        if hit:
+            self.stats.hits += 1
+        else:
+            self.stats.misses += 1
+
+    def _evict(self) -> None:
+        # pages first: they are larger and cheaper to lose (any write drops them anyway)
+        while self.size_bytes > self.max_bytes and self._pages.items:
+            self._pages.pop_oldest()
+        while self.size_bytes > self.max_bytes and self._segments.items:
+            key = next(iter(self._segments.items))
+            segment_id = key[0]
+            variants = self._variants.get(segment_id)
+            if variants is not None:
+                variants.discard(key)
+                if not variants:
+                    del self._variants[segment_id]
+            self._segments.pop_oldest()
