@@ -242,12 +242,17 @@ def start_server(settings: Settings) -> LiveServer:
 
 
 def make_settings(database_url: str, tmp_path: Path, **overrides: Any) -> Settings:
+    """The API's settings for a test server. The read memo is off unless a test turns it on
+    (`read_memo_mb=...`): it learns of a write through a notification that arrives a moment
+    after the writer's COMMIT returns, so a test that reads the instant after it writes would
+    race it; tests/service/test_svc_read_memo.py tests it, waiting as a client would."""
     values: dict[str, Any] = {
         "data_dir": tmp_path,
         "database_url": database_url,
         "operator_tokens": [OPERATOR_TOKEN],
         "worker": "none",
         "redis_url": None,
+        "read_memo_mb": 0,
     }
     values.update(overrides)
     return Settings.build(**values)

@@ -271,7 +271,7 @@ def test_the_api_serves_from_its_memo_and_reports_it(
     from .conftest import OPERATOR_TOKEN
 
     seg_id = _first_id(published_db)
-    srv = server_factory(published_db, min_devices=MIN_DEVICES)
+    srv = server_factory(published_db, min_devices=MIN_DEVICES, read_memo_mb=64)
     auth = {"Authorization": f"Bearer {OPERATOR_TOKEN}"}
     bbox = f"{BBOX.min_lon},{BBOX.min_lat},{BBOX.max_lon},{BBOX.max_lat}"
     with httpx.Client(base_url=srv.url, timeout=10) as c:
