@@ -18,6 +18,11 @@ requests/s and latency as a ratio to the anchor's. A second anchor, for
 the bbox pages: the page's row statement run raw (psycopg, no SQLAlchemy, no HTTP), one after
 the other, against the same pages fetched one after the other through the API. Results:
 out/load/read_ratios.json. Nothing here is a pass/fail threshold.
+
+The API runs with its defaults unless `--api-env` says otherwise: on PostgreSQL that includes
+the read memo (`ROADGRADE_READ_MEMO_MB`, app/store/memo.py), whose share of hits during each
+API round is reported beside its figures (`memo_hit_share`); `--api-env
+ROADGRADE_READ_MEMO_MB=0` measures every read going to the database.
 """
 
 from __future__ import annotations
@@ -41,7 +46,15 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
 from bench_service import seed_segments  # noqa: E402
-from common import OUT, api_process, postgis_database, run_wrk, write_result, wrk_arguments  # noqa: E402
+from common import (  # noqa: E402
+    OPERATOR,
+    OUT,
+    api_process,
+    postgis_database,
+    run_wrk,
+    write_result,
+    wrk_arguments,
+)
 
 from app.api.params import parse_bbox  # noqa: E402
 from app.store import Database  # noqa: E402
@@ -116,6 +129,27 @@ def wrk_figures(base: str, paths_file: Path, args: argparse.Namespace) -> dict[s
     return {k: f.get(k) for k in ("requests_per_s", "p50_ms", "p90_ms", "p99_ms", "non_2xx")}
 
 
+def memo_counts(base: str) -> dict[str, Any] | None:
+    """The API process's read-memo counters (`/v1/admin/stats`), None when it has none."""
+    r = httpx.get(f"{base}/v1/admin/stats", headers={"Authorization": f"Bearer {OPERATOR}"})
+    r.raise_for_status()
+    memo: dict[str, Any] | None = r.json().get("read_memo")
+    return memo
+
+
+def memo_share(before: dict[str, Any] | None, after: dict[str, Any] | None) -> dict[str, Any]:
+    """Hits and misses of the memo between two `memo_counts`, and the share of hits."""
+    if before is None or after is None:
+        return {"memo": "off"}
+    hits, misses = after["hits"] - before["hits"], after["misses"] - before["misses"]
+    return {
+        "memo_hits": hits,
+        "memo_misses": misses,
+        "memo_hit_share": round(hits / max(hits + misses, 1), 4),
+        "memo_size_bytes": after["size_bytes"],
+    }
+
+
 def median_figures(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """The median of each figure over the rounds, and the rounds themselves."""
     out: dict[str, Any] = {
@@ -123,6 +157,8 @@ def median_figures(runs: list[dict[str, Any]]) -> dict[str, Any]:
         for k in ("requests_per_s", "p50_ms", "p90_ms", "p99_ms")
     }
     out["non_2xx"] = sum(r.get("non_2xx") or 0 for r in runs)
+    if all("memo_hit_share" in r for r in runs):
+        out["memo_hit_share"] = statistics.median(r["memo_hit_share"] for r in runs)
     out["rounds"] = runs
     return out
 
@@ -202,7 +238,11 @@ def main() -> None:
                     for r in range(args.rounds):
                         for who, server in (("api", base), ("anchor", a)):
                             print(f"wrk: {who}, {kind}, round {r + 1}, {args.duration_s} s")
-                            rounds[who].append(wrk_figures(server, files[kind], args))
+                            before = memo_counts(base) if who == "api" else None
+                            figures = wrk_figures(server, files[kind], args)
+                            if who == "api":
+                                figures.update(memo_share(before, memo_counts(base)))
+                            rounds[who].append(figures)
                     api[kind] = median_figures(rounds["api"])
                     anchor[kind] = median_figures(rounds["anchor"])
         baseline: dict[str, Any] = {}
