@@ -207,10 +207,11 @@ class StoreSettings(_Group):
         "off (needed behind a pooler in transaction mode, where LISTEN does not hold).",
     )
     read_memo_ttl_s: float = Field(
-        default=30.0,
+        default=60.0,
         gt=0,
-        description="The longest (s) a kept answer is served, a bound should a notification "
-        "ever be lost unnoticed.",
+        description="The longest (s) a kept answer is served (each lives 50-100 % of it), a "
+        "bound should a notification ever be lost unnoticed; the default is the answers' own "
+        "Cache-Control max-age.",
     )
 
     _unset_empty = field_validator("database_url", mode="before")(_empty_is_unset)

@@ -25,7 +25,7 @@ PAGE = JoinedPage(b"a,b", '"1"\n"2"', 2, None)
 
 
 def _listening(max_bytes: int = 10_000, ttl_s: float = 30.0, clock: Clock | None = None):
-    memo = ReadMemo(max_bytes, ttl_s, clock=clock or Clock())
+    memo = ReadMemo(max_bytes, ttl_s, ttl_spread=0.0, clock=clock or Clock())
     memo.start_listening()
     return memo
 
@@ -114,6 +114,26 @@ def test_an_answer_lives_at_most_its_ttl() -> None:
     clock.now_s += 0.2
     assert memo.segment(("a", 3, True)) is None and memo.page(PAGE_KEY) is None
     assert memo.size_bytes == 0
+
+
+def test_answers_kept_together_expire_spread_over_the_last_half_of_the_ttl() -> None:
+    import random
+
+    clock = Clock()
+    memo = ReadMemo(10**6, 30.0, clock=clock, rng=random.Random(1))
+    memo.start_listening()
+    for i in range(200):
+        memo.put_segment((f"s{i}", 3, True), _feature(f"s{i}"), memo.ticket())
+
+    def alive() -> int:
+        return sum(memo.segment((f"s{i}", 3, True)) is not None for i in range(200))
+
+    clock.now_s += 14.9
+    assert alive() == 200  # none before half the TTL
+    clock.now_s += 7.5
+    assert 50 < alive() < 150  # about half by three quarters
+    clock.now_s += 7.7
+    assert alive() == 0  # none beyond the TTL
 
 
 def test_the_memo_keeps_at_most_its_bytes_pages_first_then_least_recent() -> None:

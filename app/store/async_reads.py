@@ -228,7 +228,7 @@ class PublishedReads:
         max_size: int,
         statement_cache_size: int = 100,
         memo_bytes: int = 0,
-        memo_ttl_s: float = 30.0,
+        memo_ttl_s: float = 60.0,
     ) -> None:
         """`memo_bytes`: the memo's size (0: no memo); `memo_ttl_s`: the longest it serves an
         answer. Waits for the listener's first attempt (at most the connect timeout)."""

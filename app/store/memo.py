@@ -16,7 +16,9 @@ Rules that keep it from serving what the database no longer holds:
 - One segment's answer is dropped by an invalidation of that segment; every bbox page is
   dropped by any invalidation (a page's membership depends on segments it does not hold).
 - Each answer lives at most `ttl_s`: a bound on staleness should a notification ever be lost
-  without the listener noticing (the API's `Cache-Control: max-age` already allows more).
+  without the listener noticing (the API's `Cache-Control: max-age` allows as much). Each
+  answer's life is drawn between (1 - `ttl_spread`) and 1 times `ttl_s`, so that answers kept
+  together (a client paging through a region) are not all read again at the same moment.
 - The memo holds at most `max_bytes` of bodies, least recently used first out.
 
 Pure Python: no database, no web imports. Not thread-safe: it is used from the event loop.
@@ -24,6 +26,7 @@ Pure Python: no database, no web imports. Not thread-safe: it is used from the e
 
 from __future__ import annotations
 
+import random
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Iterable
@@ -101,17 +104,25 @@ class ReadMemo:
     """Recent answers of `PublishedReads.feature` and `.page` (see the module docstring).
 
     `max_bytes`: the bodies kept at most (bytes); `ttl_s`: the longest an answer is served
-    (s); `clock`: seconds, monotonic (a parameter for tests).
+    (s); `ttl_spread`: the share of `ttl_s` by which an answer's life is shortened at random
+    (0: exactly `ttl_s`); `clock`: seconds, monotonic, and `rng` (parameters for tests).
     """
 
     def __init__(
         self,
         max_bytes: int,
         ttl_s: float,
+        *,
+        ttl_spread: float = 0.5,
         clock: Callable[[], float] = time.monotonic,
+        rng: random.Random | None = None,
     ) -> None:
+        if not 0.0 <= ttl_spread < 1.0:
+            raise ValueError(f"ttl_spread must be in [0, 1), got {ttl_spread}")
         self.max_bytes = max_bytes
         self.ttl_s = ttl_s
+        self.ttl_spread = ttl_spread
+        self._rng = rng or random.Random()
         self.stats = MemoStats()
         self._clock = clock
         self._segments: _Lru[SegmentKey, FeatureBytes] = _Lru()
@@ -214,7 +225,8 @@ class ReadMemo:
         return self._listening and self._last_all <= ticket
 
     def _entry(self, value: V, size_bytes: int) -> _Entry[V]:
-        return _Entry(value, size_bytes, self._clock() + self.ttl_s)
+        life_s = self.ttl_s * (1.0 - self.ttl_spread * self._rng.random())
+        return _Entry(value, size_bytes, self._clock() + life_s)
 
     def _count(self, hit: bool) -> None:
         if hit:
