@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.special import gammaincinv
 
 Method = Literal["crh", "gtm", "catd", "mean", "median"]
 
@@ -127,7 +126,10 @@ def discover_truth(
             sq = d2.sum(axis=1)
             n_k = np.maximum(claims_per_source, 1.0)
             # the chi-squared 2.5 % quantile with n_k degrees of freedom, as scipy.stats.chi2
-            # computes it (scipy.stats itself takes a second or two to import)
+            # computes it (scipy.stats itself takes a second or two to import; scipy.special
+            # most of one, so only this method pays for it)
+            from scipy.special import gammaincinv
+
             chi = 2.0 * gammaincinv(n_k / 2.0, 0.025)
             w_new = np.empty(n_src)
             w_new[active] = chi[active] / np.maximum(sq[active], spread_floor**2 * n_k[active])

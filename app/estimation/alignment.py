@@ -12,8 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
+from app.estimation.filters import moving_mean
 from app.estimation.params import AlignmentParams
 from app.estimation.products import CalibrationReport
 
@@ -101,8 +101,8 @@ def find_stationary(
 
     def window_std(x: np.ndarray) -> np.ndarray:
         m1, m2 = block_moments(x)
-        m = ndimage.uniform_filter1d(m1, win, axis=0, mode="nearest")
-        mm = ndimage.uniform_filter1d(m2, win, axis=0, mode="nearest")
+        m = moving_mean(m1, win, axis=0, mode="nearest")
+        mm = moving_mean(m2, win, axis=0, mode="nearest")
         # the norm of the per-axis std (sqrt of the covariance's trace) does not depend on
         # how the phone is oriented
         return np.sqrt(np.clip(mm - m * m, 0.0, None).sum(axis=1))

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import ndimage
 
+from app.estimation.filters import moving_mean
 from app.estimation.params import OffsetParams
 from app.estimation.robust import TUKEY_C, mad_sigma
 from app.geodesy import TrackPlane
@@ -45,9 +45,9 @@ def similarity(
     ok = np.isfinite(diff)
     x = np.where(ok, diff, 0.0)
     win = max(round(d_sim_m / step_m), 3)
-    cnt = ndimage.uniform_filter1d(ok.astype(float), win, mode="constant")
-    m1 = ndimage.uniform_filter1d(x, win, mode="constant")
-    m2 = ndimage.uniform_filter1d(x * x, win, mode="constant")
+    cnt = moving_mean(ok.astype(float), win, mode="constant")
+    m1 = moving_mean(x, win, mode="constant")
+    m2 = moving_mean(x * x, win, mode="constant")
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = m1 / cnt
         var = np.clip(m2 / cnt - mean * mean, 0.0, None)

@@ -7,8 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
+from app.estimation import filters
 from app.estimation.params import PreprocessParams
 from app.estimation.robust import MAD_TO_SIGMA
 from app.geodesy import TrackPlane
@@ -52,9 +52,9 @@ def lowpass(
         return np.array(x, dtype=float)
     nyq = 0.5 * rate_hz
     wn = min(cutoff_hz / nyq, 0.99)
-    sos = signal.butter(order, wn, btype="low", output="sos")
+    sos = filters.butter(order, wn, "low")
     padlen = min(x.shape[axis] - 1, int(3 * rate_hz / max(cutoff_hz, 1e-3)))
-    return signal.sosfiltfilt(sos, x, axis=axis, padlen=padlen)
+    return filters.sosfiltfilt(sos, x, axis=axis, padlen=padlen)
 
 
 def _coarse_rate_hz(cutoff_hz: float) -> float:
@@ -176,7 +176,7 @@ def _xcorr_lag(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[int, float]:
     a = (a - a.mean()) / (a.std() + 1e-12)
     b = (b - b.mean()) / (b.std() + 1e-12)
     n = a.size
-    corr = signal.correlate(b, a, mode="full", method="fft") / n
+    corr = filters.correlate_full(b, a) / n
     lags = np.arange(-n + 1, n)
     sel = np.abs(lags) <= max_lag
     i = int(np.argmax(corr[sel]))
@@ -239,8 +239,8 @@ def refine_offset_with_accelerometer(
     v = np.interp(tt, obd_t + coarse_s, obd_v)
     a_obd = np.gradient(lowpass(v, speed_cutoff_hz, r), 1.0 / r)
     f = lowpass(fwd, speed_cutoff_hz, r)
-    sos = signal.butter(2, params.obd_clock_highpass_hz / (0.5 * r), btype="high", output="sos")
-    a_obd = signal.sosfiltfilt(sos, a_obd)
-    f = signal.sosfiltfilt(sos, f)
+    sos = filters.butter(2, params.obd_clock_highpass_hz / (0.5 * r), "high")
+    a_obd = filters.sosfiltfilt(sos, a_obd)
+    f = filters.sosfiltfilt(sos, f)
     lag, corr = _xcorr_lag(f, a_obd, int(params.obd_clock_refine_s * r))
     return coarse_s - lag / r, corr

@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
+from app.estimation import filters
 from app.estimation.params import SuspensionParams
 from app.estimation.preprocess import lowpass
 
@@ -47,8 +47,8 @@ def _mode_filter(
     freq_hz: float, damping: float, rate_hz: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     w = 2 * np.pi * freq_hz
-    b, a = signal.bilinear([w * w], [1.0, 2 * damping * w, w * w], fs=rate_hz)
-    return b, a, signal.lfilter_zi(b, a)
+    b, a = filters.bilinear([w * w], [1.0, 2 * damping * w, w * w], fs=rate_hz)
+    return b, a, filters.lfilter_zi(b, a)
 
 
 def mode_response(
@@ -61,8 +61,7 @@ def mode_response(
     """Causal unit-gain response of a damped 2nd-order mode (bilinear transform), starting in
     equilibrium with the first input value."""
     b, a, zi = coeffs if coeffs is not None else _mode_filter(freq_hz, damping, rate_hz)
-    y, _ = signal.lfilter(b, a, x, zi=zi * (x[0] if x.size else 0.0))
-    return y
+    return filters.lfilter(b, a, x, zi=zi * (x[0] if x.size else 0.0))
 
 
 def _event_windows(
@@ -136,7 +135,7 @@ def _event_fit(
             b, a, zi = _mode_filter(f, z, rate_hz)
             cols = []
             for part in parts:
-                resp, _ = signal.lfilter(b, a, part, axis=1, zi=zi[None, :] * part[:, :1])
+                resp = filters.lfilter(b, a, part, axis=1, zi=zi[None, :] * part[:, :1])
                 col = [
                     resp[r, o : o + n]
                     for r, (o, n) in enumerate(zip(offsets, lengths, strict=True))
@@ -200,10 +199,10 @@ def estimate_suspension(
     moving = ~stationary[::dec]
     p_rate = np.gradient(p, 1.0 / r)
     lo_hz, hi_hz = params.fallback_band_hz
-    band = signal.butter(2, [lo_hz / (0.5 * r), hi_hz / (0.5 * r)], btype="band", output="sos")
-    y = signal.sosfiltfilt(band, p_rate)
+    band = filters.butter(2, (lo_hz / (0.5 * r), hi_hz / (0.5 * r)), "band")
+    y = filters.sosfiltfilt(band, p_rate)
     u = np.gradient(mode_response(a, params.natural_frequency_hz, params.damping_ratio, r), 1.0 / r)
-    u = signal.sosfiltfilt(band, u)
+    u = filters.sosfiltfilt(band, u)
     uu = float((u[moving] ** 2).sum())
     if uu <= 0:
         return default

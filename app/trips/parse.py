@@ -25,7 +25,6 @@ from typing import Any
 
 import numpy as np
 import orjson
-from scipy.ndimage import median_filter
 
 from app.geodesy import TrackPlane
 from app.trips.model import (
@@ -499,12 +498,21 @@ def _drop_spikes(
     """
     if p.size < _SPIKE_WINDOW:
         return t, p
-    resid = p - median_filter(p, size=_SPIKE_WINDOW, mode="nearest")
+    resid = p - running_median(p, _SPIKE_WINDOW)
     sigma = 1.4826 * float(np.median(np.abs(resid)))
     thresh = max(_SPIKE_SIGMAS * sigma, limits.barometer_spike_hpa)
     bad = np.abs(resid) > thresh
     what = f"more than {thresh:.2f} hPa off the running median of {_SPIKE_WINDOW} (spikes)"
     return _drop_samples(t, p, bad, what, path, notes, limits)
+
+
+def running_median(x: np.ndarray, size: int) -> np.ndarray:
+    """Median over the `size` samples centred on each (the ends repeated beyond the stream):
+    ``scipy.ndimage.median_filter(x, size, mode="nearest")`` for 1-D x and odd `size`, without
+    importing scipy.ndimage (a fifth of a second) into every trip parse."""
+    half = size // 2
+    padded = np.pad(x, (half, size - 1 - half), mode="edge")
+    return np.median(np.lib.stride_tricks.sliding_window_view(padded, size), axis=1)
 
 
 def _distance_covered_m(gps: GpsSeries, t0: float, t1: float) -> float:

@@ -1,0 +1,329 @@
+"""The few linear filters the estimator uses, computed as `scipy.signal` computes them.
+
+Why not `scipy.signal` itself: in scipy 1.17 importing it costs 0.8-1.3 s (its array-API
+decorators parse and rewrite every docstring at import, and it loads `scipy.stats`), more than
+the per-trip stage of a ten-minute trip and more than half of what `roadgrade estimate` may
+spend on an hour-long one. The estimator needs Butterworth designs of order 2, zero-phase
+filtering of second-order sections, a causal 2nd-order filter with steady-state initial
+conditions, the bilinear transform and an FFT cross-correlation: each is written here in numpy
+with the same design equations and conventions as scipy.signal (`butter`, `sosfiltfilt`,
+`sosfilt_zi`, `lfilter`, `lfilter_zi`, `bilinear`, `correlate`), and
+`tests/test_filters.py` checks every one against scipy.signal (agreement to ~1e-12).
+
+The recursions run in LAPACK: an IIR filter y = (B / A) x over n samples is the banded lower
+triangular system A y = B x (A Toeplitz with A's coefficients on its diagonals), solved by
+forward substitution (`dtbtrs`), the same recursion as scipy's C loop in another order of the
+same floating-point operations. Filtering is along axis 0 unless `axis` says otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg.lapack import dtbtrs
+
+__all__ = [
+    "bilinear",
+    "butter",
+    "correlate_full",
+    "lfilter",
+    "lfilter_zi",
+    "sosfilt",
+    "sosfilt_zi",
+    "sosfiltfilt",
+]
+
+
+def _butter_zpk(
+    order: int, wn: float | tuple[float, float], btype: str
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Digital Butterworth zeros, poles and gain (scipy's `buttap`, `lp2*_zpk`, `bilinear_zpk`:
+    the analog prototype, pre-warped with fs = 2, then the bilinear transform)."""
+    m = np.arange(-order + 1, order, 2, dtype=np.float64)
+    p = -np.exp(1j * np.pi * m / (2 * order))  # the middle value 0 gives an exactly real pole
+    z = np.zeros(0, dtype=complex)
+    k = 1.0
+    fs = 2.0
+    warped = 2 * fs * np.tan(np.pi * np.asarray(wn, dtype=np.float64) / fs)
+    if btype == "low":
+        wo = float(warped)
+        z, p, k = z * wo, p * wo, k * wo ** (p.size - z.size)
+    elif btype == "high":
+        wo = float(warped)
+        degree = p.size - z.size
+        k = k * float(np.real(np.prod(-z) / np.prod(-p)))
+        z, p = np.append(wo / z, np.zeros(degree)), wo / p
+    elif btype == "band":
+        bw = float(warped[1] - warped[0])
+        wo = float(np.sqrt(warped[0] * warped[1]))
+        degree = p.size - z.size
+        z_lp, p_lp = z * bw / 2, p * bw / 2
+        z_lp, p_lp = z_lp.astype(complex), p_lp.astype(complex)
+        z = np.concatenate((z_lp + np.sqrt(z_lp**2 - wo**2), z_lp - np.sqrt(z_lp**2 - wo**2)))
+        p = np.concatenate((p_lp + np.sqrt(p_lp**2 - wo**2), p_lp - np.sqrt(p_lp**2 - wo**2)))
+        z = np.append(z, np.zeros(degree))
+        k = k * bw**degree
+    else:
+        raise ValueError(f"btype must be 'low', 'high' or 'band', got {btype!r}")
+    fs2 = 2.0 * fs
+    degree = p.size - z.size
+    z_z = (fs2 + z) / (fs2 - z)
+    p_z = (fs2 + p) / (fs2 - p)
+    z_z = np.append(z_z, -np.ones(degree))
+    k_z = k * float(np.real(np.prod(fs2 - z) / np.prod(fs2 - p)))
+    return z_z, p_z, k_z
+
+
+def _pairs(roots: np.ndarray) -> list[np.ndarray]:
+    """The roots in pairs with real polynomials: conjugate pairs, then the real roots by two."""
+    tol = 1e-12
+    upper = roots[roots.imag > tol]
+    real = np.sort(roots[np.abs(roots.imag) <= tol].real)
+    out = [np.array([r, np.conj(r)]) for r in upper]
+    out += [real[i : i + 2].astype(complex) for i in range(0, real.size, 2)]
+    return out
+
+
+def butter(order: int, wn: float | tuple[float, float], btype: str = "low") -> np.ndarray:
+    """Digital Butterworth filter as second-order sections, (n_sections, 6) [b0 b1 b2 1 a1 a2].
+
+    Parameters
+    ----------
+    order : filter order (the band-pass has twice as many poles); the poles and zeros must
+        pair into sections, so `order` is even unless `btype` is "band".
+    wn : critical frequency as a fraction of the Nyquist frequency, 0 < wn < 1 (two for
+        "band").
+    btype : "low", "high" or "band".
+
+    The same filter as ``scipy.signal.butter(order, wn, btype, output="sos")``; the sections
+    may be factored and ordered differently (the filter they make together is the same).
+    """
+    w = np.atleast_1d(np.asarray(wn, dtype=np.float64))
+    if np.any(w <= 0) or np.any(w >= 1):
+        raise ValueError("digital filter critical frequencies must be 0 < wn < 1")
+    z, p, k = _butter_zpk(order, wn, btype)
+    zp, pp = _pairs(z), _pairs(p)
+    if len(zp) != len(pp) or any(a.size != 2 for a in (*zp, *pp)):
+        raise ValueError(f"an order-{order} {btype}-pass does not pair into 2nd-order sections")
+    sos = np.zeros((len(pp), 6))
+    for i, (zz, ps) in enumerate(zip(zp, pp, strict=True)):
+        sos[i, :3] = np.real(np.poly(zz))
+        sos[i, 3:] = np.real(np.poly(ps))
+    sos[0, :3] *= k
+    return sos
+
+
+def bilinear(b: np.ndarray, a: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Digital (b, a), a[0] = 1, of the analog filter b(s) / a(s) by the bilinear transform at
+    sample rate `fs` (Hz): ``scipy.signal.bilinear``'s polynomial arithmetic."""
+    b = np.trim_zeros(np.atleast_1d(np.asarray(b, dtype=np.float64)), "f")
+    a = np.trim_zeros(np.atleast_1d(np.asarray(a, dtype=np.float64)), "f")
+    # the factor 2 fs split between numerator and denominator (scipy's guard against overflow)
+    fac = np.sqrt(fs * 2)
+    zp1 = np.polynomial.Polynomial((+1, 1)) / fac
+    zm1 = np.polynomial.Polynomial((-1, 1)) * fac
+    n = max(len(a), len(b)) - 1
+    num = sum(b_ * zp1 ** (n - q) * zm1**q for q, b_ in enumerate(b[::-1]))
+    den = sum(a_ * zp1 ** (n - q) * zm1**q for q, a_ in enumerate(a[::-1]))
+    bz = np.asarray(num.coef[::-1], dtype=np.float64)
+    az = np.trim_zeros(np.asarray(den.coef[::-1], dtype=np.float64), "f")
+    return bz / az[0], az / az[0]
+
+
+def lfilter_zi(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Initial state of the transposed direct form for the step response's steady state
+    (``scipy.signal.lfilter_zi``): solves zi = A zi + B with A the companion matrix."""
+    b = np.atleast_1d(np.asarray(b, dtype=np.float64))
+    a = np.atleast_1d(np.asarray(a, dtype=np.float64))
+    a = np.trim_zeros(a, "f")
+    if a[0] != 1.0:
+        b, a = b / a[0], a / a[0]
+    n = max(a.size, b.size)
+    a = np.concatenate((a, np.zeros(n - a.size)))
+    b = np.concatenate((b, np.zeros(n - b.size)))
+    companion = np.zeros((n - 1, n - 1))
+    companion[0] = -a[1:] / a[0]
+    companion[np.arange(1, n - 1), np.arange(n - 2)] = 1.0
+    i_minus_a = np.eye(n - 1) - companion.T
+    return np.linalg.solve(i_minus_a, b[1:] - a[1:] * b[0])
+
+
+def sosfilt_zi(sos: np.ndarray) -> np.ndarray:
+    """(n_sections, 2) initial states for a cascade's step-response steady state
+    (``scipy.signal.sosfilt_zi``)."""
+    zi = np.empty((sos.shape[0], 2))
+    scale = 1.0
+    for s in range(sos.shape[0]):
+        b, a = sos[s, :3], sos[s, 3:]
+        zi[s] = scale * lfilter_zi(b, a)
+        scale *= b.sum() / a.sum()
+    return zi
+
+
+def _recursion(b: np.ndarray, a: np.ndarray, x: np.ndarray, zi: np.ndarray | None) -> np.ndarray:
+    """Causal IIR filter (a[0] = 1) of the columns of x (n, m); zi (p, m) the transposed
+    direct form's initial state (p = len(a) - 1, b and a of one length) or None (zero).
+
+    With the state, y[i] = sum_j b_j x[i - j] - sum_j a_j y[i - j] + zi[i] for i < p: the
+    right-hand side gets the state, and the recursion is the triangular solve A y = r.
+    """
+    n = x.shape[0]
+    p = a.size - 1
+    r = b[0] * x
+    if n == 0:
+        return r
+    for j in range(1, b.size):
+        r[j:] += b[j] * x[:-j]
+    if zi is not None:
+        r[:p] += zi[: min(p, n)]
+    if p == 0:
+        return r
+    band = np.empty((p + 1, n))
+    band[:] = a[:, None]  # lower band storage: band[i - j, j] = A[i, j] = a[i - j]
+    y, info = dtbtrs(band, r, uplo="L", overwrite_b=1)
+    if info != 0:  # pragma: no cover - the diagonal is a[0] = 1
+        raise np.linalg.LinAlgError(f"dtbtrs failed (info {info})")
+    return y
+
+
+def _as_columns(x: np.ndarray, axis: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    """x with `axis` first and the rest flattened into Fortran-ordered columns (n, m)."""
+    moved = np.moveaxis(np.asarray(x, dtype=np.float64), axis, 0)
+    return np.asfortranarray(moved.reshape(moved.shape[0], math.prod(moved.shape[1:]))), moved.shape
+
+
+def _from_columns(y: np.ndarray, shape: tuple[int, ...], axis: int) -> np.ndarray:
+    return np.ascontiguousarray(np.moveaxis(y.reshape(shape), 0, axis))
+
+
+def _normalised(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    b = np.atleast_1d(np.asarray(b, dtype=np.float64))
+    a = np.trim_zeros(np.atleast_1d(np.asarray(a, dtype=np.float64)), "f")
+    n = max(a.size, b.size)
+    b = np.concatenate((b, np.zeros(n - b.size))) / a[0]
+    a = np.concatenate((a, np.zeros(n - a.size))) / a[0]
+    return b, a
+
+
+def lfilter(
+    b: np.ndarray, a: np.ndarray, x: np.ndarray, axis: int = -1, zi: np.ndarray | None = None
+) -> np.ndarray:
+    """Causal IIR filter b / a of x along `axis` (``scipy.signal.lfilter``; the final state is
+    not returned). zi : initial state shaped like x with `axis` of length max(len(a),
+    len(b)) - 1, or None for zero."""
+    b, a = _normalised(b, a)
+    cols, shape = _as_columns(x, axis)
+    z = None
+    if zi is not None:
+        z, _ = _as_columns(np.broadcast_to(zi, _state_shape(x.shape, axis, a.size - 1)), axis)
+    return _from_columns(_recursion(b, a, cols, z), shape, axis)
+
+
+def _state_shape(shape: tuple[int, ...], axis: int, p: int) -> tuple[int, ...]:
+    out = list(shape)
+    out[axis] = p
+    return tuple(out)
+
+
+def sosfilt(
+    sos: np.ndarray, x: np.ndarray, axis: int = -1, zi: np.ndarray | None = None
+) -> np.ndarray:
+    """Cascade of second-order sections along `axis` (``scipy.signal.sosfilt``, without the
+    final state). zi : (n_sections, ...) one state per section shaped like x with `axis` of
+    length 2, or None."""
+    cols, shape = _as_columns(x, axis)
+    y = cols
+    for s in range(sos.shape[0]):
+        z = None
+        if zi is not None:
+            z, _ = _as_columns(np.broadcast_to(zi[s], _state_shape(x.shape, axis, 2)), axis)
+        y = _recursion(sos[s, :3], sos[s, 3:], y, z)
+    return _from_columns(y, shape, axis)
+
+
+def _odd_extension(x: np.ndarray, n: int) -> np.ndarray:
+    """x (along axis 0) extended by n samples at each end, point-symmetric about its ends
+    (``scipy.signal``'s "odd" padding)."""
+    if n < 1:
+        return x
+    left = 2 * x[:1] - x[n:0:-1]
+    right = 2 * x[-1:] - x[-2 : -(n + 2) : -1]
+    return np.concatenate((left, x, right), axis=0)
+
+
+def sosfiltfilt(
+    sos: np.ndarray, x: np.ndarray, axis: int = -1, padlen: int | None = None
+) -> np.ndarray:
+    """Zero-phase forward-backward filtering by second-order sections
+    (``scipy.signal.sosfiltfilt`` with its default odd padding of `padlen` samples, by
+    default 3 (2 n_sections + 1)), initial states at the step-response steady state of the
+    first sample of each pass."""
+    sos = np.asarray(sos, dtype=np.float64)
+    cols, shape = _as_columns(x, axis)
+    ntaps = 2 * sos.shape[0] + 1
+    ntaps -= min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    edge = 3 * ntaps if padlen is None else padlen
+    if cols.shape[0] <= edge:
+        raise ValueError(
+            f"The length of the input vector x must be greater than padlen, which is {edge}."
+        )
+    ext = np.asfortranarray(_odd_extension(cols, edge))
+    zi = sosfilt_zi(sos)
+    y = ext
+    for s in range(sos.shape[0]):
+        y = _recursion(sos[s, :3], sos[s, 3:], y, zi[s][:, None] * ext[:1])
+    rev = np.asfortranarray(y[::-1])
+    y0 = rev[:1].copy()
+    y = rev
+    for s in range(sos.shape[0]):
+        y = _recursion(sos[s, :3], sos[s, 3:], y, zi[s][:, None] * y0)
+    y = y[::-1]
+    if edge > 0:
+        y = y[edge:-edge]
+    return _from_columns(y, shape, axis)
+
+
+def _fast_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n (a fast FFT size)."""
+    best = 1 << max(n - 1, 0).bit_length()
+    f5 = 1
+    while f5 < best:
+        f35 = f5
+        while f35 < best:
+            f = f35
+            while f < n:
+                f *= 2
+            best = min(best, f)
+            f35 *= 3
+        f5 *= 5
+    return best
+
+
+def correlate_full(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Full cross-correlation c[k] = sum_i x[i + k - (len(y) - 1)] y[i], k = 0 ..
+    len(x) + len(y) - 2, by FFT (``scipy.signal.correlate(x, y, mode="full", method="fft")``
+    for real 1-D inputs)."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    size = x.size + y.size - 1
+    nfft = _fast_length(size)
+    spec = np.fft.rfft(x, nfft) * np.fft.rfft(y[::-1], nfft)
+    return np.fft.irfft(spec, nfft)[:size]
+
+
+def moving_mean(x: np.ndarray, size: int, axis: int = 0, mode: str = "nearest") -> np.ndarray:
+    """Mean over windows of `size` samples along `axis`, the window of sample i starting at
+    i - size // 2 (``scipy.ndimage.uniform_filter1d``, origin 0). mode : "nearest" repeats the
+    edge samples beyond the ends, "constant" counts zeros there."""
+    x = np.moveaxis(np.asarray(x, dtype=np.float64), axis, 0)
+    left = size // 2
+    pad = [(left, size - 1 - left)] + [(0, 0)] * (x.ndim - 1)
+    if mode == "nearest":
+        padded = np.pad(x, pad, mode="edge")
+    elif mode == "constant":
+        padded = np.pad(x, pad, mode="constant")
+    else:
+        raise ValueError(f"mode must be 'nearest' or 'constant', got {mode!r}")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, size, axis=0)
+    return np.moveaxis(windows.sum(axis=-1) / size, 0, axis)

@@ -1,0 +1,163 @@
+"""app.estimation.filters against scipy.signal, which it stands in for on the estimate path
+(scipy.signal is a second of imports): the same filters to ~1e-12 on signals like the
+estimator's (IMU at 200 Hz, speeds on coarse grids, slow high-passes whose poles are close to
+the unit circle)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from app.estimation import filters
+
+
+def _signal(n: int, cols: int = 0, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    shape = (n,) if cols == 0 else (n, cols)
+    t = np.arange(n)[:, None] if cols else np.arange(n)
+    return 9.8 + np.sin(t / 37.0) + 0.3 * rng.standard_normal(shape) + 1e-4 * t
+
+
+def _close(
+    ours: np.ndarray, ref: np.ndarray, rtol: float = 1e-12, of: np.ndarray | None = None
+) -> None:
+    """|ours - ref| <= rtol times the largest |ref| (or |of|, the input, when given: a
+    high-pass's output is small beside the input whose rounding it carries)."""
+    scale = max(float(np.max(np.abs(ref if of is None else of))), 1e-300)
+    assert ours.shape == ref.shape
+    assert float(np.max(np.abs(ours - ref))) <= rtol * scale
+
+
+CASES = [
+    (2, 0.04, "low"),
+    (2, 0.3, "low"),
+    (2, 0.99, "low"),
+    (4, 0.1, "low"),
+    (2, 0.002, "high"),
+    (2, 0.2, "high"),
+    (2, (0.015, 0.08), "band"),
+    (1, (0.1, 0.3), "band"),
+    (3, (0.05, 0.4), "band"),
+]
+
+
+@pytest.mark.parametrize(("order", "wn", "btype"), CASES)
+def test_butter_is_scipys_filter(order: int, wn: float | tuple[float, float], btype: str) -> None:
+    ours = filters.butter(order, wn, btype)
+    ref = signal.butter(order, wn, btype=btype, output="sos")
+    # the same transfer function (the sections may be factored differently)
+    w = np.linspace(0.0, np.pi, 257)
+    h_ours = signal.sosfreqz(ours, worN=w)[1]
+    h_ref = signal.sosfreqz(ref, worN=w)[1]
+    assert np.max(np.abs(h_ours - h_ref)) < 1e-12
+    _close(filters.sosfilt_zi(ours).sum(axis=0)[:1], signal.sosfilt_zi(ref).sum(axis=0)[:1], 1e-9)
+
+
+def test_butter_refuses_what_does_not_pair() -> None:
+    with pytest.raises(ValueError):
+        filters.butter(3, 0.2, "low")
+    with pytest.raises(ValueError):
+        filters.butter(2, 1.2, "low")
+
+
+@pytest.mark.parametrize(("order", "wn", "btype"), CASES)
+@pytest.mark.parametrize("padlen", [None, 0, 150])
+def test_sosfiltfilt_matches_scipy(
+    order: int, wn: float | tuple[float, float], btype: str, padlen: int | None
+) -> None:
+    sos = signal.butter(order, wn, btype=btype, output="sos")
+    x = _signal(3000)
+    ref = signal.sosfiltfilt(sos, x, padlen=padlen)
+    _close(filters.sosfiltfilt(sos, x, padlen=padlen), ref, of=x)
+    _close(filters.sosfiltfilt(filters.butter(order, wn, btype), x, padlen=padlen), ref, of=x)
+
+
+def test_sosfiltfilt_along_an_axis_of_a_2d_array() -> None:
+    sos = signal.butter(2, 0.04, output="sos")
+    x = _signal(5000, cols=3, seed=1)
+    _close(
+        filters.sosfiltfilt(sos, x, axis=0, padlen=750),
+        signal.sosfiltfilt(sos, x, axis=0, padlen=750),
+    )
+    _close(filters.sosfiltfilt(sos, x.T, axis=1), signal.sosfiltfilt(sos, x.T, axis=1))
+
+
+def test_sosfiltfilt_refuses_a_signal_shorter_than_its_padding() -> None:
+    sos = signal.butter(2, 0.1, output="sos")
+    with pytest.raises(ValueError):
+        filters.sosfiltfilt(sos, np.ones(9))
+
+
+def test_sosfilt_with_and_without_initial_state() -> None:
+    sos = signal.butter(2, (0.015, 0.08), btype="band", output="sos")
+    x = _signal(2000, seed=2)
+    _close(filters.sosfilt(sos, x), signal.sosfilt(sos, x))
+    zi = signal.sosfilt_zi(sos) * x[0]
+    _close(filters.sosfilt(sos, x, zi=zi), signal.sosfilt(sos, x, zi=zi)[0])
+
+
+@pytest.mark.parametrize(("freq_hz", "damping", "rate_hz"), [(1.25, 0.5, 50.0), (0.9, 0.3, 200.0)])
+def test_bilinear_lfilter_and_lfilter_zi(freq_hz: float, damping: float, rate_hz: float) -> None:
+    w = 2 * np.pi * freq_hz
+    num, den = [w * w], [1.0, 2 * damping * w, w * w]
+    b, a = filters.bilinear(num, den, rate_hz)
+    b_ref, a_ref = signal.bilinear(num, den, fs=rate_hz)
+    _close(b, b_ref, 1e-14)
+    _close(a, a_ref, 1e-14)
+    zi, zi_ref = filters.lfilter_zi(b, a), signal.lfilter_zi(b_ref, a_ref)
+    _close(zi, zi_ref, 1e-13)
+    x = _signal(4000, seed=3) - 9.8
+    _close(
+        filters.lfilter(b, a, x, zi=zi * x[0]), signal.lfilter(b_ref, a_ref, x, zi=zi_ref * x[0])[0]
+    )
+    _close(filters.lfilter(b, a, x), signal.lfilter(b_ref, a_ref, x))
+    rows = _signal(6 * 700, seed=4).reshape(6, 700)
+    ref = signal.lfilter(b_ref, a_ref, rows, axis=1, zi=zi_ref[None, :] * rows[:, :1])[0]
+    _close(filters.lfilter(b, a, rows, axis=1, zi=zi[None, :] * rows[:, :1]), ref)
+
+
+def test_lfilter_of_nothing_is_nothing() -> None:
+    b, a = filters.bilinear([1.0], [1.0, 1.0, 1.0], 10.0)
+    assert filters.lfilter(b, a, np.zeros(0)).size == 0
+
+
+@pytest.mark.parametrize(("n", "m"), [(1000, 1000), (777, 777), (5, 9), (1201, 301)])
+def test_correlate_full_matches_scipy(n: int, m: int) -> None:
+    rng = np.random.default_rng(n)
+    x, y = rng.standard_normal(n), rng.standard_normal(m)
+    ref = signal.correlate(x, y, mode="full", method="fft")
+    _close(filters.correlate_full(x, y), ref, 1e-12)
+    assert int(np.argmax(filters.correlate_full(x, y))) == int(np.argmax(ref))
+
+
+def test_fast_length_is_5_smooth_and_minimal() -> None:
+    from scipy.fft import next_fast_len
+
+    for n in (1, 2, 7, 97, 1000, 1999, 65537, 200001):
+        assert filters._fast_length(n) == next_fast_len(n, real=True)
+
+
+@pytest.mark.parametrize("size", [3, 4, 25, 60])
+@pytest.mark.parametrize("mode", ["nearest", "constant"])
+def test_moving_mean_is_ndimages_uniform_filter(size: int, mode: str) -> None:
+    from scipy import ndimage
+
+    x = _signal(2000, cols=3, seed=size)
+    ref = ndimage.uniform_filter1d(x, size, axis=0, mode=mode)
+    _close(filters.moving_mean(x, size, axis=0, mode=mode), ref)
+    _close(filters.moving_mean(x[:, 0], size, mode=mode), ref[:, 0])
+    _close(
+        filters.moving_mean(x[:5, 0], size, mode=mode),
+        ndimage.uniform_filter1d(x[:5, 0], size, mode=mode),
+    )
+
+
+@pytest.mark.parametrize("n", [3, 9, 10, 500])
+def test_running_median_is_ndimages_median_filter(n: int) -> None:
+    from scipy.ndimage import median_filter
+
+    from app.trips.parse import running_median
+
+    x = np.round(_signal(n, seed=n) * 100) / 100  # quantised, like a barometer: ties
+    np.testing.assert_array_equal(running_median(x, 9), median_filter(x, size=9, mode="nearest"))
