@@ -663,3 +663,17 @@ def test_writer_round_trips_barometer_and_vertical_accuracy() -> None:
     written = orjson.loads(trip_to_bytes(parse_trip(moving_doc())))
     assert "barometer" not in written["streams"]
     assert "vertical_accuracy" not in written["streams"]["gps"]
+
+
+def test_the_median_test_of_the_time_unit_and_the_row_norms_are_numpys() -> None:
+    from app.trips.parse import _median_exceeds, _norm_rows
+
+    rng = np.random.default_rng(0)
+    for n in range(1, 30):
+        for _ in range(100):
+            x = rng.choice([1.0, 5.0, 10.0, 20.0], n)  # ties at the middle
+            for threshold in (0.5, 5.0, 7.5, 10.0, 15.0, 25.0):
+                assert _median_exceeds(x, threshold) == (np.median(x) > threshold)
+    assert not _median_exceeds(np.zeros(0), 1.0)
+    xyz = rng.standard_normal((10_000, 3)) * 10
+    np.testing.assert_array_equal(_norm_rows(xyz), np.linalg.norm(xyz, axis=1))

@@ -325,5 +325,10 @@ def moving_mean(x: np.ndarray, size: int, axis: int = 0, mode: str = "nearest") 
         padded = np.pad(x, pad, mode="constant")
     else:
         raise ValueError(f"mode must be 'nearest' or 'constant', got {mode!r}")
-    windows = np.lib.stride_tricks.sliding_window_view(padded, size, axis=0)
-    return np.moveaxis(windows.sum(axis=-1) / size, 0, axis)
+    # the window's samples added in turn, each a pass over the whole array (a window axis of
+    # a few dozen samples is a slow inner loop for numpy's reductions)
+    n = x.shape[0]
+    total = padded[:n].copy()
+    for k in range(1, size):
+        total += padded[k : k + n]
+    return np.moveaxis(total / size, 0, axis)

@@ -126,7 +126,9 @@ class HeightProfile:
 
     On the 2 m grid of the track: x_m (m,) distance, h_m (m,) integrated grade, cos_m (m,)
     integral of cos(grade) (what the offset multiplies), chain (m,) chain index (-1 in a hole
-    too long to bridge), phi (m, J) integrals of the drift's hat functions (m).
+    too long to bridge), phi (m, J) integrals of the drift's hat functions (m). `table`
+    (m, 1 + J) holds C and the Phi_j side by side (phi is a view of it): the rows the
+    observations interpolate between.
     """
 
     x_m: np.ndarray
@@ -135,7 +137,11 @@ class HeightProfile:
     chain: np.ndarray
     n_chains: int
     knots_m: np.ndarray
-    phi: np.ndarray
+    table: np.ndarray
+
+    @property
+    def phi(self) -> np.ndarray:
+        return self.table[:, 1:]
 
     @classmethod
     def from_grade(
@@ -159,13 +165,26 @@ class HeightProfile:
         chain[broken] = -1
         rad = np.radians(filled)
         h = np.cumsum(np.sin(rad)) * step_m
-        cos_int = np.cumsum(np.cos(rad)) * step_m
+        cos_rad = np.cos(rad)
         total = float(x_m[-1] + 0.5 * step_m)
         n_knots = max(int(np.ceil(total / params.drift_knot_m)), 1) + 1
         knots = np.linspace(0.0, total, n_knots)
-        hat = np.clip(1.0 - np.abs(x_m[:, None] - knots[None, :]) / (knots[1] - knots[0]), 0, 1)
-        phi = np.cumsum(hat * np.cos(rad)[:, None], axis=0) * step_m
-        return cls(x_m, h, cos_int, chain, int(chain.max()) + 1, knots, phi)
+        spacing = knots[1] - knots[0]
+        columns = np.zeros((1 + n_knots, g.size))
+        columns[0] = np.cumsum(cos_rad) * step_m
+        # a hat is zero beyond one knot spacing of its knot, so its integral is 0 before that
+        # stretch and constant after it: the cumulative sum over the stretch (with a zero
+        # either side) is the cumulative sum over the whole grid, without the (m, J) matrix
+        lo = np.clip(np.searchsorted(x_m, knots - spacing, side="left") - 1, 0, g.size)
+        hi = np.clip(np.searchsorted(x_m, knots + spacing, side="right") + 1, 0, g.size)
+        for j in range(n_knots):
+            a, b = int(lo[j]), int(hi[j])
+            hat = np.clip(1.0 - np.abs(x_m[a:b] - knots[j]) / spacing, 0, 1)
+            if b > a:
+                columns[1 + j, a:b] = np.cumsum(hat * cos_rad[a:b]) * step_m
+                columns[1 + j, b:] = columns[1 + j, b - 1]
+        table = np.ascontiguousarray(columns.T)
+        return cls(x_m, h, table[:, 0], chain, int(chain.max()) + 1, knots, table)
 
     def height_at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(ok mask, h) at distances `s_m`: inside the grid and on a chain."""
@@ -182,8 +201,8 @@ class HeightProfile:
         i0 = np.minimum(pos.astype(np.int64), max(self.x_m.size - 2, 0))
         f = np.clip(pos - i0, 0.0, 1.0)[:, None]
         i1 = np.minimum(i0 + 1, self.x_m.size - 1)
-        table = np.column_stack([self.cos_m, self.phi])  # (m, 1 + J), linear between grid points
-        cols = table[i0] * (1.0 - f) + table[i1] * f
+        # linear between grid points
+        cols = self.table[i0] * (1.0 - f) + self.table[i1] * f
         chain = self.chain[np.clip(np.round(pos).astype(np.int64), 0, self.x_m.size - 1)]
         return ok, h, chain, cols
 
@@ -203,7 +222,8 @@ class _Block:
     field_length_m: float = 0.0
     robust: bool = True
     w: np.ndarray = field(default_factory=lambda: np.zeros(0))  # robust weights
-    _factor: tuple[bytes, np.ndarray] | None = field(default=None, repr=False)
+    # the whitened rows of the last observations kept: (keep mask's bytes, X, y)
+    _rows: tuple[bytes, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.w.size != self.y.size:
@@ -214,22 +234,27 @@ class _Block:
 
         Outliers are dropped rather than down-weighted: a softly down-weighted row would break
         the error model the whitening rests on (the next innovation of a Gauss-Markov error
-        would carry the whole error at the weight of an innovation).
+        would carry the whole error at the weight of an innovation). The rows are kept while
+        the same observations are (X, y and sigma do not change once the fit has started).
         """
         keep = self.w > 0
+        key = keep.tobytes()
+        if self._rows is not None and self._rows[0] == key:
+            return self._rows[1], self._rows[2]
+        Xw, yw = self._whiten(keep)
+        self._rows = (key, Xw, yw)
+        return Xw, yw
+
+    def _whiten(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         X, y, sig = self.X[keep], self.y[keep], self.sigma[keep]
         if self.xy_m is not None:
             from scipy.linalg import solve_triangular
 
-            key = keep.tobytes()
-            if self._factor is None or self._factor[0] != key:
-                xy = self.xy_m[keep]
-                d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1)
-                K = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
-                K[np.diag_indices_from(K)] += sig**2
-                # the factor is reused while the same observations are kept
-                self._factor = (key, np.linalg.cholesky(K))
-            L = self._factor[1]
+            xy = self.xy_m[keep]
+            d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1)
+            K = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
+            K[np.diag_indices_from(K)] += sig**2
+            L = np.linalg.cholesky(K)
             return (
                 solve_triangular(L, X, lower=True, check_finite=False),
                 solve_triangular(L, y, lower=True, check_finite=False),
@@ -413,10 +438,15 @@ def _solve(
         beta, *_ = np.linalg.lstsq(X, y, rcond=None)
         if it == params.robust_iterations or not robust:
             break
+        changed = False
         for b in blocks:
             if b.robust:
                 r = b.y - b.X @ beta
-                b.w = (np.abs(r) < params.outlier_sigma * b.total_sigma_m).astype(float)
+                w = (np.abs(r) < params.outlier_sigma * b.total_sigma_m).astype(float)
+                changed = changed or not np.array_equal(w, b.w)
+                b.w = w
+        if not changed:
+            break  # the same rows again: the next rounds would solve the same system
     return beta, X, y, rows
 
 

@@ -179,6 +179,59 @@ def elevation_offset(
     return ElevationFit(off, float(inlier.sum() * step_m * thin), span, scale)
 
 
+# the cells a cell's pairs are looked for in (itself and half of its 8 neighbours: each pair of
+# neighbouring cells once)
+_HALF_NEIGHBOURS = ((0, 0), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+def close_pairs(xy_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair of points at most `radius_m` apart: (i, j) index arrays, i < j, in no
+    particular order (the pairs of ``scipy.spatial.cKDTree(xy_m).query_pairs(radius_m)``).
+
+    The points are hashed into square cells of `radius_m`, so a pair lies in one cell or in two
+    neighbouring ones: the candidates are the points of each cell against those of the cell and
+    of four of its neighbours, all of them at once with numpy (no tree, and no scipy.spatial,
+    a quarter of a second to import). xy_m : (n, 2) finite metric coordinates.
+    """
+    n = xy_m.shape[0]
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    cell = np.floor(xy_m / radius_m).astype(np.int64)
+    cx = cell[:, 0] - cell[:, 0].min()
+    cy = cell[:, 1] - cell[:, 1].min() + 1  # a row of cells either side: no wrap-around
+    rows = int(cy.max()) + 2
+    cid = cx * rows + cy
+    order = np.argsort(cid, kind="stable")
+    cells, start, count = np.unique(cid[order], return_index=True, return_counts=True)
+    found_i, found_j = [], []
+    r2 = radius_m * radius_m
+    for dx, dy in _HALF_NEIGHBOURS:
+        target = cells + dx * rows + dy
+        pos = np.minimum(np.searchsorted(cells, target), cells.size - 1)
+        hit = cells[pos] == target
+        a, b = np.flatnonzero(hit), pos[hit]
+        na, nb, sa, sb = count[a], count[b], start[a], start[b]
+        # every point of cell a against every point of cell b (positions in `order`)
+        first_a = np.cumsum(na) - na
+        pa = np.repeat(sa - first_a, na) + np.arange(int(na.sum()))
+        nb_a, sb_a = np.repeat(nb, na), np.repeat(sb, na)
+        first_b = np.cumsum(nb_a) - nb_a
+        total = int(nb_a.sum())
+        pb = np.repeat(sb_a - first_b, nb_a) + np.arange(total)
+        pa = np.repeat(pa, nb_a)
+        if dx == 0 and dy == 0:
+            same = pa < pb
+            pa, pb = pa[same], pb[same]
+        i, j = order[pa], order[pb]
+        ddx = xy_m[i, 0] - xy_m[j, 0]
+        ddy = xy_m[i, 1] - xy_m[j, 1]
+        near = ddx * ddx + ddy * ddy <= r2
+        i, j = i[near], j[near]
+        found_i.append(np.minimum(i, j))
+        found_j.append(np.maximum(i, j))
+    return np.concatenate(found_i), np.concatenate(found_j)
+
+
 def revisit_pairs(
     distance_m: np.ndarray, xy_m: np.ndarray, grid: np.ndarray, params: OffsetParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,17 +242,14 @@ def revisit_pairs(
     Returns (first, second, sigma): index pairs (first earlier on the odometer) and the error of
     the integrated grade between them (m; it grows like sqrt(distance)).
     """
-    from scipy.spatial import cKDTree
-
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
     idx = np.flatnonzero(grid & np.isfinite(xy_m).all(axis=1))
     if idx.size < params.min_revisit_points:
         return empty
-    tree = cKDTree(xy_m[idx])
-    pairs = tree.query_pairs(params.revisit_radius_m, output_type="ndarray")
-    if pairs.size == 0:
+    pi, pj = close_pairs(xy_m[idx], params.revisit_radius_m)
+    if pi.size == 0:
         return empty
-    i, j = idx[pairs[:, 0]], idx[pairs[:, 1]]
+    i, j = idx[pi], idx[pj]
     sep = np.abs(distance_m[i] - distance_m[j])
     far = sep >= params.revisit_min_separation_m
     i, j = i[far], j[far]
@@ -208,10 +258,16 @@ def revisit_pairs(
     first = np.minimum(i, j)
     second = np.maximum(i, j)
     # one pair per stretch of road: the closest match in each revisit_step_m of the first pass
+    # (of equally close ones the lowest (first, second)), in the order of the stretches;
+    # a minimum per stretch rather than a sort of every pair
     key = np.floor(distance_m[first] / params.revisit_step_m).astype(np.int64)
-    d = np.hypot(*(xy_m[first] - xy_m[second]).T)
-    order = np.lexsort((d, key))
-    keep = order[np.concatenate(([True], np.diff(key[order]) != 0))]
+    key -= key.min()
+    d = np.hypot(xy_m[first, 0] - xy_m[second, 0], xy_m[first, 1] - xy_m[second, 1])
+    closest = np.full(int(key.max()) + 1, np.inf)
+    np.minimum.at(closest, key, d)
+    cand = np.flatnonzero(d == closest[key])
+    cand = cand[np.lexsort((second[cand], first[cand], key[cand]))]
+    keep = cand[np.concatenate(([True], np.diff(key[cand]) != 0))]
     first, second = first[keep], second[keep]
     sigma = np.maximum(
         params.closure_sigma_m_per_sqrt_m * np.sqrt(distance_m[second] - distance_m[first]),

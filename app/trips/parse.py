@@ -210,17 +210,29 @@ def _optional_array(
 
 def _time_unit_fix(t: np.ndarray, path: str, notes: list[str]) -> np.ndarray:
     """Convert ms/us/ns epoch stamps to seconds (unambiguous by magnitude)."""
-    finite = t[np.isfinite(t)]
-    med = float(np.median(np.abs(finite))) if finite.size else 0.0
+    magnitude = np.abs(t[np.isfinite(t)])
     for threshold, factor, unit in (
         (1e17, 1e-9, "nanoseconds"),
         (1e14, 1e-6, "microseconds"),
         (1e11, 1e-3, "milliseconds"),
     ):
-        if med > threshold:
+        if _median_exceeds(magnitude, threshold):
             notes.append(f"{path}.t: converted from {unit} to seconds")
             return t * factor
     return t
+
+
+def _median_exceeds(x: np.ndarray, threshold: float) -> bool:
+    """median(x) > threshold (False for no x), by counting: the median itself (a partial
+    sort of the whole stream) only when half of x exactly is above the threshold."""
+    if x.size == 0:
+        return False
+    above = int(np.count_nonzero(x > threshold))
+    if 2 * above > x.size + 1:
+        return True  # both middle values (or the middle one) are above
+    if 2 * above < x.size:
+        return False  # the middle one(s) are not: at most a half minus one above
+    return float(np.median(x)) > threshold
 
 
 def _clean_series(
@@ -576,10 +588,17 @@ def _drop_stuck(
     return t[~stuck], p[~stuck]
 
 
+def _norm_rows(xyz: np.ndarray) -> np.ndarray:
+    """|v| of every row of (n, 3): what np.linalg.norm(axis=1) sums, in the same order, by
+    columns (three times faster than its reduction over a short axis)."""
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
 def _still_magnitude(acc: Vector3Series) -> float:
     """Median magnitude over the steadiest tenth of ~1 s windows (the phone at rest or
     cruising), where only gravity remains if it is included."""
-    mag = np.linalg.norm(acc.xyz, axis=1)
+    mag = _norm_rows(acc.xyz)
     win = max(round(acc.rate_hz), 5)
     n_win = mag.size // win
     if n_win < 3:
@@ -629,7 +648,7 @@ def _gps_turn_rate(gps: GpsSeries) -> tuple[np.ndarray, np.ndarray]:
 
 def _fix_gyroscope_units(gyro: Vector3Series, gps: GpsSeries, notes: list[str]) -> Vector3Series:
     """Detect a gyroscope reporting deg/s by comparing it with the GNSS turn rate."""
-    mag = np.linalg.norm(gyro.xyz, axis=1)
+    mag = _norm_rows(gyro.xyz)
     t_turn, rate = _gps_turn_rate(gps)
     ratio = np.nan
     if t_turn.size:

@@ -1,7 +1,8 @@
-"""app.estimation.filters against scipy.signal, which it stands in for on the estimate path
-(scipy.signal is a second of imports): the same filters to ~1e-12 on signals like the
-estimator's (IMU at 200 Hz, speeds on coarse grids, slow high-passes whose poles are close to
-the unit circle)."""
+"""The numpy code that stands in for scipy on the estimate path (scipy.signal is a second of
+imports, scipy.ndimage and scipy.spatial a fifth each) against scipy itself: the filters of
+app.estimation.filters to ~1e-12 on signals like the estimator's (IMU at 200 Hz, speeds on
+coarse grids, slow high-passes whose poles are close to the unit circle), the running median
+of the trip parser and the close-pair search of the loop closures exactly."""
 
 from __future__ import annotations
 
@@ -161,3 +162,25 @@ def test_running_median_is_ndimages_median_filter(n: int) -> None:
 
     x = np.round(_signal(n, seed=n) * 100) / 100  # quantised, like a barometer: ties
     np.testing.assert_array_equal(running_median(x, 9), median_filter(x, size=9, mode="nearest"))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_close_pairs_are_the_kd_trees(seed: int) -> None:
+    from scipy.spatial import cKDTree
+
+    from app.estimation.offset import close_pairs
+
+    rng = np.random.default_rng(seed)
+    # a track that comes back over itself (the pairs a loop closure needs), and scattered points
+    s = np.arange(0.0, 3000.0, 2.0)
+    lap = np.column_stack([300 * np.cos(s / 300), 200 * np.sin(s / 150)])
+    pts = np.vstack([lap + rng.normal(0, 3, lap.shape), rng.uniform(-400, 400, (500, 2))])
+    for radius in (0.5, 8.0, 40.0):
+        i, j = close_pairs(pts, radius)
+        assert (i < j).all()
+        ref = cKDTree(pts).query_pairs(radius, output_type="ndarray")
+        assert i.size == ref.shape[0]
+        ours = np.unique(i * pts.shape[0] + j)
+        assert ours.size == i.size  # no pair twice
+        np.testing.assert_array_equal(ours, np.sort(ref[:, 0] * pts.shape[0] + ref[:, 1]))
+    assert close_pairs(pts[:1], 8.0)[0].size == 0
