@@ -16,6 +16,17 @@ import pytest
 SERVICE = ("fastapi", "starlette", "uvicorn", "sqlalchemy", "celery", "redis", "httpx")
 # scipy.stats alone takes 1-2 s to import; the numeric libraries are for commands that compute
 NUMERIC = ("numpy", "scipy", "shapely", "pyproj", "rasterio", "osmium")
+# scipy 1.17's array-API layer makes these slow to import (scipy.signal alone 0.8-1.3 s)
+HEAVY_SCIPY = (
+    "scipy.signal",
+    "scipy.stats",
+    "scipy.special",
+    "scipy.ndimage",
+    "scipy.spatial",
+    "scipy.interpolate",
+    "scipy.optimize",
+    "scipy.fft",
+)
 
 _PROBE = textwrap.dedent(
     """
@@ -68,15 +79,18 @@ def test_estimate_loads_no_service_library(small_world, tmp_path: Path) -> None:
     )
     assert orjson.loads(out.read_bytes())["type"] == "FeatureCollection"
     assert_not_loaded(modules, (*SERVICE, "jinja2", "pydantic_settings", "markdown_it"))
+    # nor the scipy subpackages that cost a second or more to import (app.estimation.filters
+    # and the close-pair search stand in for them), nor pyosmium for a GeoJSON network
+    assert_not_loaded(modules, (*HEAVY_SCIPY, "osmium"))
 
 
 def test_parsing_and_aggregating_need_no_scipy_stats() -> None:
     """The trip parser and the truth discovery (whose chi-squared quantile used to come
-    from scipy.stats) import without it; scipy.signal, which the estimation's filters use,
-    still loads it (scipy's peak finding), which is why the estimate run above may have it."""
+    from scipy.stats, and whose catd method alone now imports scipy.special) import without
+    the heavy scipy subpackages, nor the service."""
     code = (
         "import sys, app.trips.parse, app.aggregation.truth_discovery;"
-        "print('scipy.stats' in sys.modules, 'sqlalchemy' in sys.modules)"
+        f"print(any(m in sys.modules for m in {HEAVY_SCIPY!r}), 'sqlalchemy' in sys.modules)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.split() == ["False", "False"]

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import osmium
 
 from app.roads.errors import RoadsError
 from app.roads.features import ONEWAY_WORDS, RoadFeature, clean_coords
@@ -97,6 +96,9 @@ def roads_from_osm(path: str | Path) -> list[RoadFeature]:
 
 
 def _read_osm(p: Path, label: str) -> list[RoadFeature]:
+    # imported here: a GeoJSON network (what `roadgrade estimate` is usually given) needs none
+    import osmium
+
     roads: list[RoadFeature] = []
     try:
         processor = (
