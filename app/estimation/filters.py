@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dtbtrs
 
 __all__ = [
@@ -114,11 +115,11 @@ def butter(order: int, wn: float | tuple[float, float], btype: str = "low") -> n
     return sos
 
 
-def bilinear(b: np.ndarray, a: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    """Digital (b, a), a[0] = 1, of the analog filter b(s) / a(s) by the bilinear transform at
-    sample rate `fs` (Hz): ``scipy.signal.bilinear``'s polynomial arithmetic."""
-    b = np.trim_zeros(np.atleast_1d(np.asarray(b, dtype=np.float64)), "f")
-    a = np.trim_zeros(np.atleast_1d(np.asarray(a, dtype=np.float64)), "f")
+def bilinear(b_s: ArrayLike, a_s: ArrayLike, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Digital (b, a), a[0] = 1, of the analog filter b_s(s) / a_s(s) by the bilinear transform
+    at sample rate `fs` (Hz): ``scipy.signal.bilinear``'s polynomial arithmetic."""
+    b = np.trim_zeros(np.atleast_1d(np.asarray(b_s, dtype=np.float64)), "f")
+    a = np.trim_zeros(np.atleast_1d(np.asarray(a_s, dtype=np.float64)), "f")
     # the factor 2 fs split between numerator and denominator (scipy's guard against overflow)
     fac = np.sqrt(fs * 2)
     zp1 = np.polynomial.Polynomial((+1, 1)) / fac
@@ -131,12 +132,11 @@ def bilinear(b: np.ndarray, a: np.ndarray, fs: float) -> tuple[np.ndarray, np.nd
     return bz / az[0], az / az[0]
 
 
-def lfilter_zi(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+def lfilter_zi(num: ArrayLike, den: ArrayLike) -> np.ndarray:
     """Initial state of the transposed direct form for the step response's steady state
     (``scipy.signal.lfilter_zi``): solves zi = A zi + B with A the companion matrix."""
-    b = np.atleast_1d(np.asarray(b, dtype=np.float64))
-    a = np.atleast_1d(np.asarray(a, dtype=np.float64))
-    a = np.trim_zeros(a, "f")
+    b = np.atleast_1d(np.asarray(num, dtype=np.float64))
+    a = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=np.float64)), "f")
     if a[0] != 1.0:
         b, a = b / a[0], a / a[0]
     n = max(a.size, b.size)
@@ -197,9 +197,9 @@ def _from_columns(y: np.ndarray, shape: tuple[int, ...], axis: int) -> np.ndarra
     return np.ascontiguousarray(np.moveaxis(y.reshape(shape), 0, axis))
 
 
-def _normalised(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    b = np.atleast_1d(np.asarray(b, dtype=np.float64))
-    a = np.trim_zeros(np.atleast_1d(np.asarray(a, dtype=np.float64)), "f")
+def _normalised(num: ArrayLike, den: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    b = np.atleast_1d(np.asarray(num, dtype=np.float64))
+    a = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=np.float64)), "f")
     n = max(a.size, b.size)
     b = np.concatenate((b, np.zeros(n - b.size))) / a[0]
     a = np.concatenate((a, np.zeros(n - a.size))) / a[0]
@@ -207,12 +207,16 @@ def _normalised(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def lfilter(
-    b: np.ndarray, a: np.ndarray, x: np.ndarray, axis: int = -1, zi: np.ndarray | None = None
+    num: ArrayLike,
+    den: ArrayLike,
+    x: np.ndarray,
+    axis: int = -1,
+    zi: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Causal IIR filter b / a of x along `axis` (``scipy.signal.lfilter``; the final state is
-    not returned). zi : initial state shaped like x with `axis` of length max(len(a),
-    len(b)) - 1, or None for zero."""
-    b, a = _normalised(b, a)
+    """Causal IIR filter num / den of x along `axis` (``scipy.signal.lfilter(b, a, ...)``;
+    the final state is not returned). zi : initial state shaped like x with `axis` of length
+    max(len(num), len(den)) - 1, or None for zero."""
+    b, a = _normalised(num, den)
     cols, shape = _as_columns(x, axis)
     z = None
     if zi is not None:

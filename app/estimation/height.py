@@ -178,11 +178,11 @@ class HeightProfile:
         lo = np.clip(np.searchsorted(x_m, knots - spacing, side="left") - 1, 0, g.size)
         hi = np.clip(np.searchsorted(x_m, knots + spacing, side="right") + 1, 0, g.size)
         for j in range(n_knots):
-            a, b = int(lo[j]), int(hi[j])
-            hat = np.clip(1.0 - np.abs(x_m[a:b] - knots[j]) / spacing, 0, 1)
-            if b > a:
-                columns[1 + j, a:b] = np.cumsum(hat * cos_rad[a:b]) * step_m
-                columns[1 + j, b:] = columns[1 + j, b - 1]
+            i0, i1 = int(lo[j]), int(hi[j])
+            hat = np.clip(1.0 - np.abs(x_m[i0:i1] - knots[j]) / spacing, 0, 1)
+            if i1 > i0:
+                columns[1 + j, i0:i1] = np.cumsum(hat * cos_rad[i0:i1]) * step_m
+                columns[1 + j, i1:] = columns[1 + j, i1 - 1]
         table = np.ascontiguousarray(columns.T)
         return cls(x_m, h, table[:, 0], chain, int(chain.max()) + 1, knots, table)
 
