@@ -179,8 +179,10 @@ def _recursion(b: np.ndarray, a: np.ndarray, x: np.ndarray, zi: np.ndarray | Non
         r[:p] += zi[: min(p, n)]
     if p == 0:
         return r
-    band = np.empty((p + 1, n))
-    band[:] = a[:, None]  # lower band storage: band[i - j, j] = A[i, j] = a[i - j]
+    # lower band storage, band[i - j, j] = A[i, j] = a[i - j]; Fortran order, as LAPACK wants
+    # it (a C-ordered band would be transposed into a copy on every call: twice the time)
+    band = np.empty((p + 1, n), order="F")
+    band[:] = a[:, None]
     y, info = dtbtrs(band, r, uplo="L", overwrite_b=1)
     if info != 0:  # pragma: no cover - the diagonal is a[0] = 1
         raise np.linalg.LinAlgError(f"dtbtrs failed (info {info})")
@@ -250,10 +252,12 @@ def _odd_extension(x: np.ndarray, n: int) -> np.ndarray:
     """x (along axis 0) extended by n samples at each end, point-symmetric about its ends
     (``scipy.signal``'s "odd" padding)."""
     if n < 1:
-        return x
-    left = 2 * x[:1] - x[n:0:-1]
-    right = 2 * x[-1:] - x[-2 : -(n + 2) : -1]
-    return np.concatenate((left, x, right), axis=0)
+        return np.asfortranarray(x)
+    ext = np.empty((x.shape[0] + 2 * n, *x.shape[1:]), order="F")  # as the recursion wants it
+    ext[:n] = 2 * x[:1] - x[n:0:-1]
+    ext[n:-n] = x
+    ext[-n:] = 2 * x[-1:] - x[-2 : -(n + 2) : -1]
+    return ext
 
 
 def sosfiltfilt(
@@ -272,7 +276,7 @@ def sosfiltfilt(
         raise ValueError(
             f"The length of the input vector x must be greater than padlen, which is {edge}."
         )
-    ext = np.asfortranarray(_odd_extension(cols, edge))
+    ext = _odd_extension(cols, edge)
     zi = sosfilt_zi(sos)
     y = ext
     for s in range(sos.shape[0]):
