@@ -13,6 +13,13 @@ from scipy import signal
 from app.estimation import filters
 
 
+@pytest.fixture(autouse=True)
+def _lapack_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These tests check the LAPACK recursions even if a test before them in this process
+    called `filters.use_compiled_filters()`."""
+    monkeypatch.setattr(filters, "_signal", None)
+
+
 def _signal(n: int, cols: int = 0, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     shape = (n,) if cols == 0 else (n, cols)
@@ -184,3 +191,31 @@ def test_close_pairs_are_the_kd_trees(seed: int) -> None:
         assert ours.size == i.size  # no pair twice
         np.testing.assert_array_equal(ours, np.sort(ref[:, 0] * pts.shape[0] + ref[:, 1]))
     assert close_pairs(pts[:1], 8.0)[0].size == 0
+
+
+def test_the_compiled_path_gives_the_lapack_paths_results(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`use_compiled_filters()` (workers, evaluate) hands the recursions to scipy.signal: the
+    same outputs to ~1e-12, with and without states, along either axis."""
+    x = _signal(5000, 3, seed=4)
+    band = filters.butter(2, (0.015, 0.08), "band")
+    high = filters.butter(2, 0.002, "high")
+    b, a = filters.bilinear([40.0], [1.0, 5.0, 40.0], fs=200.0)
+    zi = filters.lfilter_zi(b, a)
+
+    def run() -> list[np.ndarray]:
+        return [
+            filters.sosfiltfilt(band, x, axis=0),
+            filters.sosfiltfilt(high, x[:, 0]),
+            filters.sosfiltfilt(band, x.T, axis=1, padlen=150),
+            filters.sosfilt(band, x, axis=0),
+            filters.sosfilt(band, x, axis=0, zi=filters.sosfilt_zi(band)[:, :, None] * x[:1]),
+            filters.lfilter(b, a, x[:, 1]),
+            filters.lfilter(b, a, x.T, axis=1, zi=zi[None, :] * x.T[:, :1]),
+        ]
+
+    lapack = run()
+    filters.use_compiled_filters()
+    assert filters._signal is signal
+    compiled = run()
+    for ours, ref in zip(lapack, compiled, strict=True):
+        _close(ours, ref, of=x)

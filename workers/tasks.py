@@ -18,6 +18,7 @@ from celery import Task, signals
 # main process: prefork pool children start with it loaded (copy-on-write) instead of paying
 # 1-2 s of imports in their first task.
 from app.aggregation import segment as _crh  # noqa: F401
+from app.estimation import filters
 from app.estimation import pipeline as _estimator  # noqa: F401
 from app.processing.context import ProcessingContext
 from app.processing.jobs import Job, job_table
@@ -25,6 +26,9 @@ from app.processing.queue import CeleryTaskQueue
 from workers.celery_app import app, task_options
 
 log = logging.getLogger(__name__)
+
+# a long-lived process: scipy.signal's import paid once, its compiled recursions per trip
+filters.use_compiled_filters()
 
 _ctx: ProcessingContext | None = None
 _ctx_lock = threading.Lock()

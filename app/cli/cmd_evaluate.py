@@ -45,6 +45,7 @@ def evaluate_cmd(
 
     Example: roadgrade evaluate --scenario paper --seeds 21,22,23 --out report/
     """
+    from app.estimation import filters
     from app.estimation.config import load_params
     from app.evaluation.experiment import (
         LEVEL_VARIANTS,
@@ -55,6 +56,9 @@ def evaluate_cmd(
     )
     from app.evaluation.report import write_report
     from app.version import ALGORITHM_VERSION
+
+    # hundreds of trips: scipy.signal's import is paid once, its compiled recursions per trip
+    filters.use_compiled_filters()
 
     params = load_params(config, list(param or []))
     seed_list = [int(s) for s in seeds.split(",") if s.strip()] if data is None else [0]

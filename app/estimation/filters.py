@@ -14,15 +14,25 @@ The recursions run in LAPACK: an IIR filter y = (B / A) x over n samples is the 
 triangular system A y = B x (A Toeplitz with A's coefficients on its diagonals), solved by
 forward substitution (`dtbtrs`), the same recursion as scipy's C loop in another order of the
 same floating-point operations. Filtering is along axis 0 unless `axis` says otherwise.
+
+That solve is 3-8x slower per sample than scipy.signal's compiled loops (an hour of 200 Hz IMU
+data filtered zero-phase: ~0.45 s against ~0.14 s), so a process that lives long enough to
+pay the import once (a Celery worker, the API's in-process worker, `roadgrade evaluate`)
+calls `use_compiled_filters()` at start: from then on `lfilter`, `sosfilt` and `sosfiltfilt`
+hand the recursion to scipy.signal (the same results to ~1e-12; the designs stay here).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dtbtrs
+
+# scipy.signal, once `use_compiled_filters` has imported it; None: the LAPACK recursions
+_signal: Any = None
 
 __all__ = [
     "bilinear",
@@ -33,7 +43,17 @@ __all__ = [
     "sosfilt",
     "sosfilt_zi",
     "sosfiltfilt",
+    "use_compiled_filters",
 ]
+
+
+def use_compiled_filters() -> None:
+    """Run the filters' recursions in scipy.signal's compiled loops from now on, in this
+    process (imports scipy.signal: ~1 s once)."""
+    global _signal
+    import scipy.signal
+
+    _signal = scipy.signal
 
 
 def _butter_zpk(
@@ -219,6 +239,12 @@ def lfilter(
     the final state is not returned). zi : initial state shaped like x with `axis` of length
     max(len(num), len(den)) - 1, or None for zero."""
     b, a = _normalised(num, den)
+    if _signal is not None:
+        x = np.asarray(x, dtype=np.float64)
+        if zi is None:
+            return np.asarray(_signal.lfilter(b, a, x, axis=axis))
+        state = np.broadcast_to(zi, _state_shape(x.shape, axis, a.size - 1))
+        return np.asarray(_signal.lfilter(b, a, x, axis=axis, zi=state)[0])
     cols, shape = _as_columns(x, axis)
     z = None
     if zi is not None:
@@ -238,6 +264,11 @@ def sosfilt(
     """Cascade of second-order sections along `axis` (``scipy.signal.sosfilt``, without the
     final state). zi : (n_sections, ...) one state per section shaped like x with `axis` of
     length 2, or None."""
+    if _signal is not None:
+        x = np.asarray(x, dtype=np.float64)
+        if zi is None:
+            return np.asarray(_signal.sosfilt(sos, x, axis=axis))
+        return np.asarray(_signal.sosfilt(sos, x, axis=axis, zi=zi)[0])
     cols, shape = _as_columns(x, axis)
     y = cols
     for s in range(sos.shape[0]):
@@ -268,6 +299,8 @@ def sosfiltfilt(
     default 3 (2 n_sections + 1)), initial states at the step-response steady state of the
     first sample of each pass."""
     sos = np.asarray(sos, dtype=np.float64)
+    if _signal is not None:
+        return np.asarray(_signal.sosfiltfilt(sos, x, axis=axis, padlen=padlen))
     cols, shape = _as_columns(x, axis)
     ntaps = 2 * sos.shape[0] + 1
     ntaps -= min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))

@@ -110,6 +110,10 @@ class InProcessWorker:
             return self._queue.qsize() + self._busy
 
     def start(self) -> None:
+        from app.estimation import filters
+
+        # a long-lived process: scipy.signal's import paid once, its compiled recursions per trip
+        filters.use_compiled_filters()
         for i in range(self._threads_n):
             t = threading.Thread(target=self._consume, name=f"roadgrade-worker-{i}", daemon=True)
             t.start()
