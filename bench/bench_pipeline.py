@@ -2,6 +2,9 @@
 only to load that trip file into numpy arrays. Also CRH over 100 trips x 5,000 bins.
 
 Run: ./.venv/bin/python bench/bench_pipeline.py [--repeat 5] [--out out/bench]
+    [--filters compiled|lapack]
+`--filters`: the filters' recursions as a worker runs them (`compiled`, scipy.signal, the
+default) or as `roadgrade estimate` does (`lapack`; app/estimation/filters.py).
 Pins itself to one core (os.sched_setaffinity) and one BLAS thread; prints medians.
 """
 
@@ -37,7 +40,12 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--out", type=Path, default=Path("out/bench"))
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--filters", choices=("compiled", "lapack"), default="compiled")
     args = ap.parse_args()
+    if args.filters == "compiled":
+        from app.estimation import filters
+
+        filters.use_compiled_filters()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -85,7 +93,10 @@ def main() -> int:
             stages.setdefault(k, []).append(v)
     med = statistics.median
     scale = 60.0 / minutes  # per hour of driving
-    print(f"\nmedians over {args.repeat} runs, one core, scaled to one hour of driving:")
+    print(
+        f"\nmedians over {args.repeat} runs, one core, scaled to one hour of driving "
+        f"({args.filters} filters):"
+    )
     print(f"  load only (gunzip + JSON + numpy): {med(raw) * scale:.3f} s")
     print(f"  load + validate (load_trip):       {med(full_load) * scale:.3f} s")
     print(f"  per-trip pipeline (estimate_trip):  {med(proc) * scale:.3f} s")
