@@ -49,38 +49,57 @@ def fit_drift(
     """
     n_int = max(int(np.ceil((x1_m - x0_m) / max(window, 1e-6))), 1)
     knots = np.linspace(x0_m, x1_m, n_int + 1)
-    if x_m.size == 1:
-        return knots, np.full(knots.size, float(diff_deg[0]))
-    w = np.ones(x_m.size) if weights is None else weights
-    pos = np.clip((x_m - x0_m) / (knots[1] - knots[0]), 0.0, n_int - 1e-9)
-    j = pos.astype(np.int64)
-    u = pos - j
+    return knots, fit_drift_on_knots(
+        x_m, diff_deg, knots, weights, slope_prior_deg_per_m, anchor_sigma_deg,
+        huber_threshold_sigma,
+    )
+
+
+def fit_drift_on_knots(
+    u: np.ndarray,
+    diff_deg: np.ndarray,
+    knots: np.ndarray,
+    weights: np.ndarray | None = None,
+    slope_prior_deg_per_unit: float = 0.005,
+    anchor_sigma_deg: float = 0.4,
+    huber_threshold_sigma: float = 1.5,
+) -> np.ndarray:
+    """The drift's values (deg) at `knots` (increasing, any spacing), linear between them.
+
+    u, diff_deg : (k,) the anchors' abscissae (the knots' unit: metres of odometer, or seconds
+    of moving time) and gyro - anchor differences (deg). The slope prior is per that unit.
+    """
     n_k = knots.size
-    A = np.zeros((x_m.size, n_k))
-    rows = np.arange(x_m.size)
-    A[rows, j] = 1.0 - u
-    A[rows, j + 1] = u
+    if u.size == 1 or n_k < 2:
+        return np.full(n_k, float(np.mean(diff_deg)))
+    w = np.ones(u.size) if weights is None else weights
+    j = np.clip(np.searchsorted(knots, u, side="right") - 1, 0, n_k - 2)
+    h = np.diff(knots)
+    uu = np.clip((u - knots[j]) / h[j], 0.0, 1.0)
+    A = np.zeros((u.size, n_k))
+    rows = np.arange(u.size)
+    A[rows, j] = 1.0 - uu
+    A[rows, j + 1] = uu
     # Prior: after the bias is re-measured at every stop the remaining gyro bias is small, so
-    # the drift's slope (deg per m) is ~N(0, slope_prior_deg_per_m). With anchors of noise
-    # anchor_sigma_deg that is a ridge of weight (anchor_sigma / slope_prior)^2 / h^2 on each
-    # knot difference: negligible for long, well-anchored windows, decisive for windows with
-    # few anchors (no slope extrapolated from noise). A light curvature term smooths the rest.
-    h = float(knots[1] - knots[0])
+    # the drift's slope is ~N(0, slope_prior). With anchors of noise anchor_sigma_deg that is a
+    # ridge of weight (anchor_sigma / slope_prior)^2 / h_i^2 on each knot difference:
+    # negligible for long, well-anchored windows, decisive for windows with few anchors (no
+    # slope extrapolated from noise). A light curvature term smooths the rest.
     D1 = np.diff(np.eye(n_k), 1, axis=0)
     D2 = np.diff(np.eye(n_k), 2, axis=0) if n_k >= 3 else np.zeros((0, n_k))
-    lam1 = (anchor_sigma_deg / slope_prior_deg_per_m) ** 2 / (h * h)
+    lam1 = (anchor_sigma_deg / slope_prior_deg_per_unit) ** 2 / (h * h)
     lam2 = _CURVATURE_WEIGHT * max(float(w.sum()), 1.0) / max(n_k, 1)
+    ridge = (D1.T * lam1) @ D1 + lam2 * (D2.T @ D2) + 1e-9 * np.eye(n_k)
     c = np.zeros(n_k)
     for it in range(2):
         AtW = A.T * w
-        M = AtW @ A + lam1 * (D1.T @ D1) + lam2 * (D2.T @ D2) + 1e-9 * np.eye(n_k)
-        c = np.linalg.solve(M, AtW @ diff_deg)
+        c = np.linalg.solve(AtW @ A + ridge, AtW @ diff_deg)
         if it == 0:
             r = diff_deg - A @ c
             scale = mad_sigma(r) + 1e-6
             huber = np.minimum(1.0, huber_threshold_sigma * scale / np.maximum(np.abs(r), 1e-12))
             w = w * huber
-    return knots, c
+    return c
 
 
 def correct_profile(
@@ -91,6 +110,8 @@ def correct_profile(
     gyro_at_anchor_deg: np.ndarray,
     segment_length_m: float,
     params: DriftParams,
+    profile_clock_s: np.ndarray | None = None,
+    anchor_clock_s: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """Drift-correct a gyroscope profile against anchors (NaN anchors are ignored).
 
@@ -99,10 +120,16 @@ def correct_profile(
     profile_deg : (n,) gyro grade on the profile grid at distances `profile_x_m`.
     anchor_deg : (m,) anchors at distances `anchor_x_m`; gyro_at_anchor_deg : (m,) the gyro
         profile averaged over the same anchor bins.
+    profile_clock_s, anchor_clock_s : (n,), (m,) the moving time (s, the clock stopped while
+        the gyro rate is zeroed at stops) of the profile and anchor bins, or None. With them
+        the drift is linear in moving time between its knots (ours; see `moving_time_knots`):
+        the gyro's residual bias integrates in time, so a car that creeps, stops briefly or
+        turns slowly gathers more drift per metre than a Eq. 7 line in distance can follow.
     Returns the corrected profile, or None without any usable anchor.
     """
     ok = np.isfinite(anchor_deg) & np.isfinite(gyro_at_anchor_deg)
-    valid_x = profile_x_m[np.isfinite(profile_deg)]
+    valid = np.isfinite(profile_deg)
+    valid_x = profile_x_m[valid]
     if not ok.any() or valid_x.size == 0:
         return None
     xa = anchor_x_m[ok]
@@ -112,6 +139,30 @@ def correct_profile(
     x0 = float(min(valid_x.min(), xa.min()))
     x1 = float(max(valid_x.max(), xa.max()))
     win = window_m(segment_length_m, xa, params)
+    if profile_clock_s is not None and anchor_clock_s is not None:
+        # Eq. 7's knots (every wind_drift metres), the drift linear in moving time between them
+        clock_ok = valid & np.isfinite(profile_clock_s)
+        ta = anchor_clock_s[ok]
+        if clock_ok.sum() >= 2 and np.isfinite(ta).all():
+            px = profile_x_m[clock_ok]
+            pt = np.maximum.accumulate(profile_clock_s[clock_ok])
+            n_int = max(int(np.ceil((x1 - x0) / max(win, 1e-6))), 1)
+            knots_t = np.interp(np.linspace(x0, x1, n_int + 1), px, pt)
+            knots_t[0] = min(knots_t[0], float(ta.min()))
+            knots_t[-1] = max(knots_t[-1], float(ta.max()))
+            knots_t = knots_t[np.concatenate(([True], np.diff(knots_t) > 1e-3))]
+            if knots_t.size >= 2:
+                vals = fit_drift_on_knots(
+                    ta,
+                    d,
+                    knots_t,
+                    None,
+                    params.slope_prior_deg_per_s,
+                    params.anchor_sigma_deg,
+                    params.huber_threshold_sigma,
+                )
+                t_prof = np.interp(profile_x_m, px, pt)
+                return profile_deg - np.interp(t_prof, knots_t, vals)
     knots, vals = fit_drift(
         xa,
         d,

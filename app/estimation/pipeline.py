@@ -392,6 +392,7 @@ def profile_track(s: TripState) -> TripState:
         p.aggregation.profile_bin_m,
         p.anchors.bin_m,
         p.anchors.min_samples_per_bin,
+        np.cumsum(~s.stationary) / s.timeline.rate_hz,
     )
     return s
 

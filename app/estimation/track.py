@@ -100,8 +100,14 @@ def track_bins(
     step_m: float = 0.2,
     anchor_step_m: float = 2.0,
     min_samples_per_bin: int = 5,
+    moving_time_s: np.ndarray | None = None,
 ) -> TrackBins:
-    """Bin the trip along its odometer and drift-correct it piece by piece (pieces end at stops)."""
+    """Bin the trip along its odometer and drift-correct it piece by piece (pieces end at stops).
+
+    moving_time_s : (n,) seconds of moving time per sample (the clock stopped while the gyro
+    rate is zeroed at stops), or None; with it and `drift.track_clock` = "moving_time" the
+    drift is linear in moving time between its knots (`drift.correct_profile`).
+    """
     total = float(odometer_m[use].max()) if use.any() else 0.0
     n = int(total / step_m) + 1
     factor = round(anchor_step_m / step_m)
@@ -115,6 +121,10 @@ def track_bins(
     a_bins, _ = bin_mean(aidx, acc_deg, m, min_samples_per_bin)
     g2 = coarse_mean(g_bins, 0, factor, 0, m)
     t2 = coarse_mean(t_bins, 0, factor, 0, m)
+    clock, clock2 = None, None
+    if moving_time_s is not None and drift.track_clock == "moving_time":
+        clock, _ = bin_mean(idx, moving_time_s, n)
+        clock2 = coarse_mean(clock, 0, factor, 0, m)
     # pieces between stops (a stop is a point of zero progress on the odometer)
     cuts = np.unique(np.concatenate(([0.0], stop_odometer_m, [total])))
     cuts = cuts[(cuts >= 0) & (cuts <= total)]
@@ -131,7 +141,17 @@ def track_bins(
     for lo, hi in pieces:
         sel = (x >= lo) & (x < hi)
         sela = (xa >= lo) & (xa < hi)
-        out = correct_profile(g_bins[sel], x[sel], a_bins[sela], xa[sela], g2[sela], hi - lo, drift)
+        out = correct_profile(
+            g_bins[sel],
+            x[sel],
+            a_bins[sela],
+            xa[sela],
+            g2[sela],
+            hi - lo,
+            drift,
+            None if clock is None else clock[sel],
+            None if clock2 is None else clock2[sela],
+        )
         if out is not None:
             anchored = xa[sela][np.isfinite(a_bins[sela]) & np.isfinite(g2[sela])]
             far = (x[sel] < anchored.min() - drift.max_extrapolation_m) | (
