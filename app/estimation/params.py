@@ -76,6 +76,10 @@ class PitchParams:
     # complementary filter for the body roll that couples yaw into pitch: accelerometer roll
     # below 1 / (2 pi tau), integrated gyro roll rate above
     roll_time_constant_s: float = 2.0
+    # the accelerometer roll's weight in that filter (ours): 1 / (sigma_acc^2 + (speed sigma *
+    # yaw rate / g)^2), Eq. 3's lateral term being only as good as the speed (0: unweighted)
+    roll_speed_sigma_mps: float = 0.2
+    roll_acc_sigma_deg: float = 0.2
     # longitudinal acceleration from the accelerometer (not in the paper): the forward specific
     # force less gravity along the gyro's body pitch, f_y - g sin(P), above this frequency, the
     # speed's derivative below it (0: the speed's derivative alone, as the paper)

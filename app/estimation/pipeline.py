@@ -295,9 +295,11 @@ def vehicle_pitch(s: TripState) -> TripState:
         s.accel_mps2,
         s.stationary,
     )
-    s.roll_rad = roll_estimate(s.vehicle, s.params.pitch.roll_time_constant_s)
-    s.gyro_pitch_deg = gyro_pitch(s.vehicle, s.roll_rad)
     pp = s.params.pitch
+    s.roll_rad = roll_estimate(
+        s.vehicle, pp.roll_time_constant_s, pp.roll_speed_sigma_mps, pp.roll_acc_sigma_deg
+    )
+    s.gyro_pitch_deg = gyro_pitch(s.vehicle, s.roll_rad)
     if pp.accel_fusion_cutoff_hz > 0:
         fused = fused_acceleration(
             s.vehicle, s.gyro_pitch_deg, pp.accel_fusion_cutoff_hz, pp.accel_fusion_lowpass_hz

@@ -68,13 +68,34 @@ def to_vehicle_frame(
     return VehicleSignals(t_s, rate_hz, f, w, speed_mps, accel_mps2, lateral, stationary)
 
 
-def roll_estimate(sig: VehicleSignals, time_constant_s: float = 2.0) -> np.ndarray:
+def roll_estimate(
+    sig: VehicleSignals,
+    time_constant_s: float = 2.0,
+    speed_sigma_mps: float = 0.0,
+    acc_roll_sigma_deg: float = 0.2,
+) -> np.ndarray:
     """Body roll (rad): accelerometer roll (lateral acceleration removed) at low frequency,
-    integrated gyro roll rate at high frequency."""
+    integrated gyro roll rate at high frequency.
+
+    The accelerometer's roll is only as good as Eq. 3's lateral term V * yaw rate: a speed
+    error dV is a roll error dV * yaw rate / g, and through Eq. 1's roll coupling a pitch error
+    growing as (roll error) * (heading turned). With `speed_sigma_mps` > 0 (ours) each sample's
+    accelerometer roll is weighted by 1 / (sigma_acc^2 + (speed_sigma * yaw rate / g)^2) in the
+    low-pass (a normalised convolution): in a tight turn at walking pace (GNSS speed off by
+    0.1-0.3 m/s, 0.5 rad/s of yaw rate) the roll comes from the gyro, its level from the
+    straight driving either side.
+    """
     acc_roll = np.arctan2(-(sig.f[:, 0] - sig.lateral_mps2), sig.f[:, 2])
     gyro_roll = np.cumsum(sig.w[:, 1]) / sig.rate_hz
     cutoff = 1.0 / (2 * np.pi * time_constant_s)
-    return gyro_roll + lowpass_slow(acc_roll - gyro_roll, cutoff, sig.rate_hz)
+    if speed_sigma_mps <= 0:
+        return gyro_roll + lowpass_slow(acc_roll - gyro_roll, cutoff, sig.rate_hz)
+    sigma0 = np.radians(acc_roll_sigma_deg)
+    lateral_sigma = speed_sigma_mps * sig.w[:, 2] / GRAVITY_MPS2  # rad of roll
+    weight = 1.0 / (1.0 + (lateral_sigma / sigma0) ** 2)
+    num = lowpass_slow(weight * (acc_roll - gyro_roll), cutoff, sig.rate_hz)
+    den = lowpass_slow(weight, cutoff, sig.rate_hz)
+    return gyro_roll + num / np.maximum(den, 1e-3)
 
 
 def gyro_pitch(sig: VehicleSignals, roll_rad: np.ndarray) -> np.ndarray:
