@@ -1,0 +1,155 @@
+"""The estimator in the situations where real drives show error (issue 9, item 5).
+
+The `situations` scenario's trips loop in the parking lot, take a short steep ramp and turn
+tightly at the bottom of a hill, all at walking pace. Two models hold there (docs/method.md):
+the drift of the trip-only profile is linear in moving time, not distance (the gyro's residual
+bias integrates in time, so a car that creeps gathers more drift per metre), and the
+accelerometer's roll is weighted by how well Eq. 3's lateral term V * yaw rate is known (a
+speed error in a tight turn is a roll error, which Eq. 1's roll coupling turns into pitch).
+The tests score the trip-only profile against the simulator's truth per situation, and bound
+each model's effect on constructed signals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.estimation.drift import correct_profile
+from app.estimation.params import DriftParams, EstimationParams
+from app.estimation.pipeline import estimate_trip
+from app.estimation.pitch import VehicleSignals, gyro_pitch, roll_estimate
+from app.simulation import generate
+from app.simulation.drive import SITUATION_HILL_BOTTOM_TURN, SITUATION_LOT_LOOP, SITUATION_RAMP
+from app.trips import parse_trip
+
+
+def _errors_by_situation(sim, params: EstimationParams) -> dict[int, np.ndarray]:
+    """|trip-only grade - true grade| (deg) per situation code, each trip's level removed (its
+    median error in normal driving: the level is the height sources' business, not these
+    models')."""
+    out: dict[int, list[np.ndarray]] = {}
+    for st in sim.trips:
+        r = estimate_trip(parse_trip(st.doc), None, None, params, keep_signals=True)
+        assert r.status == "processed", r.reason
+        assert r.track is not None and r.signals is not None
+        se = st.series
+        t_abs = r.track.time_s + r.signals.t_s[0]
+        true = np.interp(t_abs, se["t_s"], se["road_grade_deg"])
+        code = se["situation"][np.clip(np.searchsorted(se["t_s"], t_abs), 0, se["t_s"].size - 1)]
+        err = r.track.grade_deg - true
+        ok = np.isfinite(err)
+        err = err - np.median(err[ok & (code == 0)])
+        for c in np.unique(code):
+            out.setdefault(int(c), []).append(np.abs(err[ok & (code == c)]))
+    return {c: np.concatenate(v) for c, v in out.items()}
+
+
+@pytest.fixture(scope="module")
+def errors() -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+    sim = generate("situations", 3)
+    new = EstimationParams()
+    old = replace(
+        new,
+        drift=replace(new.drift, track_clock="distance"),
+        pitch=replace(new.pitch, roll_speed_sigma_mps=0.0),
+    )
+    return _errors_by_situation(sim, new), _errors_by_situation(sim, old)
+
+
+# seed 3 (not a reporting seed), AE90 with the level removed, new (old: drift in distance,
+# unweighted roll): normal 0.25 (0.51), lot loop 0.67 (1.13), ramp 0.68 (0.81), hill-bottom
+# turn 0.58 (2.58). Per trip the lot loop and the ramp do not always gain (seed 2: 1.08 against
+# 0.74 and 0.73 against 0.57, two of its four trips worse); the hill-bottom turn always does.
+@pytest.mark.parametrize(
+    ("code", "max_ae90_deg", "max_ratio"),
+    [
+        (SITUATION_LOT_LOOP, 0.9, 1.0),
+        (SITUATION_RAMP, 0.9, 1.0),
+        (SITUATION_HILL_BOTTOM_TURN, 0.8, 0.5),
+    ],
+)
+def test_the_situations_error_is_bounded_and_smaller_than_with_distance_drift_and_plain_roll(
+    errors, code: int, max_ae90_deg: float, max_ratio: float
+) -> None:
+    new, old = errors
+    ae90_new = float(np.quantile(new[code], 0.9))
+    ae90_old = float(np.quantile(old[code], 0.9))
+    assert ae90_new < max_ae90_deg, (code, ae90_new, ae90_old)
+    assert ae90_new < max_ratio * ae90_old, (code, ae90_new, ae90_old)
+
+
+def test_normal_driving_gains_too(errors) -> None:
+    new, old = errors
+    assert np.quantile(new[0], 0.9) < 0.8 * np.quantile(old[0], 0.9)
+
+
+def test_the_drift_is_linear_in_moving_time_where_the_car_creeps() -> None:
+    """A residual gyro bias of 0.05 deg/s over a drive that crawls at 1 m/s for 30 m between
+    stretches at 12 m/s: in distance the drift has a kink of 12x its slope there, which lines
+    with knots every 60 m cannot follow; in moving time it is one line."""
+    rng = np.random.default_rng(3)
+    step_m = 0.2
+    x = (np.arange(3000) + 0.5) * step_m  # 600 m
+    speed = np.where((x > 280) & (x < 310), 1.0, 12.0)
+    t = np.cumsum(step_m / speed)
+    drift = 0.05 * t  # deg
+    truth = 2.0 * np.sin(x / 40.0)
+    gyro = truth + drift
+    xa = (np.arange(300) + 0.5) * 2.0
+    ta = np.interp(xa, x, t)
+    true_a = np.interp(xa, x, truth)
+    anchors = true_a + rng.normal(0.0, 0.3, xa.size)
+    g2 = gyro.reshape(-1, 10).mean(axis=1)
+    params = DriftParams()
+    in_time = correct_profile(gyro, x, anchors, xa, g2, 600.0, params, t, ta)
+    in_distance = correct_profile(gyro, x, anchors, xa, g2, 600.0, params)
+    assert in_time is not None and in_distance is not None
+    slow = (x > 270) & (x < 320)
+    err_time = np.abs(in_time - truth)[slow].max()
+    err_distance = np.abs(in_distance - truth)[slow].max()
+    assert err_time < 0.2, err_time
+    assert err_distance > 2 * err_time, (err_time, err_distance)
+
+
+def test_the_roll_holds_in_a_tight_turn_with_a_speed_error() -> None:
+    """A right-angle-and-more turn at the bottom of a hill: 6 s at 0.4 rad/s (137 deg) and
+    2.5 m/s, the speed read 0.3 m/s high. The unweighted accelerometer roll is off by
+    0.3 * 0.4 / g = 0.7 deg in the turn, which Eq. 1's roll coupling turns into pitch (0.7 deg
+    x 2.4 rad = 1.7 deg at most); weighted, the roll comes from the gyro and the straight driving
+    either side."""
+    rate = 200.0
+    t = np.arange(0.0, 40.0, 1.0 / rate)
+    n = t.size
+    turning = (t > 15.0) & (t < 21.0)
+    yaw_rate = np.where(turning, 0.4, 0.0)  # rad/s, clockwise positive (a right turn)
+    v_true = np.full(n, 2.5)
+    a_lat = v_true * yaw_rate
+    body_roll = np.radians(0.9) * a_lat  # rad
+    g = 9.80665
+    f = np.column_stack(
+        [a_lat * np.cos(body_roll) - g * np.sin(body_roll), np.zeros(n), g * np.cos(body_roll)]
+    )
+    w = np.zeros((n, 3))
+    w[:, 2] = -yaw_rate
+    w[:, 1] = np.gradient(body_roll, 1.0 / rate)
+    w[:, 0] = -w[:, 2] * np.tan(body_roll)  # the body's pitch stays 0 (Eq. 1 with roll)
+    v_read = v_true + 0.3
+    sig = VehicleSignals(
+        t, rate, f, w, v_read, np.zeros(n), v_read * yaw_rate, np.zeros(n, dtype=bool)
+    )
+    exact = np.abs(gyro_pitch(sig, body_roll)).max()
+    assert exact < 0.01, exact
+    plain = roll_estimate(sig, 2.0, 0.0)
+    weighted = roll_estimate(sig, 2.0, 0.2, 0.2)
+    err_plain = np.degrees(np.abs(plain - body_roll)[turning]).mean()
+    err_weighted = np.degrees(np.abs(weighted - body_roll)[turning]).mean()
+    assert err_plain > 0.4, err_plain
+    assert err_weighted < 0.6 * err_plain, (err_plain, err_weighted)
+    # the pitch it couples in (the road is level: the truth is 0)
+    pitch_plain = np.abs(gyro_pitch(sig, plain)).max()
+    pitch_weighted = np.abs(gyro_pitch(sig, weighted)).max()
+    assert pitch_plain > 0.8, pitch_plain
+    assert pitch_weighted < 0.6 * pitch_plain, (pitch_plain, pitch_weighted)
