@@ -50,7 +50,12 @@ def fit_drift(
     n_int = max(int(np.ceil((x1_m - x0_m) / max(window, 1e-6))), 1)
     knots = np.linspace(x0_m, x1_m, n_int + 1)
     return knots, fit_drift_on_knots(
-        x_m, diff_deg, knots, weights, slope_prior_deg_per_m, anchor_sigma_deg,
+        x_m,
+        diff_deg,
+        knots,
+        weights,
+        slope_prior_deg_per_m,
+        anchor_sigma_deg,
         huber_threshold_sigma,
     )
 
