@@ -127,7 +127,7 @@ def correct_profile(
         profile averaged over the same anchor bins.
     profile_clock_s, anchor_clock_s : (n,), (m,) the moving time (s, the clock stopped while
         the gyro rate is zeroed at stops) of the profile and anchor bins, or None. With them
-        the drift is linear in moving time between its knots (ours; see `moving_time_knots`):
+        the drift is linear in moving time between Eq. 7's knots (ours; `track.track_bins`):
         the gyro's residual bias integrates in time, so a car that creeps, stops briefly or
         turns slowly gathers more drift per metre than a Eq. 7 line in distance can follow.
     Returns the corrected profile, or None without any usable anchor.

@@ -120,7 +120,7 @@ class DriftParams:
     slope_prior_deg_per_m: float = 0.005  # prior std of the drift's slope (residual gyro bias)
     # the trip-only track (not in the paper): the drift linear in moving time between Eq. 7's
     # knots ("moving_time"), or in distance as the paper's lines ("distance")
-    track_clock: str = "moving_time"
+    track_clock: Literal["moving_time", "distance"] = "moving_time"
     slope_prior_deg_per_s: float = 0.05  # the same prior per second of moving time
     anchor_sigma_deg: float = 0.4  # typical noise of one anchor snapshot
     huber_threshold_sigma: float = 1.5  # anchors further off (robust sigmas) are down-weighted
