@@ -59,7 +59,7 @@ from app.estimation.preprocess import (
 )
 from app.estimation.products import PassProduct, TrackProfile, TripResult
 from app.estimation.suspension import SuspensionFit, estimate_suspension
-from app.estimation.track import TrackBins, supported_span, track_bins
+from app.estimation.track import TrackBins, moving_clock, supported_span, track_bins
 from app.geodesy import TrackPlane
 from app.matching import MatchResult, match_trip
 from app.trips.model import Trip
@@ -394,7 +394,7 @@ def profile_track(s: TripState) -> TripState:
         p.aggregation.profile_bin_m,
         p.anchors.bin_m,
         p.anchors.min_samples_per_bin,
-        np.cumsum(~s.stationary) / s.timeline.rate_hz,
+        moving_clock(s.alignment.stops, s.timeline.t_s.size, s.timeline.rate_hz),
     )
     return s
 

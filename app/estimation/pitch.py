@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.estimation.preprocess import lowpass, lowpass_slow
+from app.estimation.preprocess import lowpass, lowpass_slow, weighted_lowpass_slow
 
 GRAVITY_MPS2 = 9.80665
 
@@ -90,12 +90,11 @@ def roll_estimate(
     cutoff = 1.0 / (2 * np.pi * time_constant_s)
     if speed_sigma_mps <= 0:
         return gyro_roll + lowpass_slow(acc_roll - gyro_roll, cutoff, sig.rate_hz)
-    sigma0 = np.radians(acc_roll_sigma_deg)
-    lateral_sigma = speed_sigma_mps * sig.w[:, 2] / GRAVITY_MPS2  # rad of roll
-    weight = 1.0 / (1.0 + (lateral_sigma / sigma0) ** 2)
-    num = lowpass_slow(weight * (acc_roll - gyro_roll), cutoff, sig.rate_hz)
-    den = lowpass_slow(weight, cutoff, sig.rate_hz)
-    return gyro_roll + num / np.maximum(den, 1e-3)
+    # (speed_sigma * yaw rate / g) / sigma_acc, squared: the lateral term's roll error relative
+    # to the accelerometer roll's own
+    ratio = sig.w[:, 2] * (speed_sigma_mps / (GRAVITY_MPS2 * np.radians(acc_roll_sigma_deg)))
+    weight = 1.0 / (1.0 + ratio * ratio)
+    return gyro_roll + weighted_lowpass_slow(acc_roll - gyro_roll, weight, cutoff, sig.rate_hz)
 
 
 def gyro_pitch(sig: VehicleSignals, roll_rad: np.ndarray) -> np.ndarray:

@@ -83,6 +83,30 @@ def lowpass_slow(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
     return np.column_stack([np.interp(idx, centres, low[:, k]) for k in range(x.shape[1])])
 
 
+def weighted_lowpass_slow(
+    x: np.ndarray, weight: np.ndarray, cutoff_hz: float, rate_hz: float
+) -> np.ndarray:
+    """LP(weight * x) / LP(weight) (a normalised convolution) with `lowpass_slow`'s low-pass,
+    the division done at the reduced rate (one interpolation back, not two).
+
+    x, weight : (n,) samples and their weights (>= 0) at `rate_hz`. Where the weights around a
+    sample are small the result is the weighted neighbours' value.
+    """
+    factor = int(rate_hz // _coarse_rate_hz(cutoff_hz))
+    if factor < 4 or x.shape[0] < 64 * factor:
+        num = lowpass(weight * x, cutoff_hz, rate_hz)
+        return num / np.maximum(lowpass(weight, cutoff_hz, rate_hz), 1e-3)
+    n = x.shape[0] // factor * factor
+    w_blocks = weight[:n].reshape(n // factor, factor).mean(axis=1)
+    wx_blocks = (weight[:n] * x[:n]).reshape(n // factor, factor).mean(axis=1)
+    coarse = rate_hz / factor
+    low = lowpass(wx_blocks, cutoff_hz, coarse) / np.maximum(
+        lowpass(w_blocks, cutoff_hz, coarse), 1e-3
+    )
+    centres = (np.arange(w_blocks.size) + 0.5) * factor - 0.5
+    return np.interp(np.arange(x.shape[0]), centres, low)
+
+
 def _resample_vector(series: Vector3Series, t: np.ndarray) -> np.ndarray:
     out = np.empty((t.size, 3))
     for k in range(3):

@@ -88,6 +88,28 @@ def supported_span(
     return a + int(moving[0]), a + int(moving[-1]) + 1, events
 
 
+def moving_clock(
+    stops: list[tuple[int, int]], n_samples: int, rate_hz: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The moving clock's knots: (time since the first sample, moving time), both (k,) s.
+
+    Moving time stands still through the stationary sample ranges `stops` (where the gyro rate
+    is zeroed, so no drift gathers) and runs with the clock elsewhere; piecewise linear, so
+    `np.interp(t, *knots)` gives it at any time t.
+    """
+    t = [0.0]
+    mt = [0.0]
+    for a, b in sorted(stops):
+        ta, tb = a / rate_hz, b / rate_hz
+        m_a = mt[-1] + (ta - t[-1])
+        t += [ta, tb]
+        mt += [m_a, m_a]
+    t_end = max(n_samples / rate_hz, t[-1])
+    t.append(t_end)
+    mt.append(mt[-1] + (t_end - t[-2]))
+    return np.asarray(t), np.asarray(mt)
+
+
 def track_bins(
     t_s: np.ndarray,
     odometer_m: np.ndarray,
@@ -100,13 +122,14 @@ def track_bins(
     step_m: float = 0.2,
     anchor_step_m: float = 2.0,
     min_samples_per_bin: int = 5,
-    moving_time_s: np.ndarray | None = None,
+    moving_clock: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> TrackBins:
     """Bin the trip along its odometer and drift-correct it piece by piece (pieces end at stops).
 
-    moving_time_s : (n,) seconds of moving time per sample (the clock stopped while the gyro
-    rate is zeroed at stops), or None; with it and `drift.track_clock` = "moving_time" the
-    drift is linear in moving time between its knots (`drift.correct_profile`).
+    moving_clock : knots (time since the first sample, moving time), both (k,) in s, of the
+    piecewise-linear moving clock (it stands still at stops, where the gyro rate is zeroed;
+    `moving_clock`), or None; with it and `drift.track_clock` = "moving_time" the drift is
+    linear in moving time between Eq. 7's knots (`drift.correct_profile`).
     """
     total = float(odometer_m[use].max()) if use.any() else 0.0
     n = int(total / step_m) + 1
@@ -124,9 +147,9 @@ def track_bins(
     if drift.track_clock not in ("moving_time", "distance"):
         raise ValueError(f"drift.track_clock {drift.track_clock!r}: 'moving_time' or 'distance'")
     clock, clock2 = None, None
-    if moving_time_s is not None and drift.track_clock == "moving_time":
-        clock, _ = bin_mean(idx, moving_time_s, n)
-        clock2 = coarse_mean(clock, 0, factor, 0, m)
+    if moving_clock is not None and drift.track_clock == "moving_time":
+        clock = np.interp(t_bins, *moving_clock)  # NaN where the bin is empty
+        clock2 = np.interp(t2, *moving_clock)
     # pieces between stops (a stop is a point of zero progress on the odometer)
     cuts = np.unique(np.concatenate(([0.0], stop_odometer_m, [total])))
     cuts = cuts[(cuts >= 0) & (cuts <= total)]
