@@ -76,6 +76,10 @@ class PitchParams:
     # complementary filter for the body roll that couples yaw into pitch: accelerometer roll
     # below 1 / (2 pi tau), integrated gyro roll rate above
     roll_time_constant_s: float = 2.0
+    # the accelerometer roll's weight in that filter (ours): 1 / (sigma_acc^2 + (speed sigma *
+    # yaw rate / g)^2), Eq. 3's lateral term being only as good as the speed (0: unweighted)
+    roll_speed_sigma_mps: float = 0.2
+    roll_acc_sigma_deg: float = 0.2
     # longitudinal acceleration from the accelerometer (not in the paper): the forward specific
     # force less gravity along the gyro's body pitch, f_y - g sin(P), above this frequency, the
     # speed's derivative below it (0: the speed's derivative alone, as the paper)
@@ -114,6 +118,10 @@ class DriftParams:
     max_window_m: float = 600.0
     min_anchors: int = 2
     slope_prior_deg_per_m: float = 0.005  # prior std of the drift's slope (residual gyro bias)
+    # the trip-only track (not in the paper): the drift linear in moving time between Eq. 7's
+    # knots ("moving_time"), or in distance as the paper's lines ("distance")
+    track_clock: Literal["moving_time", "distance"] = "moving_time"
+    slope_prior_deg_per_s: float = 0.05  # the same prior per second of moving time
     anchor_sigma_deg: float = 0.4  # typical noise of one anchor snapshot
     huber_threshold_sigma: float = 1.5  # anchors further off (robust sigmas) are down-weighted
     # trip-only profile: pieces between stops shorter than this join their neighbour

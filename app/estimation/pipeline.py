@@ -59,7 +59,7 @@ from app.estimation.preprocess import (
 )
 from app.estimation.products import PassProduct, TrackProfile, TripResult
 from app.estimation.suspension import SuspensionFit, estimate_suspension
-from app.estimation.track import TrackBins, supported_span, track_bins
+from app.estimation.track import TrackBins, moving_clock, supported_span, track_bins
 from app.geodesy import TrackPlane
 from app.matching import MatchResult, match_trip
 from app.trips.model import Trip
@@ -295,9 +295,11 @@ def vehicle_pitch(s: TripState) -> TripState:
         s.accel_mps2,
         s.stationary,
     )
-    s.roll_rad = roll_estimate(s.vehicle, s.params.pitch.roll_time_constant_s)
-    s.gyro_pitch_deg = gyro_pitch(s.vehicle, s.roll_rad)
     pp = s.params.pitch
+    s.roll_rad = roll_estimate(
+        s.vehicle, pp.roll_time_constant_s, pp.roll_speed_sigma_mps, pp.roll_acc_sigma_deg
+    )
+    s.gyro_pitch_deg = gyro_pitch(s.vehicle, s.roll_rad)
     if pp.accel_fusion_cutoff_hz > 0:
         fused = fused_acceleration(
             s.vehicle, s.gyro_pitch_deg, pp.accel_fusion_cutoff_hz, pp.accel_fusion_lowpass_hz
@@ -392,6 +394,7 @@ def profile_track(s: TripState) -> TripState:
         p.aggregation.profile_bin_m,
         p.anchors.bin_m,
         p.anchors.min_samples_per_bin,
+        moving_clock(s.alignment.stops, s.timeline.t_s.size, s.timeline.rate_hz),
     )
     return s
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.estimation.preprocess import lowpass, lowpass_slow
+from app.estimation.preprocess import lowpass, lowpass_slow, weighted_lowpass_slow
 
 GRAVITY_MPS2 = 9.80665
 
@@ -68,13 +68,33 @@ def to_vehicle_frame(
     return VehicleSignals(t_s, rate_hz, f, w, speed_mps, accel_mps2, lateral, stationary)
 
 
-def roll_estimate(sig: VehicleSignals, time_constant_s: float = 2.0) -> np.ndarray:
+def roll_estimate(
+    sig: VehicleSignals,
+    time_constant_s: float = 2.0,
+    speed_sigma_mps: float = 0.0,
+    acc_roll_sigma_deg: float = 0.2,
+) -> np.ndarray:
     """Body roll (rad): accelerometer roll (lateral acceleration removed) at low frequency,
-    integrated gyro roll rate at high frequency."""
+    integrated gyro roll rate at high frequency.
+
+    The accelerometer's roll is only as good as Eq. 3's lateral term V * yaw rate: a speed
+    error dV is a roll error dV * yaw rate / g, and through Eq. 1's roll coupling a pitch error
+    growing as (roll error) * (heading turned). With `speed_sigma_mps` > 0 (ours) each sample's
+    accelerometer roll is weighted by 1 / (sigma_acc^2 + (speed_sigma * yaw rate / g)^2) in the
+    low-pass (a normalised convolution): in a tight turn at walking pace (GNSS speed off by
+    0.1-0.3 m/s, 0.5 rad/s of yaw rate) the roll comes from the gyro, its level from the
+    straight driving either side.
+    """
     acc_roll = np.arctan2(-(sig.f[:, 0] - sig.lateral_mps2), sig.f[:, 2])
     gyro_roll = np.cumsum(sig.w[:, 1]) / sig.rate_hz
     cutoff = 1.0 / (2 * np.pi * time_constant_s)
-    return gyro_roll + lowpass_slow(acc_roll - gyro_roll, cutoff, sig.rate_hz)
+    if speed_sigma_mps <= 0:
+        return gyro_roll + lowpass_slow(acc_roll - gyro_roll, cutoff, sig.rate_hz)
+    # (speed_sigma * yaw rate / g) / sigma_acc, squared: the lateral term's roll error relative
+    # to the accelerometer roll's own
+    ratio = sig.w[:, 2] * (speed_sigma_mps / (GRAVITY_MPS2 * np.radians(acc_roll_sigma_deg)))
+    weight = 1.0 / (1.0 + ratio * ratio)
+    return gyro_roll + weighted_lowpass_slow(acc_roll - gyro_roll, weight, cutoff, sig.rate_hz)
 
 
 def gyro_pitch(sig: VehicleSignals, roll_rad: np.ndarray) -> np.ndarray:
