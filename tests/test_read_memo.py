@@ -152,3 +152,37 @@ def test_the_memo_keeps_at_most_its_bytes_pages_first_then_least_recent() -> Non
     assert memo.size_bytes <= 100
     memo.invalidate(["b"])  # an evicted segment's invalidation is harmless
     assert memo.segment(("a", 3, True)) is not None
+
+
+def test_an_answer_read_late_in_its_life_asks_once_for_a_refresh() -> None:
+    clock = Clock()
+    memo = _listening(ttl_s=40.0, clock=clock)  # no spread: refresh due at 30 s, expiry at 40
+    key = ("a", 3, True)
+    memo.put_segment(key, _feature("a"), memo.ticket())
+    memo.put_page(PAGE_KEY, PAGE, memo.ticket())
+    clock.now_s += 29.9
+    assert memo.lookup_segment(key) == (_feature("a"), False)
+    clock.now_s += 0.2
+    assert memo.lookup_segment(key) == (_feature("a"), True)  # this reader refreshes it
+    assert memo.lookup_segment(key) == (_feature("a"), False)  # the others do not
+    assert memo.lookup_page(PAGE_KEY) == (PAGE, True)
+    # the refresh's read, taken now, starts a new life
+    memo.put_segment(key, _feature("a", 11), memo.ticket())
+    clock.now_s += 29.9
+    assert memo.lookup_segment(key) == (_feature("a", 11), False)
+    clock.now_s += 10.2  # 40.1 s after the refresh
+    assert memo.lookup_segment(key) == (None, False)
+    assert memo.lookup_page(PAGE_KEY) == (None, False)  # never refreshed: expired
+
+
+def test_a_refresh_that_raced_a_write_is_not_kept() -> None:
+    clock = Clock()
+    memo = _listening(ttl_s=40.0, clock=clock)
+    key = ("a", 3, True)
+    memo.put_segment(key, _feature("a"), memo.ticket())
+    clock.now_s += 31.0
+    assert memo.lookup_segment(key)[1]
+    ticket = memo.ticket()  # the refresh's read begins ...
+    memo.invalidate(["a"])  # ... a write lands ...
+    memo.put_segment(key, _feature("a", 11), ticket)  # ... and its old rows are not kept
+    assert memo.lookup_segment(key) == (None, False)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
-from collections.abc import Iterator
+from collections.abc import Coroutine, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
@@ -216,6 +216,7 @@ class PublishedReads:
         self._pool: Any = None
         self.memo: ReadMemo | None = None
         self._listener: _Listener | None = None
+        self._refreshes: set[asyncio.Task[Any]] = set()
 
     @property
     def on_event_loop(self) -> bool:
@@ -253,7 +254,23 @@ class PublishedReads:
             with suppress(TimeoutError):
                 await asyncio.wait_for(self._listener.first_attempt.wait(), CONNECT_TIMEOUT_S)
 
+    def _in_background(self, refresh: Coroutine[Any, Any, Any]) -> None:
+        """Run a memo refresh without making the reader wait; it is dropped at `close`."""
+        task = asyncio.get_running_loop().create_task(refresh)
+        self._refreshes.add(task)
+        task.add_done_callback(self._refreshed)
+
+    def _refreshed(self, task: asyncio.Task[Any]) -> None:
+        self._refreshes.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            # the kept answer simply expires; the next read after that goes to the database
+            log.info("read memo: a background refresh failed: %r", task.exception())
+
     async def close(self) -> None:
+        refreshes, self._refreshes = list(self._refreshes), set()
+        for task in refreshes:
+            task.cancel()
+        await asyncio.gather(*refreshes, return_exceptions=True)
         listener, self._listener = self._listener, None
         if listener is not None:
             await listener.stop()
@@ -300,28 +317,38 @@ class PublishedReads:
                     )
 
             return await anyio.to_thread.run_sync(read)
-        memo, key = self.memo, (segment_id, min_devices, with_profile)
-        ticket = None
-        if memo is not None:
-            kept = memo.segment(key)
-            if kept is not None:
-                return kept
-            ticket = memo.ticket()
+        memo = self.memo
+        if memo is None:
+            return await self._read_feature(segment_id, min_devices, with_profile)
+        key = (segment_id, min_devices, with_profile)
+        kept, refresh = memo.lookup_segment(key)
+        if kept is None:
+            return await self._remember_feature(memo, key)
+        if refresh:
+            self._in_background(self._remember_feature(memo, key))
+        return kept
+
+    async def _remember_feature(
+        self, memo: ReadMemo, key: tuple[str, int, bool]
+    ) -> features.FeatureBytes | None:
+        ticket = memo.ticket()
+        found = await self._read_feature(*key)
+        if found is not None:
+            memo.put_segment(key, found, ticket)
+        return found
+
+    async def _read_feature(
+        self, segment_id: str, min_devices: int, with_profile: bool
+    ) -> features.FeatureBytes | None:
         row = await self._fetch_one(
             _compiled("one", with_profile), {"segment_id": segment_id, "min_devices": min_devices}
         )
         if row is None:
             return None
         if row[1] is not None:
-            found = features.FeatureBytes(row[0], row[1], row[2])
-        else:
-            completed = await self._complete([row], with_profile)
-            if not completed:
-                return None
-            found = completed[0]
-        if memo is not None:
-            memo.put_segment(key, found, ticket)
-        return found
+            return features.FeatureBytes(row[0], row[1], row[2])
+        completed = await self._complete([row], with_profile)
+        return completed[0] if completed else None
 
     async def page(
         self,
@@ -354,16 +381,22 @@ class PublishedReads:
 
             return await anyio.to_thread.run_sync(read)
         memo = self.memo
+        if memo is None:
+            return await self._page(bbox, min_devices, after, limit, with_profile)
         key = (bbox, min_devices, after, limit, with_profile)
-        ticket = None
-        if memo is not None:
-            kept = memo.page(key)
-            if kept is not None:
-                return kept
-            ticket = memo.ticket()
-        found = await self._page(bbox, min_devices, after, limit, with_profile)
-        if memo is not None:
-            memo.put_page(key, found, ticket)
+        kept, refresh = memo.lookup_page(key)
+        if kept is None:
+            return await self._remember_page(memo, key)
+        if refresh:
+            self._in_background(self._remember_page(memo, key))
+        return kept
+
+    async def _remember_page(
+        self, memo: ReadMemo, key: tuple[BBox, int, str | None, int, bool]
+    ) -> features.JoinedPage:
+        ticket = memo.ticket()
+        found = await self._page(*key)
+        memo.put_page(key, found, ticket)
         return found
 
     async def _page(

@@ -20,6 +20,8 @@ Rules that keep it from serving what the database no longer holds:
   answer's life is drawn between (1 - `ttl_spread`) and 1 times `ttl_s`, so that answers kept
   together (a client paging through a region) are not all read again at the same moment.
 - The memo holds at most `max_bytes` of bodies, least recently used first out.
+- An answer read in the last quarter of its life asks its reader, once, to refresh it in the
+  background (`lookup_*`): the refreshed answer obeys the same race rule and starts a new life.
 
 Pure Python: no database, no web imports. Not thread-safe: it is used from the event loop.
 """
@@ -55,11 +57,19 @@ class MemoStats:
     clears: int = 0
 
 
-@dataclass(frozen=True)
+# An answer read again in the last quarter of its life is refreshed in the background (the
+# caller reads it from the database while the kept one is still served): a key in steady use
+# never comes to a miss by its age alone.
+REFRESH_AT = 0.75
+
+
+@dataclass
 class _Entry(Generic[V]):
     value: V
     size_bytes: int
     expires_s: float  # time.monotonic() deadline
+    refresh_s: float  # from then on, the next read asks for a refresh (once)
+    refresh_claimed: bool = False
 
 
 class _Lru(Generic[K, V]):
@@ -67,15 +77,20 @@ class _Lru(Generic[K, V]):
         self.items: OrderedDict[K, _Entry[V]] = OrderedDict()
         self.size_bytes = 0
 
-    def get(self, key: K, now_s: float) -> V | None:
+    def get(self, key: K, now_s: float) -> tuple[V | None, bool]:
+        """The kept value (None: none, or expired) and whether the caller should refresh it
+        (True once, in the last part of its life)."""
         entry = self.items.get(key)
         if entry is None:
-            return None
+            return None, False
         if entry.expires_s <= now_s:
             self.pop(key)
-            return None
+            return None, False
         self.items.move_to_end(key)
-        return entry.value
+        refresh = not entry.refresh_claimed and now_s >= entry.refresh_s
+        if refresh:
+            entry.refresh_claimed = True
+        return entry.value, refresh
 
     def put(self, key: K, entry: _Entry[V]) -> None:
         self.pop(key)
@@ -182,17 +197,26 @@ class ReadMemo:
         return self._tick if self._listening else None
 
     def segment(self, key: SegmentKey) -> FeatureBytes | None:
-        if not self._listening:
-            return None
-        found = self._segments.get(key, self._clock())
-        self._count(found is not None)
-        return found
+        return self.lookup_segment(key)[0]
 
     def page(self, key: PageKey) -> JoinedPage | None:
+        return self.lookup_page(key)[0]
+
+    def lookup_segment(self, key: SegmentKey) -> tuple[FeatureBytes | None, bool]:
+        """The kept answer, and whether the caller should refresh it (read it again from the
+        database and `put_segment` it, while this one is served)."""
         if not self._listening:
-            return None
+            return None, False
+        found = self._segments.get(key, self._clock())
+        self._count(found[0] is not None)
+        return found
+
+    def lookup_page(self, key: PageKey) -> tuple[JoinedPage | None, bool]:
+        """As `lookup_segment`, for a bbox page."""
+        if not self._listening:
+            return None, False
         found = self._pages.get(key, self._clock())
-        self._count(found is not None)
+        self._count(found[0] is not None)
         return found
 
     def put_segment(self, key: SegmentKey, value: FeatureBytes, ticket: int | None) -> None:
@@ -226,7 +250,8 @@ class ReadMemo:
 
     def _entry(self, value: V, size_bytes: int) -> _Entry[V]:
         life_s = self.ttl_s * (1.0 - self.ttl_spread * self._rng.random())
-        return _Entry(value, size_bytes, self._clock() + life_s)
+        now_s = self._clock()
+        return _Entry(value, size_bytes, now_s + life_s, now_s + REFRESH_AT * life_s)
 
     def _count(self, hit: bool) -> None:
         if hit:

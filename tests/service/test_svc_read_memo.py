@@ -300,3 +300,51 @@ def test_the_api_serves_from_its_memo_and_reports_it(
     with httpx.Client(base_url=off.url, timeout=10) as c:
         assert c.get("/v1/admin/stats", headers=auth).json()["read_memo"] is None
         assert c.get(f"/v1/segments/{seg_id}").content == expected.body
+
+
+def test_a_late_read_refreshes_in_the_background_and_never_misses(published_db: str) -> None:
+    """A 4 s life without spread: a read after 3.2 s (refresh due at 3 s) is served the kept
+    answer and refreshes it in the background, so a read at 4.8 s (past the first life) is
+    still a hit."""
+    seg_id = _first_id(published_db)
+    expected = _sync_feature(published_db, seg_id)
+
+    async def run() -> None:
+        reads = PublishedReads(Database(published_db))
+        await reads.open(max_size=2, memo_bytes=1_000_000, memo_ttl_s=4.0)
+        try:
+            memo = reads.memo
+            assert memo is not None and memo.listening
+            memo.ttl_spread = 0.0
+            assert await reads.feature(seg_id, min_devices=MIN_DEVICES) == expected
+            page = await reads.page(
+                BBOX, min_devices=MIN_DEVICES, after=None, limit=50, with_profile=True
+            )
+            kept, misses = memo.stats.kept, memo.stats.misses
+            await asyncio.sleep(3.2)
+            assert await reads.feature(seg_id, min_devices=MIN_DEVICES) == expected
+            assert (
+                await reads.page(
+                    BBOX, min_devices=MIN_DEVICES, after=None, limit=50, with_profile=True
+                )
+                == page
+            )
+
+            async def refreshed() -> bool:
+                return memo.stats.kept == kept + 2
+
+            await _until(refreshed, "the two background refreshes are kept")
+            await asyncio.sleep(4.8 - 3.2)
+            assert await reads.feature(seg_id, min_devices=MIN_DEVICES) == expected
+            assert (
+                await reads.page(
+                    BBOX, min_devices=MIN_DEVICES, after=None, limit=50, with_profile=True
+                )
+                == page
+            )
+            assert memo.stats.misses == misses  # every read since the first was a hit
+        finally:
+            await reads.close()
+            reads.db.dispose()
+
+    asyncio.run(run())
