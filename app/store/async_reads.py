@@ -20,10 +20,10 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
-from collections.abc import Coroutine, Iterator
+from collections.abc import Callable, Coroutine, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import anyio.to_thread
 from sqlalchemy import make_url
@@ -34,6 +34,7 @@ from app.store.db import Database
 from app.store.memo import ReadMemo
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 # Longest wait for a new connection to the server (s); then the read is a 503 "retry".
 CONNECT_TIMEOUT_S = 10.0
@@ -254,6 +255,17 @@ class PublishedReads:
             with suppress(TimeoutError):
                 await asyncio.wait_for(self._listener.first_attempt.wait(), CONNECT_TIMEOUT_S)
 
+    async def _served(
+        self, kept: T | None, refresh: bool, remember: Callable[[], Coroutine[Any, Any, T]]
+    ) -> T:
+        """The memo's answer (`lookup_*`): the kept one, refreshed in the background when it
+        asks for it, or, when none is kept, read from the database and remembered."""
+        if kept is None:
+            return await remember()
+        if refresh:
+            self._in_background(remember())
+        return kept
+
     def _in_background(self, refresh: Coroutine[Any, Any, Any]) -> None:
         """Run a memo refresh without making the reader wait; it is dropped at `close`."""
         task = asyncio.get_running_loop().create_task(refresh)
@@ -321,12 +333,9 @@ class PublishedReads:
         if memo is None:
             return await self._read_feature(segment_id, min_devices, with_profile)
         key = (segment_id, min_devices, with_profile)
-        kept, refresh = memo.lookup_segment(key)
-        if kept is None:
-            return await self._remember_feature(memo, key)
-        if refresh:
-            self._in_background(self._remember_feature(memo, key))
-        return kept
+        return await self._served(
+            *memo.lookup_segment(key), lambda: self._remember_feature(memo, key)
+        )
 
     async def _remember_feature(
         self, memo: ReadMemo, key: tuple[str, int, bool]
@@ -384,12 +393,7 @@ class PublishedReads:
         if memo is None:
             return await self._page(bbox, min_devices, after, limit, with_profile)
         key = (bbox, min_devices, after, limit, with_profile)
-        kept, refresh = memo.lookup_page(key)
-        if kept is None:
-            return await self._remember_page(memo, key)
-        if refresh:
-            self._in_background(self._remember_page(memo, key))
-        return kept
+        return await self._served(*memo.lookup_page(key), lambda: self._remember_page(memo, key))
 
     async def _remember_page(
         self, memo: ReadMemo, key: tuple[BBox, int, str | None, int, bool]
