@@ -49,6 +49,10 @@ def estimate_cmd(
 
     Example: roadgrade estimate --roads roads.geojson --dem dem.tif --out out.geojson t/*.json.gz
     """
+    from app.trips.prefetch import TripPrefetch
+
+    # The first file is read and gunzipped in a thread while the estimation modules import.
+    prefetch = TripPrefetch(trips)
     from app.estimation.batch import run_batch
     from app.estimation.config import load_params
     from app.estimation.export import (
@@ -81,7 +85,7 @@ def estimate_cmd(
                 rejected.append(f"{name}: {reason}")
             step()
 
-        result = run_batch(trips, network, dem_obj, params, on_trip=on_trip)
+        result = run_batch(trips, network, dem_obj, params, on_trip=on_trip, prefetch=prefetch)
     for line in rejected:
         typer.echo(f"rejected {line}", err=True)
     processed = [r for r in result.trips if r.status == "processed"]

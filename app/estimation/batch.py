@@ -12,7 +12,8 @@ from app.estimation.params import EstimationParams
 from app.estimation.passes import DemSegmentCache
 from app.estimation.pipeline import estimate_trip
 from app.estimation.products import PassProduct, SegmentEstimate, TripResult
-from app.trips import TripError, load_trip
+from app.trips import TripError, parse_trip_bytes
+from app.trips.prefetch import TripPrefetch
 
 if TYPE_CHECKING:
     from app.elevation import Dem
@@ -32,23 +33,31 @@ def run_batch(
     dem: Dem | None,
     params: EstimationParams,
     on_trip: Callable[[str, TripResult | None, str | None], None] | None = None,
+    prefetch: TripPrefetch | None = None,
 ) -> BatchResult:
-    """Process every trip file, then aggregate every segment that got passes."""
+    """Process every trip file, then aggregate every segment that got passes.
+
+    The files are read ahead in a thread (`TripPrefetch`): pass one started earlier (over the
+    same `trip_paths`) to overlap the first file's reading with the caller's own work.
+    """
     out = BatchResult()
     cache = DemSegmentCache.for_params(dem, params) if dem is not None else None
-    for path in trip_paths:
-        name = str(path)
-        try:
-            trip = load_trip(path)
-        except TripError as exc:
-            out.failed[name] = str(exc)
+    with prefetch or TripPrefetch(trip_paths) as files:
+        for name, data in files:
+            try:
+                if isinstance(data, TripError):
+                    raise data
+                trip = parse_trip_bytes(data)
+            except TripError as exc:
+                out.failed[name] = str(exc)
+                if on_trip:
+                    on_trip(name, None, str(exc))
+                continue
+            del data  # the document's bytes, before the estimation's arrays
+            res = estimate_trip(trip, network, dem, params, dem_cache=cache)
+            out.trips.append(res)
             if on_trip:
-                on_trip(name, None, str(exc))
-            continue
-        res = estimate_trip(trip, network, dem, params, dem_cache=cache)
-        out.trips.append(res)
-        if on_trip:
-            on_trip(name, res, res.reason)
+                on_trip(name, res, res.reason)
     if network is not None:
         by_seg: dict[str, list[PassProduct]] = {}
         for r in out.trips:

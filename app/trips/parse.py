@@ -107,12 +107,22 @@ _BAROMETER_DROPPED = "the optional barometer stream is dropped (the trip is used
 
 def load_trip(path: str | Path, limits: TripLimits = DEFAULT_LIMITS) -> Trip:
     """Read a trip file (``.json`` or gzip-compressed ``.json.gz``) and validate it."""
+    return parse_trip_bytes(read_trip_file(path, limits), limits)
+
+
+def read_trip_file(path: str | Path, limits: TripLimits = DEFAULT_LIMITS) -> bytes:
+    """A trip file's JSON document as bytes: read, and gunzipped when it starts with gzip's
+    magic number (within `limits.max_decompressed_bytes`). No parsing: the file read and
+    zlib both release the GIL, so this can run in a thread beside other work
+    (`app.trips.prefetch`)."""
     p = Path(path)
     try:
         data = p.read_bytes()
     except OSError as exc:
         raise TripError("file", f"cannot read {p}: {exc.strerror or exc}") from exc
-    return parse_trip_bytes(data, limits)
+    if data[:2] == b"\x1f\x8b":
+        data = decompress_gzip(data, limits.max_decompressed_bytes)
+    return data
 
 
 def decompress_gzip(data: bytes, max_bytes: int) -> bytes:
