@@ -13,11 +13,18 @@ from scipy import signal
 from app.estimation import filters
 
 
-@pytest.fixture(autouse=True)
-def _lapack_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    """These tests check the LAPACK recursions even if a test before them in this process
-    called `filters.use_compiled_filters()`."""
+@pytest.fixture(autouse=True, params=["kernel", "lapack"])
+def _recursion_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Each test runs on both of the estimate path's recursions: scipy.signal's compiled
+    second-order-section loop loaded on its own (`filters._sos_kernel`, the default) and the
+    LAPACK solves (when that loop cannot be loaded), even if a test before them in this
+    process called `filters.use_compiled_filters()`."""
     monkeypatch.setattr(filters, "_signal", None)
+    if request.param == "lapack":
+        monkeypatch.setattr(filters, "_kernel", False)
+    else:
+        assert filters._sos_kernel() is not None, "scipy's _sosfilt loop no longer loads"
+    return str(request.param)
 
 
 def _signal(n: int, cols: int = 0, seed: int = 0) -> np.ndarray:
@@ -125,6 +132,16 @@ def test_bilinear_lfilter_and_lfilter_zi(freq_hz: float, damping: float, rate_hz
     _close(filters.lfilter(b, a, rows, axis=1, zi=zi[None, :] * rows[:, :1]), ref)
 
 
+@pytest.mark.parametrize("order", [1, 3])
+def test_lfilter_of_other_orders(order: int) -> None:
+    """Order 1 runs as one section with zero second coefficients, order 3 in LAPACK."""
+    b, a = signal.butter(order, 0.05)
+    x = _signal(3000, seed=5)
+    zi = signal.lfilter_zi(b, a) * x[0]
+    _close(filters.lfilter(b, a, x), signal.lfilter(b, a, x))
+    _close(filters.lfilter(b, a, x, zi=zi), signal.lfilter(b, a, x, zi=zi)[0])
+
+
 def test_lfilter_of_nothing_is_nothing() -> None:
     b, a = filters.bilinear([1.0], [1.0, 1.0, 1.0], 10.0)
     assert filters.lfilter(b, a, np.zeros(0)).size == 0
@@ -193,9 +210,12 @@ def test_close_pairs_are_the_kd_trees(seed: int) -> None:
     assert close_pairs(pts[:1], 8.0)[0].size == 0
 
 
-def test_the_compiled_path_gives_the_lapack_paths_results(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_compiled_path_gives_the_estimate_paths_results(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """`use_compiled_filters()` (workers, evaluate) hands the recursions to scipy.signal: the
-    same outputs to ~1e-12, with and without states, along either axis."""
+    same outputs as either recursion of the estimate path to ~1e-12, with and without states,
+    along either axis; the input is never written to."""
     x = _signal(5000, 3, seed=4)
     band = filters.butter(2, (0.015, 0.08), "band")
     high = filters.butter(2, 0.002, "high")
@@ -213,9 +233,11 @@ def test_the_compiled_path_gives_the_lapack_paths_results(monkeypatch: pytest.Mo
             filters.lfilter(b, a, x.T, axis=1, zi=zi[None, :] * x.T[:, :1]),
         ]
 
-    lapack = run()
+    before = x.copy()
+    ours = run()
+    np.testing.assert_array_equal(x, before)  # the in-place loop works on copies
     filters.use_compiled_filters()
     assert filters._signal is signal
     compiled = run()
-    for ours, ref in zip(lapack, compiled, strict=True):
-        _close(ours, ref, of=x)
+    for mine, ref in zip(ours, compiled, strict=True):
+        _close(mine, ref, of=x)

@@ -8,14 +8,18 @@ filtering of second-order sections, a causal 2nd-order filter with steady-state 
 conditions, the bilinear transform and an FFT cross-correlation: each is written here in numpy
 with the same design equations and conventions as scipy.signal (`butter`, `sosfiltfilt`,
 `sosfilt_zi`, `lfilter`, `lfilter_zi`, `bilinear`, `correlate`), and
-`tests/test_filters.py` checks every one against scipy.signal (agreement to ~1e-12).
+`tests/test_scipy_equivalents.py` checks every one against scipy.signal (agreement to ~1e-12).
 
-The recursions run in LAPACK: an IIR filter y = (B / A) x over n samples is the banded lower
-triangular system A y = B x (A Toeplitz with A's coefficients on its diagonals), solved by
-forward substitution (`dtbtrs`), the same recursion as scipy's C loop in another order of the
-same floating-point operations. Filtering is along axis 0 unless `axis` says otherwise.
+The second-order sections run in scipy.signal's own compiled loop (`_sosfilt`), its
+extension module loaded from its file without the package's import (`_sos_kernel`: the loop
+needs only numpy; `lfilter` of order 2 or less runs in it as one section). Where that private
+loop cannot be loaded or no longer behaves as expected, and for higher orders, the recursions
+run in LAPACK: an IIR filter y = (B / A) x over n samples is the banded lower triangular
+system A y = B x (A Toeplitz with A's coefficients on its diagonals), solved by forward
+substitution (`dtbtrs`), the same recursion as scipy's C loop in another order of the same
+floating-point operations. Filtering is along axis 0 unless `axis` says otherwise.
 
-That solve is 3-8x slower per sample than scipy.signal's compiled loops (an hour of 200 Hz IMU
+That solve is 3-8x slower per sample than the compiled loop (an hour of 200 Hz IMU
 data filtered zero-phase: ~0.45 s against ~0.14 s), so a process that lives long enough to
 pay the import once (a Celery worker, the API's in-process worker, `roadgrade evaluate`)
 calls `use_compiled_filters()` at start: from then on `lfilter`, `sosfilt` and `sosfiltfilt`
@@ -33,6 +37,9 @@ from scipy.linalg.lapack import dtbtrs
 
 # scipy.signal, once `use_compiled_filters` has imported it; None: the LAPACK recursions
 _signal: Any = None
+# scipy.signal's compiled cascade of second-order sections (`_sosfilt`), loaded on first use
+# without the package's import (`_sos_kernel`); False: not loadable, the LAPACK recursions
+_kernel: Any = None
 
 __all__ = [
     "bilinear",
@@ -209,6 +216,71 @@ def _recursion(b: np.ndarray, a: np.ndarray, x: np.ndarray, zi: np.ndarray | Non
     return y
 
 
+def _sos_kernel() -> Any:
+    """scipy.signal's compiled second-order-section loop (``scipy.signal._sosfilt._sosfilt``,
+    what `scipy.signal.sosfilt` calls), or None.
+
+    The extension module is loaded from its file on its own: importing it the usual way runs
+    `scipy.signal`'s package import first, the ~1 s this module exists to avoid; the loop
+    itself needs only numpy. It is scipy's private function: when it is missing or its
+    calling convention changed (checked on a tiny known filter on first use), None, and the
+    recursions run in LAPACK. `tests/test_scipy_equivalents.py` checks both paths.
+    """
+    global _kernel
+    if _kernel is None:
+        _kernel = False
+        try:
+            import importlib.machinery
+            import importlib.util
+            import sys
+            from pathlib import Path
+
+            import scipy
+
+            name = "scipy.signal._sosfilt"
+            module = sys.modules.get(name)
+            if module is None:
+                folder = Path(scipy.__file__).parent / "signal"
+                for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+                    if (folder / f"_sosfilt{suffix}").is_file():
+                        spec = importlib.util.spec_from_file_location(
+                            name, folder / f"_sosfilt{suffix}"
+                        )
+                        break
+                else:
+                    return None
+                assert spec is not None and spec.loader is not None
+                module = importlib.util.module_from_spec(spec)
+                spec.loader.exec_module(module)
+            kernel = module._sosfilt
+            # y = x + 0.5 y[-1] on [1, 0, 0] with a zero state: [1, 0.5, 0.25]
+            x = np.array([[1.0, 0.0, 0.0]])
+            kernel(np.array([[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]]), x, np.zeros((1, 1, 2)))
+            if np.allclose(x, [[1.0, 0.5, 0.25]], rtol=0, atol=1e-15):
+                _kernel = kernel
+        except Exception:  # any failure to load or run it: the LAPACK path
+            _kernel = False
+    return _kernel or None
+
+
+def _cascade(sos: np.ndarray, cols: np.ndarray, states: np.ndarray | None) -> np.ndarray:
+    """The second-order sections `sos` (n_sections, 6) run in turn over the columns of
+    `cols` (n, m); states (n_sections, 2, m) each section's initial state (transposed direct
+    form, as `_recursion`) or None (zero). Returns (n, m)."""
+    kernel = _sos_kernel()
+    if kernel is None:
+        y = cols
+        for s in range(sos.shape[0]):
+            y = _recursion(sos[s, :3], sos[s, 3:], y, None if states is None else states[s])
+        return y
+    x = np.array(cols.T, order="C")  # (m, n), a copy: the loop filters it in place
+    zi = np.zeros((x.shape[0], sos.shape[0], 2))
+    if states is not None:
+        zi[:] = np.transpose(states, (2, 0, 1))
+    kernel(np.ascontiguousarray(sos, dtype=np.float64), x, zi)
+    return x.T
+
+
 def _as_columns(x: np.ndarray, axis: int) -> tuple[np.ndarray, tuple[int, ...]]:
     """x with `axis` first and the rest flattened into Fortran-ordered columns (n, m)."""
     moved = np.moveaxis(np.asarray(x, dtype=np.float64), axis, 0)
@@ -249,6 +321,15 @@ def lfilter(
     z = None
     if zi is not None:
         z, _ = _as_columns(np.broadcast_to(zi, _state_shape(x.shape, axis, a.size - 1)), axis)
+    if 1 < a.size <= 3 and _sos_kernel() is not None:
+        # one second-order section (a first-order filter has zero second coefficients)
+        section = np.zeros((1, 6))
+        section[0, : b.size], section[0, 3 : 3 + a.size] = b, a
+        states = None
+        if z is not None:
+            states = np.zeros((1, 2, z.shape[1]))
+            states[0, : a.size - 1] = z
+        return _from_columns(_cascade(section, cols, states), shape, axis)
     return _from_columns(_recursion(b, a, cols, z), shape, axis)
 
 
@@ -269,14 +350,17 @@ def sosfilt(
         if zi is None:
             return np.asarray(_signal.sosfilt(sos, x, axis=axis))
         return np.asarray(_signal.sosfilt(sos, x, axis=axis, zi=zi)[0])
+    sos = np.asarray(sos, dtype=np.float64)
     cols, shape = _as_columns(x, axis)
-    y = cols
-    for s in range(sos.shape[0]):
-        z = None
-        if zi is not None:
-            z, _ = _as_columns(np.broadcast_to(zi[s], _state_shape(x.shape, axis, 2)), axis)
-        y = _recursion(sos[s, :3], sos[s, 3:], y, z)
-    return _from_columns(y, shape, axis)
+    states = None
+    if zi is not None:
+        states = np.stack(
+            [
+                _as_columns(np.broadcast_to(zi[s], _state_shape(x.shape, axis, 2)), axis)[0]
+                for s in range(sos.shape[0])
+            ]
+        )
+    return _from_columns(_cascade(sos, cols, states), shape, axis)
 
 
 def _odd_extension(x: np.ndarray, n: int) -> np.ndarray:
@@ -310,16 +394,10 @@ def sosfiltfilt(
             f"The length of the input vector x must be greater than padlen, which is {edge}."
         )
     ext = _odd_extension(cols, edge)
-    zi = sosfilt_zi(sos)
-    y = ext
-    for s in range(sos.shape[0]):
-        y = _recursion(sos[s, :3], sos[s, 3:], y, zi[s][:, None] * ext[:1])
+    zi = sosfilt_zi(sos)[:, :, None]  # (n_sections, 2, 1): times each column's first value
+    y = _cascade(sos, ext, zi * ext[:1])
     rev = np.asfortranarray(y[::-1])
-    y0 = rev[:1].copy()
-    y = rev
-    for s in range(sos.shape[0]):
-        y = _recursion(sos[s, :3], sos[s, 3:], y, zi[s][:, None] * y0)
-    y = y[::-1]
+    y = _cascade(sos, rev, zi * rev[:1])[::-1]
     if edge > 0:
         y = y[edge:-edge]
     return _from_columns(y, shape, axis)
