@@ -209,9 +209,16 @@ class StoreSettings(_Group):
     read_memo_ttl_s: float = Field(
         default=60.0,
         gt=0,
-        description="The longest (s) a kept answer is served (each lives 50-100 % of it), a "
-        "bound should a notification ever be lost unnoticed; the default is the answers' own "
-        "Cache-Control max-age.",
+        description="A kept answer's life (s; each lives 50-100 % of it, and past it only as "
+        "read_memo_stale_s says), a bound should a notification ever be lost unnoticed; the "
+        "default is the answers' own Cache-Control max-age.",
+    )
+    read_memo_stale_s: float = Field(
+        default=60.0,
+        ge=0,
+        description="How long (s) past its life a kept answer that no change concerned is "
+        "still served while it is read again in the background (stale-while-revalidate): a "
+        "first read after a quiet while does not wait for the database; 0: never.",
     )
 
     _unset_empty = field_validator("database_url", mode="before")(_empty_is_unset)

@@ -186,3 +186,52 @@ def test_a_refresh_that_raced_a_write_is_not_kept() -> None:
     memo.invalidate(["a"])  # ... a write lands ...
     memo.put_segment(key, _feature("a", 11), ticket)  # ... and its old rows are not kept
     assert memo.lookup_segment(key) == (None, False)
+
+
+def test_past_its_life_an_answer_is_served_while_it_is_refreshed_then_not() -> None:
+    clock = Clock()
+    memo = ReadMemo(10_000, 40.0, stale_s=20.0, ttl_spread=0.0, clock=clock)
+    memo.start_listening()
+    key = ("a", 3, True)
+    memo.put_segment(key, _feature("a"), memo.ticket())
+    memo.put_page(PAGE_KEY, PAGE, memo.ticket())
+    clock.now_s += 45.0  # past its life, nobody read it in its last quarter
+    assert memo.lookup_segment(key) == (_feature("a"), True)  # served; this reader refreshes
+    assert memo.lookup_segment(key) == (_feature("a"), False)  # served during the refresh
+    assert (memo.stats.hits, memo.stats.stale_hits, memo.stats.misses) == (2, 2, 0)
+    memo.put_segment(key, _feature("a", 11), memo.ticket())  # the refresh: a new life
+    clock.now_s += 39.0
+    assert memo.lookup_segment(key) == (_feature("a", 11), True)  # in its last quarter
+    assert memo.stats.stale_hits == 2
+    # the page, read in neither its life nor its stale window, is gone
+    assert memo.lookup_page(PAGE_KEY) == (None, False)
+    assert memo.size_bytes == 14
+
+
+def test_a_stale_answer_is_never_served_after_a_change_or_a_failed_refresh() -> None:
+    clock = Clock()
+    memo = ReadMemo(10_000, 40.0, stale_s=20.0, ttl_spread=0.0, clock=clock)
+    memo.start_listening()
+    a, b = ("a", 3, True), ("b", 3, True)
+    memo.put_segment(a, _feature("a"), memo.ticket())
+    memo.put_segment(b, _feature("b"), memo.ticket())
+    memo.put_page(PAGE_KEY, PAGE, memo.ticket())
+    clock.now_s += 50.0
+    memo.invalidate(["a"])  # a change of "a" (and so of every page)
+    assert memo.lookup_segment(a) == (None, False)
+    assert memo.lookup_page(PAGE_KEY) == (None, False)
+    assert memo.lookup_segment(b) == (_feature("b"), True)
+    memo.forget_segment(b)  # its refresh failed
+    assert memo.lookup_segment(b) == (None, False)
+    memo.put_segment(b, _feature("b"), memo.ticket())
+    clock.now_s += 60.0  # beyond life and stale window, unread: a miss
+    assert memo.lookup_segment(b) == (None, False)
+
+
+def test_without_a_stale_window_an_answer_ends_with_its_life() -> None:
+    clock = Clock()
+    memo = _listening(ttl_s=40.0, clock=clock)  # stale_s defaults to 0
+    memo.put_segment(("a", 3, True), _feature("a"), memo.ticket())
+    clock.now_s += 40.0
+    assert memo.lookup_segment(("a", 3, True)) == (None, False)
+    assert memo.stats.stale_hits == 0

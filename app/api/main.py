@@ -73,6 +73,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             statement_cache_size=settings.store.read_statement_cache,
             memo_bytes=int(settings.store.read_memo_mb * 1e6),
             memo_ttl_s=settings.store.read_memo_ttl_s,
+            memo_stale_s=settings.store.read_memo_stale_s,
         )
         # the thread pool that runs the synchronous handlers: more threads than cores only
         # contend for the GIL once the database answers in a millisecond

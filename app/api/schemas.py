@@ -154,6 +154,7 @@ class ReadMemoPublic(BaseModel):
     refused: int
     invalidations: int
     clears: int
+    stale_hits: int = 0  # of `hits`: past their life, served while being refreshed
 
 
 class StatsPublic(BaseModel):

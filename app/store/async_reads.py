@@ -231,9 +231,11 @@ class PublishedReads:
         statement_cache_size: int = 100,
         memo_bytes: int = 0,
         memo_ttl_s: float = 60.0,
+        memo_stale_s: float = 0.0,
     ) -> None:
-        """`memo_bytes`: the memo's size (0: no memo); `memo_ttl_s`: the longest it serves an
-        answer. Waits for the listener's first attempt (at most the connect timeout)."""
+        """`memo_bytes`: the memo's size (0: no memo); `memo_ttl_s`: an answer's life;
+        `memo_stale_s`: how long past it an answer is served while it is refreshed
+        (`ReadMemo`). Waits for the listener's first attempt (at most the connect timeout)."""
         if not self.db.is_postgresql or self._pool is not None:
             return
         import asyncpg
@@ -248,7 +250,7 @@ class PublishedReads:
             timeout=CONNECT_TIMEOUT_S,
         )
         if memo_bytes > 0:
-            self.memo = ReadMemo(memo_bytes, memo_ttl_s)
+            self.memo = ReadMemo(memo_bytes, memo_ttl_s, stale_s=memo_stale_s)
             self._listener = _Listener(dsn, self.memo)
             self._listener.start()
             # on a timeout it keeps trying; the reads go to the database meanwhile
@@ -256,26 +258,32 @@ class PublishedReads:
                 await asyncio.wait_for(self._listener.first_attempt.wait(), CONNECT_TIMEOUT_S)
 
     async def _served(
-        self, kept: T | None, refresh: bool, remember: Callable[[], Coroutine[Any, Any, T]]
+        self,
+        kept: T | None,
+        refresh: bool,
+        remember: Callable[[], Coroutine[Any, Any, T]],
+        forget: Callable[[], None],
     ) -> T:
         """The memo's answer (`lookup_*`): the kept one, refreshed in the background when it
-        asks for it, or, when none is kept, read from the database and remembered."""
+        asks for it (`forget` drops it should that refresh fail), or, when none is kept, read
+        from the database and remembered."""
         if kept is None:
             return await remember()
         if refresh:
-            self._in_background(remember())
+            self._in_background(remember(), forget)
         return kept
 
-    def _in_background(self, refresh: Coroutine[Any, Any, Any]) -> None:
+    def _in_background(self, refresh: Coroutine[Any, Any, Any], forget: Callable[[], None]) -> None:
         """Run a memo refresh without making the reader wait; it is dropped at `close`."""
         task = asyncio.get_running_loop().create_task(refresh)
         self._refreshes.add(task)
-        task.add_done_callback(self._refreshed)
+        task.add_done_callback(lambda done: self._refreshed(done, forget))
 
-    def _refreshed(self, task: asyncio.Task[Any]) -> None:
+    def _refreshed(self, task: asyncio.Task[Any], forget: Callable[[], None]) -> None:
         self._refreshes.discard(task)
         if not task.cancelled() and task.exception() is not None:
-            # the kept answer simply expires; the next read after that goes to the database
+            # the kept answer is not served stale; the next read goes to the database
+            forget()
             log.info("read memo: a background refresh failed: %r", task.exception())
 
     async def close(self) -> None:
@@ -334,7 +342,9 @@ class PublishedReads:
             return await self._read_feature(segment_id, min_devices, with_profile)
         key = (segment_id, min_devices, with_profile)
         return await self._served(
-            *memo.lookup_segment(key), lambda: self._remember_feature(memo, key)
+            *memo.lookup_segment(key),
+            lambda: self._remember_feature(memo, key),
+            lambda: memo.forget_segment(key),
         )
 
     async def _remember_feature(
@@ -344,6 +354,8 @@ class PublishedReads:
         found = await self._read_feature(*key)
         if found is not None:
             memo.put_segment(key, found, ticket)
+        else:  # no longer published (its change's notification drops it too)
+            memo.forget_segment(key)
         return found
 
     async def _read_feature(
@@ -393,7 +405,11 @@ class PublishedReads:
         if memo is None:
             return await self._page(bbox, min_devices, after, limit, with_profile)
         key = (bbox, min_devices, after, limit, with_profile)
-        return await self._served(*memo.lookup_page(key), lambda: self._remember_page(memo, key))
+        return await self._served(
+            *memo.lookup_page(key),
+            lambda: self._remember_page(memo, key),
+            lambda: memo.forget_page(key),
+        )
 
     async def _remember_page(
         self, memo: ReadMemo, key: tuple[BBox, int, str | None, int, bool]

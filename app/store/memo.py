@@ -22,6 +22,13 @@ Rules that keep it from serving what the database no longer holds:
 - The memo holds at most `max_bytes` of bodies, least recently used first out.
 - An answer read in the last quarter of its life asks its reader, once, to refresh it in the
   background (`lookup_*`): the refreshed answer obeys the same race rule and starts a new life.
+- Past its life an answer is not served again as it is, with one exception, for at most
+  `stale_s` more (stale-while-revalidate, RFC 5861's rule for HTTP caches): while it is still
+  kept (no change concerned it: every one drops it) the first read then serves it and refreshes
+  it in the background, and reads during that refresh serve it too. So an answer is served at
+  most `ttl_s` + `stale_s` after its read, and never after a change that concerned it was
+  notified; a first read after a quiet while does not wait for the database. A refresh that
+  fails forgets its answer (`forget_*`).
 
 Pure Python: no database, no web imports. Not thread-safe: it is used from the event loop.
 """
@@ -55,6 +62,7 @@ class MemoStats:
     refused: int = 0  # answers not kept: an invalidation arrived during their read
     invalidations: int = 0
     clears: int = 0
+    stale_hits: int = 0  # of `hits`: answers past their life, served while being refreshed
 
 
 # An answer read again in the last quarter of its life is refreshed in the background (the
@@ -67,7 +75,8 @@ REFRESH_AT = 0.75
 class _Entry(Generic[V]):
     value: V
     size_bytes: int
-    expires_s: float  # time.monotonic() deadline
+    expires_s: float  # time.monotonic() deadline of its life
+    stale_until_s: float  # the deadline past its life while a refresh is due or running
     refresh_s: float  # from then on, the next read asks for a refresh (once)
     refresh_claimed: bool = False
 
@@ -77,20 +86,22 @@ class _Lru(Generic[K, V]):
         self.items: OrderedDict[K, _Entry[V]] = OrderedDict()
         self.size_bytes = 0
 
-    def get(self, key: K, now_s: float) -> tuple[V | None, bool]:
-        """The kept value (None: none, or expired) and whether the caller should refresh it
-        (True once, in the last part of its life)."""
+    def get(self, key: K, now_s: float) -> tuple[V | None, bool, bool]:
+        """The kept value (None: none, or past its life and its stale window), whether the
+        caller should refresh it (True once, from the last part of its life on) and whether
+        it is past its life (served while its refresh runs)."""
         entry = self.items.get(key)
         if entry is None:
-            return None, False
-        if entry.expires_s <= now_s:
+            return None, False, False
+        stale = entry.expires_s <= now_s
+        if stale and entry.stale_until_s <= now_s:
             self.pop(key)
-            return None, False
+            return None, False, False
         self.items.move_to_end(key)
         refresh = not entry.refresh_claimed and now_s >= entry.refresh_s
         if refresh:
             entry.refresh_claimed = True
-        return entry.value, refresh
+        return entry.value, refresh, stale
 
     def put(self, key: K, entry: _Entry[V]) -> None:
         self.pop(key)
@@ -118,9 +129,11 @@ PageKey = tuple[object, ...]  # the page's parameters
 class ReadMemo:
     """Recent answers of `PublishedReads.feature` and `.page` (see the module docstring).
 
-    `max_bytes`: the bodies kept at most (bytes); `ttl_s`: the longest an answer is served
-    (s); `ttl_spread`: the share of `ttl_s` by which an answer's life is shortened at random
-    (0: exactly `ttl_s`); `clock`: seconds, monotonic, and `rng` (parameters for tests).
+    `max_bytes`: the bodies kept at most (bytes); `ttl_s`: an answer's life (s);
+    `stale_s`: how long past its life an answer no change concerned is still served while it
+    is refreshed (s, 0: never); `ttl_spread`: the share of `ttl_s` by which an answer's life is
+    shortened at random (0: exactly `ttl_s`); `clock`: seconds, monotonic, and `rng`
+    (parameters for tests).
     """
 
     def __init__(
@@ -128,6 +141,7 @@ class ReadMemo:
         max_bytes: int,
         ttl_s: float,
         *,
+        stale_s: float = 0.0,
         ttl_spread: float = 0.5,
         clock: Callable[[], float] = time.monotonic,
         rng: random.Random | None = None,
@@ -135,7 +149,10 @@ class ReadMemo:
         if not 0.0 <= ttl_spread < 1.0:
             raise ValueError(f"ttl_spread must be in [0, 1), got {ttl_spread}")
         self.max_bytes = max_bytes
+        if stale_s < 0.0:
+            raise ValueError(f"stale_s must be >= 0, got {stale_s}")
         self.ttl_s = ttl_s
+        self.stale_s = stale_s
         self.ttl_spread = ttl_spread
         self._rng = rng or random.Random()
         self.stats = MemoStats()
@@ -207,17 +224,21 @@ class ReadMemo:
         database and `put_segment` it, while this one is served)."""
         if not self._listening:
             return None, False
-        found = self._segments.get(key, self._clock())
-        self._count(found[0] is not None)
-        return found
+        return self._served(self._segments.get(key, self._clock()))
 
     def lookup_page(self, key: PageKey) -> tuple[JoinedPage | None, bool]:
         """As `lookup_segment`, for a bbox page."""
         if not self._listening:
             return None, False
-        found = self._pages.get(key, self._clock())
-        self._count(found[0] is not None)
-        return found
+        return self._served(self._pages.get(key, self._clock()))
+
+    def forget_segment(self, key: SegmentKey) -> None:
+        """Drop a kept answer (its background refresh failed: it is not served stale)."""
+        self._segments.pop(key)
+
+    def forget_page(self, key: PageKey) -> None:
+        """As `forget_segment`, for a bbox page."""
+        self._pages.pop(key)
 
     def put_segment(self, key: SegmentKey, value: FeatureBytes, ticket: int | None) -> None:
         segment_id = key[0]
@@ -251,13 +272,19 @@ class ReadMemo:
     def _entry(self, value: V, size_bytes: int) -> _Entry[V]:
         life_s = self.ttl_s * (1.0 - self.ttl_spread * self._rng.random())
         now_s = self._clock()
-        return _Entry(value, size_bytes, now_s + life_s, now_s + REFRESH_AT * life_s)
+        expires_s = now_s + life_s
+        return _Entry(
+            value, size_bytes, expires_s, expires_s + self.stale_s, now_s + REFRESH_AT * life_s
+        )
 
-    def _count(self, hit: bool) -> None:
-        if hit:
-            self.stats.hits += 1
-        else:
+    def _served(self, found: tuple[V | None, bool, bool]) -> tuple[V | None, bool]:
+        value, refresh, stale = found
+        if value is None:
             self.stats.misses += 1
+        else:
+            self.stats.hits += 1
+            self.stats.stale_hits += stale
+        return value, refresh
 
     def _evict(self) -> None:
         # pages first: they are larger and cheaper to lose (any write drops them anyway)

@@ -18,7 +18,12 @@ import sqlalchemy as sa
 from app.processing.roads import import_roads
 from app.store import Database
 from app.store import features as store_features
-from app.store.async_reads import CHANNEL, LISTENER_APPLICATION_NAME, PublishedReads
+from app.store.async_reads import (
+    CHANNEL,
+    LISTENER_APPLICATION_NAME,
+    DatabaseUnavailableError,
+    PublishedReads,
+)
 from app.store.bbox import BBox
 
 from .helpers import grid_roads, metre_estimate, save_estimates, sql
@@ -348,3 +353,55 @@ def test_a_late_read_refreshes_in_the_background_and_never_misses(published_db: 
             reads.db.dispose()
 
     asyncio.run(run())
+
+
+def test_past_its_life_a_kept_answer_is_served_while_refreshed_unless_the_refresh_fails(
+    published_db: str,
+) -> None:
+    """A 1 s life and a 30 s stale window: a read at 1.3 s (nobody read it late in its life)
+    is served the kept answer without waiting and refreshes it; when such a refresh fails the
+    answer is forgotten, and the next read goes to the database."""
+    seg_id = _first_id(published_db)
+    expected = _sync_feature(published_db, seg_id)
+
+    async def run() -> None:
+        reads = PublishedReads(Database(published_db))
+        await reads.open(max_size=2, memo_bytes=1_000_000, memo_ttl_s=1.0, memo_stale_s=30.0)
+        try:
+            memo = reads.memo
+            assert memo is not None and memo.listening
+            memo.ttl_spread = 0.0
+            assert await reads.feature(seg_id, min_devices=MIN_DEVICES) == expected
+            kept, misses = memo.stats.kept, memo.stats.misses
+            await asyncio.sleep(1.3)
+            assert await reads.feature(seg_id, min_devices=MIN_DEVICES) == expected
+            assert (memo.stats.misses, memo.stats.stale_hits) == (misses, 1)
+
+            async def refreshed() -> bool:
+                return memo.stats.kept == kept + 1
+
+            await _until(refreshed, "the stale answer's refresh is kept")
+            assert await reads.feature(seg_id, min_devices=MIN_DEVICES) == expected
+            assert memo.stats.stale_hits == 1  # the refreshed answer lives anew
+
+            await asyncio.sleep(1.3)
+            real_fetch = reads._fetch_one
+
+            async def failing(*args: Any, **kwargs: Any) -> Any:
+                raise DatabaseUnavailableError("the database went away during the refresh")
+
+            reads._fetch_one = failing  # type: ignore[method-assign]
+            assert await reads.feature(seg_id, min_devices=MIN_DEVICES) == expected  # stale
+            await _until(lambda: _no_refreshes(reads), "the failed refresh is done")
+            reads._fetch_one = real_fetch  # type: ignore[method-assign]
+            assert await reads.feature(seg_id, min_devices=MIN_DEVICES) == expected
+            assert memo.stats.misses == misses + 1  # forgotten: read from the database
+        finally:
+            await reads.close()
+            reads.db.dispose()
+
+    asyncio.run(run())
+
+
+async def _no_refreshes(reads: PublishedReads) -> bool:
+    return not reads._refreshes
