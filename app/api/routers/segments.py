@@ -10,7 +10,7 @@ from fastapi import APIRouter, Query, Request, Response
 
 from app.api.deps import ContextDep, SessionDep, SettingsDep, reads_of, settings_of
 from app.api.errors import InvalidParameterError, NotFoundError
-from app.api.params import BBoxDep
+from app.api.params import PageQuery
 from app.api.responses import GeoJSONResponse, conditional_response, feature_collection
 from app.api.schemas import GradePublic, SegmentCollection, SegmentFeature
 from app.processing.lookup import grade_at
@@ -37,17 +37,15 @@ def _decode_cursor(cursor: str) -> str:
         304: {"description": "Not modified: the If-None-Match header names the page's ETag"},
         422: {"description": "Bad bbox, cursor or limit"},
     },
+    openapi_extra=PageQuery.OPENAPI,
 )
-async def list_segments(
-    request: Request,
-    bbox: BBoxDep,
-    profile: Annotated[bool, Query(description="Include each segment's full profile")] = False,
-    limit: Annotated[int | None, Query(ge=1, description="Page size")] = None,
-    cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
-) -> Response:
+async def list_segments(request: Request) -> Response:
     """Published segments intersecting the bbox (GeoJSON), paged by segment_id."""
-    # app state read directly, not as dependencies: each one solved costs more than the read
+    # app state and the query read directly, not as dependencies and parameters: solving
+    # them costs more than an answer from memory (`PageQuery` validates as FastAPI did)
     settings = settings_of(request)
+    query = PageQuery(request, settings.api.max_bbox_deg2)
+    bbox, profile, limit, cursor = query.bbox, query.profile, query.limit, query.cursor
     page = settings.api.page_size if limit is None else limit
     if page > settings.api.max_page_size:
         raise InvalidParameterError(
