@@ -140,10 +140,10 @@ def test_the_memo_keeps_at_most_its_bytes_pages_first_then_least_recent() -> Non
     memo = _listening(max_bytes=100)  # a feature here is 10 + 3 bytes
     for name in "abcdef":
         memo.put_segment((name, 3, True), _feature(name), memo.ticket())
-    memo.put_page(PAGE_KEY, PAGE, memo.ticket())  # 3 + 7 bytes: 88 in all
-    assert memo.size_bytes == 6 * 13 + 10
+    memo.put_page(PAGE_KEY, PAGE, memo.ticket())  # (3 + 7) x 2 bytes (and its rendering): 98
+    assert memo.size_bytes == 6 * 13 + 2 * 10
     memo.segment(("a", 3, True))  # "a" is now the most recent
-    memo.put_segment(("g", 3, True), _feature("g"), memo.ticket())  # 101 > 100
+    memo.put_segment(("g", 3, True), _feature("g"), memo.ticket())  # 111 > 100
     assert memo.page(PAGE_KEY) is None  # the page went first
     assert memo.size_bytes == 7 * 13
     memo.put_segment(("h", 3, True), _feature("h"), memo.ticket())  # then the oldest: "b"

@@ -47,6 +47,26 @@ def feature_collection(page: JoinedPage, **members: Any) -> tuple[bytes, str]:
     return body, etag_of(page.etags.encode("ascii") + b"\n" + tail)
 
 
+def request_url_key(request: Request) -> tuple[object, ...]:
+    """What `str(request.url)` is built from (scheme, server, Host header, root path, path,
+    query string), read from the ASGI scope without building the URL: two requests with the
+    same key have the same URL."""
+    scope = request.scope
+    host = None
+    for name, value in scope["headers"]:
+        if name == b"host":
+            host = value
+            break
+    return (
+        scope.get("scheme"),
+        scope.get("server"),
+        host,
+        scope.get("root_path", ""),
+        scope["path"],
+        scope.get("query_string", b""),
+    )
+
+
 def _matches(if_none_match: str, etag: str) -> bool:
     # RFC 9110 13.1.2: If-None-Match compares weakly, and "*" matches any current entity
     if if_none_match.strip() == "*":

@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import functools
 import hashlib
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Hashable, Iterable, Sequence
+from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any, cast
+from typing import Any, ClassVar, cast
 
 import numpy as np
 import orjson
@@ -97,12 +97,23 @@ class FeatureBytes:
 @dataclass(frozen=True)
 class JoinedPage:
     """A page of Features joined for the FeatureCollection: their bodies separated by commas,
-    their ETags by newlines, how many, and the cursor of the next page."""
+    their ETags by newlines, how many, and the cursor of the next page.
+
+    `rendered`: responses built from this page by its reader, by what else they depend on
+    (the API's request URL), kept with the page so that they go when it goes (a memo's page
+    is rendered once, not per read); at most `MAX_RENDERED` of them (one: a page is read
+    under one URL but by accident).
+    """
+
+    MAX_RENDERED: ClassVar[int] = 1
 
     bodies: bytes
     etags: str
     count: int
     next_cursor: str | None
+    rendered: dict[Hashable, tuple[bytes, str]] = field(
+        default_factory=dict, compare=False, repr=False
+    )
 
     @classmethod
     def of(cls, items: Sequence[FeatureBytes], next_cursor: str | None) -> JoinedPage:

@@ -258,7 +258,9 @@ class ReadMemo:
         if not self._may_keep(ticket) or self._last_any > ticket:
             self.stats.refused += 1
             return
-        self._pages.put(key, self._entry(value, len(value.bodies) + len(value.etags)))
+        # counted twice: its bodies, and the collection its reader renders from them
+        # (`JoinedPage.rendered`: about the same bytes again, once per URL)
+        self._pages.put(key, self._entry(value, 2 * (len(value.bodies) + len(value.etags))))
         self.stats.kept += 1
         self._evict()
 

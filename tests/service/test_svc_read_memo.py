@@ -289,6 +289,22 @@ def test_the_api_serves_from_its_memo_and_reports_it(
         assert c.get(f"/v1/segments?bbox={bbox}&profile=true").content == page.content
         memo1 = c.get("/v1/admin/stats", headers=auth).json()["read_memo"]
         assert memo1["hits"] - memo0["hits"] == 2
+        # a kept page is rendered once for its URL: another Host header or another order of
+        # the query is the same page, with its own links every time
+        for _ in range(2):
+            other = c.get(
+                f"/v1/segments?profile=true&bbox={bbox}", headers={"Host": "maps.example"}
+            )
+            links = other.json()["links"]
+            assert links[0]["href"] == f"http://maps.example/v1/segments?profile=true&bbox={bbox}"
+            assert other.json()["features"] == page.json()["features"]
+        assert c.get(f"/v1/segments?bbox={bbox}&profile=true").content == page.content
+        assert page.json()["links"][0]["href"] == f"{srv.url}/v1/segments?bbox={bbox}&profile=true"
+        limited = c.get(f"/v1/segments?bbox={bbox}&profile=true&limit=1")
+        assert limited.json()["features"] == page.json()["features"][:1]
+        nxt = limited.json()["links"][1]["href"]
+        assert "cursor=" in nxt and "limit=1" in nxt
+        assert c.get(f"/v1/segments?bbox={bbox}&profile=true&limit=1").content == limited.content
         assert first.content == _sync_feature(published_db, seg_id).body  # type: ignore[union-attr]
 
         save_estimates(published_db, _estimates(0.5))

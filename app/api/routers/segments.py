@@ -11,7 +11,12 @@ from fastapi import APIRouter, Query, Request, Response
 from app.api.deps import ContextDep, SessionDep, SettingsDep, reads_of, settings_of
 from app.api.errors import InvalidParameterError, NotFoundError
 from app.api.params import PageQuery
-from app.api.responses import GeoJSONResponse, conditional_response, feature_collection
+from app.api.responses import (
+    GeoJSONResponse,
+    conditional_response,
+    feature_collection,
+    request_url_key,
+)
 from app.api.schemas import GradePublic, SegmentCollection, SegmentFeature
 from app.processing.lookup import grade_at
 
@@ -59,15 +64,23 @@ async def list_segments(request: Request) -> Response:
         limit=page,
         with_profile=profile,
     )
-    links = [{"rel": "self", "href": str(request.url)}]
-    next_cursor = None if found.next_cursor is None else _encode_cursor(found.next_cursor)
-    if next_cursor is not None:
-        links.append(
-            {"rel": "next", "href": str(request.url.include_query_params(cursor=next_cursor))}
+    # the collection depends on the page and the request's URL (its links) only: a page the
+    # memo keeps is rendered once per URL
+    url_key = request_url_key(request)
+    rendered = found.rendered.get(url_key)
+    if rendered is None:
+        links = [{"rel": "self", "href": str(request.url)}]
+        next_cursor = None if found.next_cursor is None else _encode_cursor(found.next_cursor)
+        if next_cursor is not None:
+            links.append(
+                {"rel": "next", "href": str(request.url.include_query_params(cursor=next_cursor))}
+            )
+        rendered = feature_collection(
+            found, numberReturned=found.count, next_cursor=next_cursor, links=links
         )
-    body, etag = feature_collection(
-        found, numberReturned=found.count, next_cursor=next_cursor, links=links
-    )
+        if len(found.rendered) < found.MAX_RENDERED:
+            found.rendered[url_key] = rendered
+    body, etag = rendered
     return conditional_response(
         request,
         body,
