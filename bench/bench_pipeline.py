@@ -2,9 +2,11 @@
 only to load that trip file into numpy arrays. Also CRH over 100 trips x 5,000 bins.
 
 Run: ./.venv/bin/python bench/bench_pipeline.py [--repeat 5] [--out out/bench]
-    [--filters compiled|lapack]
+    [--filters compiled|estimate|lapack]
 `--filters`: the filters' recursions as a worker runs them (`compiled`, scipy.signal, the
-default) or as `roadgrade estimate` does (`lapack`; app/estimation/filters.py).
+default), as `roadgrade estimate` does (`estimate`: scipy.signal's second-order-section loop
+loaded without its package, app/estimation/filters.py) or in LAPACK only (`lapack`, where that
+loop cannot be loaded).
 Pins itself to one core (os.sched_setaffinity) and one BLAS thread; prints medians.
 """
 
@@ -40,12 +42,14 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--out", type=Path, default=Path("out/bench"))
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--filters", choices=("compiled", "lapack"), default="compiled")
+    ap.add_argument("--filters", choices=("compiled", "estimate", "lapack"), default="compiled")
     args = ap.parse_args()
-    if args.filters == "compiled":
-        from app.estimation import filters
+    from app.estimation import filters
 
+    if args.filters == "compiled":
         filters.use_compiled_filters()
+    elif args.filters == "lapack":
+        filters._kernel = False  # as where scipy's loop cannot be loaded
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
