@@ -255,6 +255,7 @@ def synthetic_pass(
         profile_i0=0,
         gyro_deg=gyro.astype(np.float32),
         time_s=t.astype(np.float32),
+        moving_time_s=t.astype(np.float32),  # no stops: the moving clock is the clock
         indiv_deg=(g + rng.normal(0, 0.1, n)).astype(np.float32),
         anchor_i0=0,
         anchor_deg=anchors.astype(np.float32),

@@ -153,3 +153,91 @@ def test_the_roll_holds_in_a_tight_turn_with_a_speed_error() -> None:
     pitch_weighted = np.abs(gyro_pitch(sig, weighted)).max()
     assert pitch_plain > 0.8, pitch_plain
     assert pitch_weighted < 0.6 * pitch_plain, (pitch_plain, pitch_weighted)
+
+
+def _creeping_pass(direction: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A 600 m pass on the segment's grids (20 cm profile, 2 m anchors), driven `direction`
+    along the geometry: 12 m/s except 30 m crept at 1 m/s, a residual gyro bias of 0.05 deg/s.
+    Returns (gyro_deg, moving_time_s, anchor_deg, truth_deg) in the geometry direction."""
+    rng = np.random.default_rng(5)
+    step_m = 0.2
+    x = (np.arange(3000) + 0.5) * step_m
+    travel = x if direction > 0 else 600.0 - x  # metres driven when the car is at x
+    speed = np.where((travel > 280) & (travel < 310), 1.0, 12.0)
+    order = np.argsort(travel)
+    t = np.empty_like(x)
+    t[order] = np.cumsum(step_m / speed[order])
+    truth = 2.0 * np.sin(x / 40.0)
+    # the gyro's drift is in the travel direction's pitch; in the geometry direction its sign
+    # turns with the grade's
+    gyro = truth + direction * 0.05 * t
+    xa = (np.arange(300) + 0.5) * 2.0
+    anchors = np.interp(xa, x, truth) + rng.normal(0.0, 0.3, xa.size)
+    return gyro, t, anchors, truth
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_a_pass_drift_is_linear_in_moving_time_either_way_along_the_segment(
+    direction: int,
+) -> None:
+    """The passes on road segments (Indiv-Prof, Agg-Anch-Prof) use the trip track's drift in
+    moving time (`drift_corrected_pass`): on a pass driven against the geometry the moving time
+    runs backwards along the grid, and the fit must still follow the creep's kink."""
+    from app.estimation.passes import drift_corrected_pass
+
+    gyro, t, anchors, truth = _creeping_pass(direction)
+    params = EstimationParams()
+    in_time = drift_corrected_pass(gyro, 0, 0.2, t, direction, anchors, 0, 2.0, 600.0, params)
+    distance = replace(params, drift=replace(params.drift, pass_clock="distance"))
+    in_distance = drift_corrected_pass(gyro, 0, 0.2, t, direction, anchors, 0, 2.0, 600.0, distance)
+    no_clock = drift_corrected_pass(gyro, 0, 0.2, None, direction, anchors, 0, 2.0, 600.0, params)
+    assert in_time is not None and in_distance is not None and no_clock is not None
+    x = (np.arange(gyro.size) + 0.5) * 0.2
+    travel = x if direction > 0 else 600.0 - x
+    slow = (travel > 270) & (travel < 320)
+    err_time = np.abs(in_time - truth)[slow].max()
+    err_distance = np.abs(in_distance - truth)[slow].max()
+    assert err_time < 0.2, err_time
+    assert err_distance > 2 * err_time, (err_time, err_distance)
+    # a pass without a moving time (stored before it existed) keeps the paper's lines
+    np.testing.assert_allclose(no_clock, in_distance)
+
+
+def test_the_aggregate_uses_the_passes_moving_time() -> None:
+    """Agg-Anch-Prof (Sec. 4.3): two passes creeping over the same 30 m, one each way, against
+    the aggregated anchors; with their moving time the aggregate follows the kink, in distance
+    it does not."""
+    from app.aggregation.segment import aggregate_segment
+    from app.estimation.products import PassProduct
+
+    def product(direction: int, trip: str, with_clock: bool) -> PassProduct:
+        gyro, t, anchors, _ = _creeping_pass(direction)
+        return PassProduct(
+            trip_id=trip,
+            source_id=trip,
+            segment_id="s",
+            direction=direction,
+            profile_i0=0,
+            gyro_deg=gyro.astype(np.float32),
+            time_s=t.astype(np.float32),
+            indiv_deg=np.full(gyro.size, np.nan, np.float32),
+            anchor_i0=0,
+            anchor_deg=anchors.astype(np.float32),
+            dem_grade_deg=np.full(anchors.size, np.nan, np.float32),
+            similarity=np.full(anchors.size, np.nan, np.float32),
+            moving_time_s=t.astype(np.float32) if with_clock else None,
+        )
+
+    _, _, _, truth = _creeping_pass(1)
+    x_pts = np.arange(601) * 1.0
+    true_pts = np.interp(x_pts, (np.arange(3000) + 0.5) * 0.2, truth)
+    slow = (x_pts > 275) & (x_pts < 315)
+    errs = []
+    for with_clock in (True, False):
+        est = aggregate_segment(
+            "s", 600.0, [product(1, "a", with_clock), product(-1, "b", with_clock)]
+        )
+        assert est is not None
+        errs.append(float(np.nanmax(np.abs(est.grade_deg - true_pts)[slow])))
+    assert errs[0] < 0.25, errs
+    assert errs[1] > 2 * errs[0], errs

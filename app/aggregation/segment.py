@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.aggregation.truth_discovery import TruthResult, discover_truth
-from app.estimation.drift import correct_profile
-from app.estimation.grid import coarse_mean, profile_points
+from app.estimation.grid import profile_points
 from app.estimation.params import EstimationParams
+from app.estimation.passes import drift_corrected_pass
 from app.estimation.products import PassProduct, SegmentEstimate
 
 
@@ -94,7 +94,6 @@ def aggregate_segment_with_stages(
         return None
     a_step = passes[0].anchor_step_m
     p_step = passes[0].profile_step_m
-    factor = round(a_step / p_step)
     m = int(np.ceil(length_m / a_step))
     n = int(np.ceil(length_m / p_step))
     keys = [p.trip_id for p in passes]
@@ -117,18 +116,25 @@ def aggregate_segment_with_stages(
     )
     agg_anchor = anch.truth
     # 2. Agg-Anch-Prof: each pass against the aggregated anchors
+    # (Eq. 7's drift, linear in the pass's moving time between its knots: `drift.pass_clock`)
     p_rows = []
-    xa_all = (np.arange(m) + 0.5) * a_step
     for p in passes:
-        x = (p.profile_i0 + np.arange(p.gyro_deg.size) + 0.5) * p_step
         j0, mm = p.anchor_i0, p.anchor_deg.size
         # the aggregated anchors over the pass's extent
         lo, hi = max(j0, 0), min(j0 + mm, m)
-        anc = agg_anchor[lo:hi]
-        xa = xa_all[lo:hi]
         fine = p.gyro_deg.astype(float)
-        g2 = coarse_mean(fine, p.profile_i0, factor, lo, hi - lo)
-        corr = correct_profile(fine, x, anc, xa, g2, length_m, params.drift)
+        corr = drift_corrected_pass(
+            fine,
+            p.profile_i0,
+            p_step,
+            p.moving_time_s,
+            p.direction,
+            agg_anchor[lo:hi],
+            lo,
+            a_step,
+            length_m,
+            params,
+        )
         if corr is None:
             corr = np.full(fine.size, np.nan)
         p_rows.append(_place(corr, p.profile_i0, n))

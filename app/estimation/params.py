@@ -121,6 +121,9 @@ class DriftParams:
     # the trip-only track (not in the paper): the drift linear in moving time between Eq. 7's
     # knots ("moving_time"), or in distance as the paper's lines ("distance")
     track_clock: Literal["moving_time", "distance"] = "moving_time"
+    # ...and the same for the passes on road segments (Indiv-Prof, the similarity and
+    # Agg-Anch-Prof, Sec. 4.1.2 and 4.3): their stored moving time, when they have one
+    pass_clock: Literal["moving_time", "distance"] = "moving_time"
     slope_prior_deg_per_s: float = 0.05  # the same prior per second of moving time
     anchor_sigma_deg: float = 0.4  # typical noise of one anchor snapshot
     huber_threshold_sigma: float = 1.5  # anchors further off (robust sigmas) are down-weighted
@@ -129,6 +132,12 @@ class DriftParams:
     # ...and no bin the data does not support (not in the paper): none farther than this from
     # the piece's first or last anchor (a drift extrapolated from nothing)
     max_extrapolation_m: float = 150.0
+
+    def __post_init__(self) -> None:
+        for name in ("track_clock", "pass_clock"):
+            value = getattr(self, name)
+            if value not in ("moving_time", "distance"):
+                raise ValueError(f"drift.{name} {value!r}: 'moving_time' or 'distance'")
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,49 @@ class DemSegmentCache:
         return got
 
 
+def drift_corrected_pass(
+    gyro_deg: np.ndarray,
+    profile_i0: int,
+    profile_step_m: float,
+    moving_time_s: np.ndarray | None,
+    direction: int,
+    anchor_deg: np.ndarray,
+    anchor_i0: int,
+    anchor_step_m: float,
+    length_m: float,
+    params: EstimationParams,
+) -> np.ndarray | None:
+    """Sec. 4.1.2 (Eq. 7) for one pass: its gyro profile drift-corrected against anchors.
+
+    Parameters
+    ----------
+    gyro_deg : (n,) the pass's gyro grade on the profile grid (step `profile_step_m`, first bin
+        `profile_i0`), in the segment's geometry direction.
+    moving_time_s : (n,) the pass's moving time per profile bin (s; `PassProduct.moving_time_s`)
+        or None. With it and `drift.pass_clock` = "moving_time" the drift is linear in moving
+        time between Eq. 7's knots, as on the trip's own track (`drift.correct_profile`, ours).
+    direction : +1 or -1, the pass's direction of travel along the geometry (moving time runs
+        backwards along a pass driven against it).
+    anchor_deg : (m,) anchors on the anchor grid (step `anchor_step_m`, first bin `anchor_i0`):
+        the pass's own (Indiv-Prof) or the aggregated ones over its extent (Agg-Anch-Prof).
+    length_m : R_L of Eq. 7's window (m).
+
+    Returns the corrected (n,) profile (deg), or None without a usable anchor.
+    """
+    factor = round(anchor_step_m / profile_step_m)
+    m = anchor_deg.size
+    x = (profile_i0 + np.arange(gyro_deg.size) + 0.5) * profile_step_m
+    xa = (anchor_i0 + np.arange(m) + 0.5) * anchor_step_m
+    g2 = coarse_mean(gyro_deg, profile_i0, factor, anchor_i0, m)
+    clock = clock_2m = None
+    if moving_time_s is not None and params.drift.pass_clock == "moving_time":
+        # increasing along the geometry direction, as the profile grid runs (a drift linear in
+        # time is linear in minus time)
+        clock = float(direction) * np.asarray(moving_time_s, dtype=float)
+        clock_2m = coarse_mean(clock, profile_i0, factor, anchor_i0, m)
+    return correct_profile(gyro_deg, x, anchor_deg, xa, g2, length_m, params.drift, clock, clock_2m)
+
+
 def pass_products(
     trip_id: str,
     source_id: str,
@@ -72,6 +115,7 @@ def pass_products(
     cache: DemSegmentCache | None,
     offset_deg: float,
     params: EstimationParams,
+    moving_time_s: np.ndarray | None = None,
 ) -> list[PassProduct]:
     """One `PassProduct` per matched pass with enough usable samples.
 
@@ -80,6 +124,9 @@ def pass_products(
     t_s, use, stable, gyro_pitch_deg, acc_pitch_deg : (n,) per sample of the timeline: time
         (s), usable (not trimmed, no gap), stable driving (an anchor sample), the gyro pitch
         (Eq. 1, suspension removed, arbitrary level) and the accelerometer pitch (Eq. 2-5), deg.
+    moving_time_s : (n,) per sample, the moving time (s: the clock stands still at the stops,
+        where the gyro rate is zeroed; `track.moving_clock`), or None (no `moving_time_s` on
+        the passes, their drift linear in distance).
     cache : DEM grades per segment, or None without a DEM (then no similarity).
     offset_deg : the trip's offset (Sec. 4.2) in its direction of travel.
 
@@ -110,6 +157,10 @@ def pass_products(
         gyro, _ = bin_mean(loc, sign * gyro_pitch_deg[sl], n)
         tt = t_s[sl]
         tbin, _ = bin_mean(loc, tt - tt[0], n)
+        mbin = None
+        if moving_time_s is not None:
+            mt = moving_time_s[sl]
+            mbin, _ = bin_mean(loc, mt - mt[0], n)
         aidx = np.floor(np.clip(d, 0.0, seg.length_m - 1e-6) / asz).astype(np.int64)
         j0 = i0 // factor
         m = (i0 + n - 1) // factor - j0 + 1
@@ -120,7 +171,6 @@ def pass_products(
             dem_grade_full = cache.grade(network, mp.segment_index)
             hi = min(j0 + m, dem_grade_full.size)
             dem_grade[: hi - j0] = dem_grade_full[j0:hi]
-        g2 = coarse_mean(gyro, i0, factor, j0, m)
         pp = PassProduct(
             trip_id=trip_id,
             source_id=source_id,
@@ -139,17 +189,12 @@ def pass_products(
             profile_step_m=ps,
             anchor_step_m=asz,
             offset_deg=offset_deg,
+            moving_time_s=None if mbin is None else mbin.astype(np.float32),
         )
         # similarity of the DEM grade with the gyro grade, drift-corrected against the
         # uncorrected anchors (var(P - Q) ignores the offset)
-        base = correct_profile(
-            gyro,
-            (i0 + np.arange(n) + 0.5) * ps,
-            anchors,
-            (j0 + np.arange(m) + 0.5) * asz,
-            g2,
-            seg.length_m,
-            params.drift,
+        base = drift_corrected_pass(
+            gyro, i0, ps, mbin, pp.direction, anchors, j0, asz, seg.length_m, params
         )
         if base is not None and cache is not None:
             q = coarse_mean(base, i0, factor, j0, m)
@@ -167,13 +212,20 @@ def pass_products(
 def indiv_profile(p: PassProduct, params: EstimationParams) -> None:
     """Indiv-Prof (Sec. 4.1.2): set `p.indiv_deg`, the pass's gyro profile drift-corrected
     against its own anchors corrected by its `offset_deg` (NaN without usable anchors)."""
-    factor = round(p.anchor_step_m / p.profile_step_m)
-    x = (p.profile_i0 + np.arange(p.gyro_deg.size) + 0.5) * p.profile_step_m
-    xa = (p.anchor_i0 + np.arange(p.anchor_deg.size) + 0.5) * p.anchor_step_m
-    g2 = coarse_mean(p.gyro_deg, p.profile_i0, factor, p.anchor_i0, p.anchor_deg.size)
-    seg_len = float(x[-1] - x[0] + p.profile_step_m)
+    seg_len = float(p.gyro_deg.size * p.profile_step_m)
     anchors = p.anchor_deg.astype(float) - p.direction * p.offset_deg  # offset in travel direction
-    out = correct_profile(p.gyro_deg.astype(float), x, anchors, xa, g2, seg_len, params.drift)
+    out = drift_corrected_pass(
+        p.gyro_deg.astype(float),
+        p.profile_i0,
+        p.profile_step_m,
+        p.moving_time_s,
+        p.direction,
+        anchors,
+        p.anchor_i0,
+        p.anchor_step_m,
+        seg_len,
+        params,
+    )
     p.indiv_deg = (np.full(p.gyro_deg.size, np.nan) if out is None else out).astype(np.float32)
 
 

@@ -130,6 +130,8 @@ class TripState:
     # align_phone
     alignment: Alignment = field(init=False)
     stationary: np.ndarray = field(init=False)  # (n,) bool, inside a stop
+    # the moving clock's knots (time since the first sample, moving time), (k,) s each
+    moving_clock: tuple[np.ndarray, np.ndarray] = field(init=False)
     # vehicle_pitch (both pitches without the body's dive and squat after remove_suspension)
     vehicle: VehicleSignals = field(init=False)
     roll_rad: np.ndarray = field(init=False)
@@ -230,14 +232,17 @@ def align_phone(s: TripState) -> TripState:
     """Sec. 3.1.2: the phone-to-vehicle rotation R_PC and the gyroscope bias at every stop.
 
     z_u from the reference stop, y_u from all straight accelerations and brakings. Sets
-    `alignment` (rotation (3, 3), biases, calibration report) and `stationary` (n,) bool.
-    Rejects (AlignmentError) a trip without a straight acceleration.
+    `alignment` (rotation (3, 3), biases, calibration report), `stationary` (n,) bool and
+    `moving_clock` (ours: the knots of the clock that stands still at the stops, where the
+    gyro rate is zeroed and no drift gathers; `track.moving_clock`). Rejects (AlignmentError)
+    a trip without a straight acceleration.
     """
     tl = s.timeline
     s.alignment = align(
         tl.t_s, tl.acc, tl.gyro, s.speed_mps, s.accel_mps2, tl.rate_hz, s.params.alignment, s.stops
     )
     s.stationary = s.alignment.stationary_mask(tl.t_s.size)
+    s.moving_clock = moving_clock(s.alignment.stops, tl.t_s.size, tl.rate_hz)
     return s
 
 
@@ -394,7 +399,7 @@ def profile_track(s: TripState) -> TripState:
         p.aggregation.profile_bin_m,
         p.anchors.bin_m,
         p.anchors.min_samples_per_bin,
-        moving_clock(s.alignment.stops, s.timeline.t_s.size, s.timeline.rate_hz),
+        s.moving_clock,
     )
     return s
 
@@ -499,9 +504,11 @@ def _joint_level(s: TripState) -> LevelFit | None:
 
 def cut_passes(s: TripState) -> TripState:
     """Sec. 4.1-4.2 per road segment: one `PassProduct` per matched traversal (gyro profile on
-    the 20 cm grid, anchors and DEM grade on the 2 m grid, similarity, Indiv-Prof against the
-    pass's own anchors corrected by the offset; with `offset.method` "paper" each pass takes
-    Eq. 8's offset of the nearest region). Sets `passes`, empty without a road network.
+    the 20 cm grid, its moving time, anchors and DEM grade on the 2 m grid, similarity,
+    Indiv-Prof against the pass's own anchors corrected by the offset, the drift linear in
+    moving time between Eq. 7's knots with `drift.pass_clock` = "moving_time"; with
+    `offset.method` "paper" each pass takes Eq. 8's offset of the nearest region). Sets
+    `passes`, empty without a road network.
     Rejects a trip whose matched passes are all too short.
     """
     if s.match is None or s.network is None:
@@ -523,6 +530,7 @@ def cut_passes(s: TripState) -> TripState:
         cache,
         s.offset_deg,
         s.params,
+        np.interp(s.timeline.t_s - s.timeline.t_s[0], *s.moving_clock),
     )
     if s.offset_method == "paper" and cache is not None:
         paper_offsets_per_pass(s.passes, s.params)

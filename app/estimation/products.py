@@ -41,6 +41,10 @@ class PassProduct:
     similarity : (m,) float32 shape similarity between DEM and gyro grade (Sec. 4.2) per anchor
         bin, NaN if no DEM.
     t_start_s, t_end_s : trip-clock times of the pass (private, never published).
+    moving_time_s : (n,) float32 seconds of moving time since the pass started, per profile bin:
+        the clock stands still at the stops, where the gyro rate is zeroed (ours; the drift is
+        linear in it between Eq. 7's knots, `drift.pass_clock`). None for a pass stored before
+        it existed: its drift is then linear in distance, the paper's lines.
     """
 
     trip_id: str
@@ -62,6 +66,7 @@ class PassProduct:
     # Sec. 4.2 offset of the trip's pitch (in its direction of travel); the pass's anchors in the
     # geometry direction are corrected by anchor_deg - direction * offset_deg
     offset_deg: float = 0.0
+    moving_time_s: np.ndarray | None = None
 
     _ARRAYS = ("gyro_deg", "time_s", "indiv_deg", "anchor_deg", "dem_grade_deg", "similarity")
 
@@ -97,6 +102,8 @@ class PassProduct:
         }
         for k in self._ARRAYS:
             d[k] = np.asarray(getattr(self, k), dtype=np.float32)
+        if self.moving_time_s is not None:
+            d["moving_time_s"] = np.asarray(self.moving_time_s, dtype=np.float32)
         return d
 
     @classmethod
@@ -104,6 +111,8 @@ class PassProduct:
         kw = dict(d)
         for k in cls._ARRAYS:
             kw[k] = np.asarray(kw[k], dtype=np.float32)
+        if kw.get("moving_time_s") is not None:
+            kw["moving_time_s"] = np.asarray(kw["moving_time_s"], dtype=np.float32)
         return cls(**kw)
 
 

@@ -144,8 +144,6 @@ def track_bins(
     a_bins, _ = bin_mean(aidx, acc_deg, m, min_samples_per_bin)
     g2 = coarse_mean(g_bins, 0, factor, 0, m)
     t2 = coarse_mean(t_bins, 0, factor, 0, m)
-    if drift.track_clock not in ("moving_time", "distance"):
-        raise ValueError(f"drift.track_clock {drift.track_clock!r}: 'moving_time' or 'distance'")
     clock, clock2 = None, None
     if moving_clock is not None and drift.track_clock == "moving_time":
         clock = np.interp(t_bins, *moving_clock)  # NaN where the bin is empty

@@ -448,6 +448,79 @@ def trip_only_errors(
     return out
 
 
+def _pass_situation_points(
+    p: PassProduct, truth: dict[str, np.ndarray], length_m: float
+) -> np.ndarray:
+    """(k,) the situation code (`SITUATION_NAMES`) at the pass's segment's 1 m points, from the
+    truth series at each profile bin's time (its nearest bin with a time); -1 off the pass."""
+    t_bins = p.t_start_s + p.time_s.astype(float)
+    has = np.flatnonzero(np.isfinite(t_bins))
+    pts_m = np.arange(int(np.floor(length_m + 1e-9)) + 1) * 1.0
+    out = np.full(pts_m.size, -1, dtype=np.int64)
+    if has.size == 0:
+        return out
+    idx = np.clip(np.searchsorted(truth["t_s"], t_bins[has]), 0, truth["t_s"].size - 1)
+    code = truth["situation"][idx].astype(np.int64)
+    centre_m = (p.profile_i0 + has + 0.5) * p.profile_step_m
+    near = np.clip(np.searchsorted(centre_m, pts_m), 1, max(centre_m.size - 1, 1))
+    left = np.maximum(near - 1, 0)
+    right = np.minimum(near, centre_m.size - 1)
+    pick = np.where(np.abs(pts_m - centre_m[left]) <= np.abs(centre_m[right] - pts_m), left, right)
+    inside = (pts_m >= p.start_m) & (pts_m <= p.end_m)
+    out[inside] = code[pick[inside]]
+    return out
+
+
+def pass_situation_errors(
+    world: World, results: Sequence[TripResult], agg: AggErrors
+) -> dict[str, dict[str, ErrorSample]]:
+    """Indiv-Prof and Agg-Prof-Final split by situation (issue 9 item 5), against the segment
+    truth at every metre: a pass's metre takes the situation the simulator labelled the car in
+    there; a segment's metre the situation of any pass over it (a lot loop, a ramp, a tight
+    turn is a place). Empty without per-sample truth."""
+    indiv: dict[str, ErrorSample] = {}
+    seg_codes: dict[str, np.ndarray] = {}
+    for r in results:
+        truth = world.series.get(r.trip_id)
+        if truth is None:
+            continue
+        for p in r.passes:
+            seg = world.network.segment(p.segment_id)
+            code = _pass_situation_points(p, truth, seg.length_m)
+            prev = seg_codes.get(p.segment_id)
+            seg_codes[p.segment_id] = code if prev is None else np.maximum(prev, code)
+            row = _pass_row(p, p.indiv_deg.astype(float), p.profile_step_m, seg.length_m)
+            pts = profile_points(row, p.profile_step_m, 1.0, seg.length_m)
+            true = _truth_points(world, p.segment_id, np.arange(pts.size) * 1.0)
+            _add_by_situation(indiv, pts, true, code[: pts.size])
+    aggregate: dict[str, ErrorSample] = {}
+    for sid, est in agg.estimates.items():
+        at_seg = seg_codes.get(sid)
+        if at_seg is None:
+            continue
+        x = np.arange(est.grade_deg.size) * est.step_m
+        true = _truth_points(world, sid, x)
+        k = np.full(est.grade_deg.size, -1, dtype=np.int64)
+        k[: min(at_seg.size, k.size)] = at_seg[: k.size]
+        _add_by_situation(aggregate, est.grade_deg, true, k, est.step_m)
+    return {"Indiv-Prof": indiv, "Agg-Prof-Final": aggregate} if seg_codes else {}
+
+
+def _add_by_situation(
+    out: dict[str, ErrorSample],
+    est_deg: np.ndarray,
+    true_deg: np.ndarray,
+    code: np.ndarray,
+    step_m: float = 1.0,
+) -> None:
+    out.setdefault("all", ErrorSample()).add(est_deg, true_deg, step_m)
+    for k, name in SITUATION_NAMES.items():
+        if (code == k).any():
+            out.setdefault(name, ErrorSample()).add(
+                np.where(code == k, est_deg, np.nan), true_deg, step_m
+            )
+
+
 @dataclass(frozen=True)
 class LevelVariant:
     """Which height sources a trip's level may use (issue 9: with and without each)."""
@@ -688,6 +761,11 @@ def evaluate_world(
         }
     # the trip-only profiles against the per-sample truth, by situation
     res["trip_only"] = {k: summary(v) for k, v in trip_only_errors(world, ok, base.signals).items()}
+    # ...and the passes on road segments, single-trip and aggregated
+    res["passes_by_situation"] = {
+        method: {k: summary(v) for k, v in by.items()}
+        for method, by in pass_situation_errors(world, ok, agg).items()
+    }
     # issue 9: the level with and without each height source
     res["levels"] = level_variants(world, params, ok, step)
     step("level variants")
@@ -807,6 +885,15 @@ def combine(per_world: list[dict[str, Any]]) -> dict[str, Any]:
         k for k in per_world[0].get("trip_only", {}) if all(k in w["trip_only"] for w in per_world)
     ]
     out["trip_only"] = {k: pool(["trip_only", k]) for k in names}
+    if all(w.get("passes_by_situation") for w in per_world):
+        out["passes_by_situation"] = {
+            method: {
+                k: pool(["passes_by_situation", method, k])
+                for k in by
+                if all(k in w["passes_by_situation"][method] for w in per_world)
+            }
+            for method, by in per_world[0]["passes_by_situation"].items()
+        }
     if all("levels" in w for w in per_world):
         out["levels"] = {
             name: {

@@ -335,6 +335,19 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         for k, v in (pooled.get("trip_only") or {}).items()
         if v
     ]
+    passes_by_situation = [
+        [
+            method,
+            k,
+            v.get("ae50_deg"),
+            v.get("ae90_deg"),
+            v.get("ge90_deg"),
+            v.get("evaluated_m"),
+        ]
+        for method, by in (pooled.get("passes_by_situation") or {}).items()
+        for k, v in by.items()
+        if v
+    ]
     m = pooled["methods"]
     gps = {
         key: {q: m[name].get(q) for q in ("ae50_deg", "ae90_deg")}
@@ -369,6 +382,7 @@ def write_report(results: dict[str, Any], out: Path) -> Path:
         gps=gps,
         levels=levels,
         trip_only=trip_only,
+        passes_by_situation=passes_by_situation,
         barometer_trips=sum(w.get("levels", {}).get("barometer_trips", 0) for w in worlds),
         n_trips_total=sum(w.get("levels", {}).get("trips", 0) for w in worlds),
     )

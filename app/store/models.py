@@ -151,6 +151,8 @@ class PassRow(Base):
     anchor_deg: Mapped[bytes] = mapped_column(LargeBinary())
     dem_grade_deg: Mapped[bytes] = mapped_column(LargeBinary())
     similarity: Mapped[bytes] = mapped_column(LargeBinary())
+    # moving time per profile bin; NULL for passes stored before it (drift then in distance)
+    moving_time_s: Mapped[bytes | None] = mapped_column(LargeBinary(), nullable=True)
 
     __table_args__ = (
         UniqueConstraint("trip_id", "algorithm_version", "pass_index"),

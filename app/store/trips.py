@@ -198,6 +198,7 @@ def pass_to_row(p: PassProduct, trip_id: str, version: str, index: int) -> PassR
         anchor_deg=encode_f32(p.anchor_deg),
         dem_grade_deg=encode_f32(p.dem_grade_deg),
         similarity=encode_f32(p.similarity),
+        moving_time_s=None if p.moving_time_s is None else encode_f32(p.moving_time_s),
     )
 
 
@@ -222,6 +223,7 @@ def row_to_pass(row: PassRow | Row[Any, *tuple[Any, ...]]) -> PassProduct:
         profile_step_m=row.profile_step_m,
         anchor_step_m=row.anchor_step_m,
         offset_deg=row.offset_deg,
+        moving_time_s=None if row.moving_time_s is None else decode_f32(row.moving_time_s),
     )
 
 

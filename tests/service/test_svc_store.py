@@ -71,6 +71,7 @@ def a_pass(trip_id: str, segment_id: str, n: int = 50) -> PassProduct:
         profile_i0=2,
         gyro_deg=gyro,
         time_s=np.arange(n, dtype=np.float32),
+        moving_time_s=np.minimum(np.arange(n, dtype=np.float32), 20.0),
         indiv_deg=gyro + 0.5,
         anchor_i0=0,
         anchor_deg=np.full(n // 10, np.nan, dtype=np.float32),
@@ -287,6 +288,23 @@ def test_results_are_replaced_not_duplicated(db: Database) -> None:
         original = a_pass("t1", rows[0].segment_id)
         np.testing.assert_array_equal(back.gyro_deg, original.gyro_deg)
         assert back.profile_i0 == 2 and back.time_s.dtype == np.float32
+        assert back.moving_time_s is not None and original.moving_time_s is not None
+        np.testing.assert_array_equal(back.moving_time_s, original.moving_time_s)
+
+
+def test_a_pass_without_moving_time_is_stored_and_read_without_it(db: Database) -> None:
+    """Passes stored before the moving time existed (NULL) come back without it, so their
+    drift stays linear in distance (`drift_corrected_pass`)."""
+    segs = import_grid(db)
+    add_device_and_trip(db)
+    old = a_pass("t1", segs[0])
+    old.moving_time_s = None
+    with db.unit_of_work() as s:
+        store_trips.replace_results(s, "t1", "v1", result_fields(), [old], utcnow())
+    with db.unit_of_work() as s:
+        (back,) = store_segments.aggregation_input(s, segs[0], "v1").passes
+        assert back.moving_time_s is None
+        np.testing.assert_array_equal(back.time_s, old.time_s)
 
 
 def test_aggregation_input_reads_processed_passes_with_offsets(db: Database) -> None:
@@ -299,6 +317,8 @@ def test_aggregation_input_reads_processed_passes_with_offsets(db: Database) -> 
     with db.unit_of_work() as s:
         inp = store_segments.aggregation_input(s, segs[0], "v1")
         assert len(inp.passes) == 1 and inp.offsets_deg == {"t1": 0.25}
+        moving = inp.passes[0].moving_time_s
+        assert moving is not None and float(moving.max()) == pytest.approx(20.0)
         assert inp.devices == {device_id}
         assert store_segments.aggregation_input(s, segs[0], "v2").passes == []
         assert store_segments.aggregation_input(s, segs[1], "v1").passes == []
