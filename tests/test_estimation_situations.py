@@ -241,3 +241,31 @@ def test_the_aggregate_uses_the_passes_moving_time() -> None:
         errs.append(float(np.nanmax(np.abs(est.grade_deg - true_pts)[slow])))
     assert errs[0] < 0.25, errs
     assert errs[1] > 2 * errs[0], errs
+
+
+def test_the_drift_follows_the_gyro_warm_up_in_the_slow_first_minute() -> None:
+    """The gyro's bias settles after the start (the simulator's turn-on transient: 0.15 deg/s
+    decaying over 30 s), while the car loops the lot and takes its ramp at 4 m/s before the
+    access road at 12 m/s. Eq. 7's knots every 600 m put the whole first 2 1/2 minutes in one
+    line of moving time; knots also every `max_knot_s` of moving time follow the warm-up."""
+    rng = np.random.default_rng(11)
+    step_m = 0.2
+    x = (np.arange(10000) + 0.5) * step_m  # 2 km
+    speed = np.where(x < 300.0, 4.0, 12.0)
+    t = np.cumsum(step_m / speed)
+    drift = -0.15 * 30.0 * (1.0 - np.exp(-t / 30.0))  # deg: the warm-up's integral
+    truth = 2.0 * np.sin(x / 40.0)
+    gyro = truth + drift
+    xa = (np.arange(1000) + 0.5) * 2.0
+    ta = np.interp(xa, x, t)
+    anchors = np.interp(xa, x, truth) + rng.normal(0.0, 0.3, xa.size)
+    g2 = gyro.reshape(-1, 10).mean(axis=1)
+    base = replace(DriftParams(), max_knot_s=0.0)
+    bounded = replace(DriftParams(), max_knot_s=30.0)
+    errs = []
+    for params in (base, bounded):
+        out = correct_profile(gyro, x, anchors, xa, g2, 2000.0, params, t, ta)
+        assert out is not None
+        errs.append(float(np.quantile(np.abs(out - truth)[x < 300.0], 0.9)))
+    assert errs[1] < 0.25, errs
+    assert errs[0] > 2 * errs[1], errs

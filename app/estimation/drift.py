@@ -9,6 +9,8 @@ anchors well posed, and one Huber reweighting against outlying anchors.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from app.estimation.params import DriftParams
@@ -107,6 +109,18 @@ def fit_drift_on_knots(
     return c
 
 
+def refine_knots(knots: np.ndarray, max_step: float) -> np.ndarray:
+    """(k',) `knots` (increasing) with knots added evenly inside every interval longer than
+    `max_step` (same unit), so that none is; `max_step` <= 0 leaves them as they are."""
+    if max_step <= 0 or knots.size < 2:
+        return knots
+    parts = [knots[:1]]
+    for a, b in itertools.pairwise(knots):
+        k = max(int(np.ceil((b - a) / max_step - 1e-9)), 1)
+        parts.append(np.linspace(a, b, k + 1)[1:])
+    return np.concatenate(parts)
+
+
 def correct_profile(
     profile_deg: np.ndarray,
     profile_x_m: np.ndarray,
@@ -129,7 +143,10 @@ def correct_profile(
         the gyro rate is zeroed at stops) of the profile and anchor bins, or None. With them
         the drift is linear in moving time between Eq. 7's knots (ours; `track.track_bins`):
         the gyro's residual bias integrates in time, so a car that creeps, stops briefly or
-        turns slowly gathers more drift per metre than a Eq. 7 line in distance can follow.
+        turns slowly gathers more drift per metre than a Eq. 7 line in distance can follow;
+        and the knots are no farther apart than `params.max_knot_s` of moving time, because the
+        bias itself changes in time (the warm-up after the start, falling in the slow first
+        minute of every trip: the parking lot, its ramp).
     Returns the corrected profile, or None without any usable anchor.
     """
     ok = np.isfinite(anchor_deg) & np.isfinite(gyro_at_anchor_deg)
@@ -156,6 +173,7 @@ def correct_profile(
             knots_t[0] = min(knots_t[0], float(ta.min()))
             knots_t[-1] = max(knots_t[-1], float(ta.max()))
             knots_t = knots_t[np.concatenate(([True], np.diff(knots_t) > 1e-3))]
+            knots_t = refine_knots(knots_t, params.max_knot_s)
             if knots_t.size >= 2:
                 vals = fit_drift_on_knots(
                     ta,

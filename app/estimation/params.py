@@ -125,6 +125,10 @@ class DriftParams:
     # Agg-Anch-Prof, Sec. 4.1.2 and 4.3): their stored moving time, when they have one
     pass_clock: Literal["moving_time", "distance"] = "moving_time"
     slope_prior_deg_per_s: float = 0.05  # the same prior per second of moving time
+    # with the drift in moving time, Eq. 7's knots are also no farther apart than this (s of
+    # moving time; 0: Eq. 7's knots alone): the residual bias changes in time (the gyro's
+    # warm-up after the start, its wander), and 600 m at walking pace is minutes
+    max_knot_s: float = 0.0
     anchor_sigma_deg: float = 0.4  # typical noise of one anchor snapshot
     huber_threshold_sigma: float = 1.5  # anchors further off (robust sigmas) are down-weighted
     # trip-only profile: pieces between stops shorter than this join their neighbour
