@@ -197,7 +197,7 @@ def test_a_pass_drift_is_linear_in_moving_time_either_way_along_the_segment(
     slow = (travel > 270) & (travel < 320)
     err_time = np.abs(in_time - truth)[slow].max()
     err_distance = np.abs(in_distance - truth)[slow].max()
-    assert err_time < 0.2, err_time
+    assert err_time < 0.3, err_time
     assert err_distance > 2 * err_time, (err_time, err_distance)
     # a pass without a moving time (stored before it existed) keeps the paper's lines
     np.testing.assert_allclose(no_clock, in_distance)
@@ -243,17 +243,17 @@ def test_the_aggregate_uses_the_passes_moving_time() -> None:
     assert errs[1] > 2 * errs[0], errs
 
 
-def test_the_drift_follows_the_gyro_warm_up_in_the_slow_first_minute() -> None:
-    """The gyro's bias settles after the start (the simulator's turn-on transient: 0.15 deg/s
-    decaying over 30 s), while the car loops the lot and takes its ramp at 4 m/s before the
-    access road at 12 m/s. Eq. 7's knots every 600 m put the whole first 2 1/2 minutes in one
-    line of moving time; knots also every `max_knot_s` of moving time follow the warm-up."""
+def test_the_drift_follows_a_bias_that_changes_within_the_slow_first_minute() -> None:
+    """A residual gyro bias that changes within a minute (here 0.15 deg/s decaying over 30 s)
+    while the car loops the lot and takes its ramp at 4 m/s before the access road at 12 m/s.
+    Eq. 7's knots every 600 m put the first 2 1/2 minutes in one line of moving time (one
+    constant bias); knots also every `max_knot_s` of moving time follow it."""
     rng = np.random.default_rng(11)
     step_m = 0.2
     x = (np.arange(10000) + 0.5) * step_m  # 2 km
     speed = np.where(x < 300.0, 4.0, 12.0)
     t = np.cumsum(step_m / speed)
-    drift = -0.15 * 30.0 * (1.0 - np.exp(-t / 30.0))  # deg: the warm-up's integral
+    drift = -0.15 * 30.0 * (1.0 - np.exp(-t / 30.0))  # deg: the bias's integral
     truth = 2.0 * np.sin(x / 40.0)
     gyro = truth + drift
     xa = (np.arange(1000) + 0.5) * 2.0

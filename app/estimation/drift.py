@@ -5,6 +5,12 @@ wind_drift = max(R_L / 3, max(D_anch)) (Eq. 7). Here the windowed lines are join
 continuous piecewise-linear drift with knots every wind_drift (a line per window whose ends
 agree), fitted by least squares with a light curvature penalty that keeps windows without
 anchors well posed, and one Huber reweighting against outlying anchors.
+
+Ours: given each bin's moving time (the clock stopped at the stops, where the gyro rate is
+zeroed), the drift is linear in moving time between the knots, and knots are added so that none
+is more than `DriftParams.max_knot_s` of moving time from the next (a residual gyro bias
+integrates in time and itself wanders in time). The trip's own track and its passes on road
+segments share this (`track.track_bins`, `passes.drift_corrected_pass`).
 """
 
 from __future__ import annotations
@@ -145,8 +151,8 @@ def correct_profile(
         the gyro's residual bias integrates in time, so a car that creeps, stops briefly or
         turns slowly gathers more drift per metre than a Eq. 7 line in distance can follow;
         and the knots are no farther apart than `params.max_knot_s` of moving time, because the
-        bias itself changes in time (the warm-up after the start, falling in the slow first
-        minute of every trip: the parking lot, its ramp).
+        residual bias itself wanders in time between two stops (Eq. 7's 600 m are minutes at
+        walking pace: a parking-lot loop, a ramp).
     Returns the corrected profile, or None without any usable anchor.
     """
     ok = np.isfinite(anchor_deg) & np.isfinite(gyro_at_anchor_deg)

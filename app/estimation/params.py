@@ -126,9 +126,10 @@ class DriftParams:
     pass_clock: Literal["moving_time", "distance"] = "moving_time"
     slope_prior_deg_per_s: float = 0.05  # the same prior per second of moving time
     # with the drift in moving time, Eq. 7's knots are also no farther apart than this (s of
-    # moving time; 0: Eq. 7's knots alone): the residual bias changes in time (the gyro's
-    # warm-up after the start, its wander), and 600 m at walking pace is minutes
-    max_knot_s: float = 0.0
+    # moving time; 0: Eq. 7's knots alone): the residual bias between two stops wanders in
+    # time, and Eq. 7's 600 m at walking pace are minutes (tuning seeds: 15-20 s best, 30 s
+    # half the gain, 60 s little; docs/method.md)
+    max_knot_s: float = 20.0
     anchor_sigma_deg: float = 0.4  # typical noise of one anchor snapshot
     huber_threshold_sigma: float = 1.5  # anchors further off (robust sigmas) are down-weighted
     # trip-only profile: pieces between stops shorter than this join their neighbour
