@@ -5,9 +5,17 @@ wind_drift = max(R_L / 3, max(D_anch)) (Eq. 7). Here the windowed lines are join
 continuous piecewise-linear drift with knots every wind_drift (a line per window whose ends
 agree), fitted by least squares with a light curvature penalty that keeps windows without
 anchors well posed, and one Huber reweighting against outlying anchors.
+
+Ours: given each bin's moving time (the clock stopped at the stops, where the gyro rate is
+zeroed), the drift is linear in moving time between the knots, and knots are added so that none
+is more than `DriftParams.max_knot_s` of moving time from the next (a residual gyro bias
+integrates in time and itself wanders in time). The trip's own track and its passes on road
+segments share this (`track.track_bins`, `passes.drift_corrected_pass`).
 """
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 
@@ -107,6 +115,18 @@ def fit_drift_on_knots(
     return c
 
 
+def refine_knots(knots: np.ndarray, max_step: float) -> np.ndarray:
+    """(k',) `knots` (increasing) with knots added evenly inside every interval longer than
+    `max_step` (same unit), so that none is; `max_step` <= 0 leaves them as they are."""
+    if max_step <= 0 or knots.size < 2:
+        return knots
+    parts = [knots[:1]]
+    for a, b in itertools.pairwise(knots):
+        k = max(int(np.ceil((b - a) / max_step - 1e-9)), 1)
+        parts.append(np.linspace(a, b, k + 1)[1:])
+    return np.concatenate(parts)
+
+
 def correct_profile(
     profile_deg: np.ndarray,
     profile_x_m: np.ndarray,
@@ -129,7 +149,10 @@ def correct_profile(
         the gyro rate is zeroed at stops) of the profile and anchor bins, or None. With them
         the drift is linear in moving time between Eq. 7's knots (ours; `track.track_bins`):
         the gyro's residual bias integrates in time, so a car that creeps, stops briefly or
-        turns slowly gathers more drift per metre than a Eq. 7 line in distance can follow.
+        turns slowly gathers more drift per metre than a Eq. 7 line in distance can follow;
+        and the knots are no farther apart than `params.max_knot_s` of moving time, because the
+        residual bias itself wanders in time between two stops (Eq. 7's 600 m are minutes at
+        walking pace: a parking-lot loop, a ramp).
     Returns the corrected profile, or None without any usable anchor.
     """
     ok = np.isfinite(anchor_deg) & np.isfinite(gyro_at_anchor_deg)
@@ -156,6 +179,7 @@ def correct_profile(
             knots_t[0] = min(knots_t[0], float(ta.min()))
             knots_t[-1] = max(knots_t[-1], float(ta.max()))
             knots_t = knots_t[np.concatenate(([True], np.diff(knots_t) > 1e-3))]
+            knots_t = refine_knots(knots_t, params.max_knot_s)
             if knots_t.size >= 2:
                 vals = fit_drift_on_knots(
                     ta,
