@@ -60,6 +60,7 @@ NON_DEFAULTS: dict[str, tuple[str, Any]] = {
     "ROADGRADE_READ_STATEMENT_CACHE": ("0", "store.read_statement_cache"),
     "ROADGRADE_READ_MEMO_MB": ("8.5", "store.read_memo_mb"),
     "ROADGRADE_READ_MEMO_TTL_S": ("12", "store.read_memo_ttl_s"),
+    "ROADGRADE_READ_MEMO_STALE_S": ("7", "store.read_memo_stale_s"),
     "ROADGRADE_READ_MAX_AGE_S": ("5", "api.read_max_age_s"),
     "ROADGRADE_API_THREADS": ("6", "api.api_threads"),
     "ROADGRADE_PLAUSIBILITY_MAX_SPEED_MPS": ("40", "plausibility.max_speed_mps"),
