@@ -180,3 +180,31 @@ def test_a_pass_level_is_applied_after_a_slip_and_not_for_barometer_noise() -> N
     # no slip prior: the barometer's level as it is
     no_slip = HeightParams(pass_slip_prior=0.0)
     assert slip_shrunk_level_deg(0.06, 0.02, no_slip) == 0.06
+
+
+def test_a_pass_level_from_a_fast_barometer_does_not_rest_on_its_end_samples() -> None:
+    """A 25 Hz barometer with centimetres of white noise under a one-minute pass: the pass's
+    level must not move with a few milliseconds of jitter in the profile's time grid (the
+    Gauss-Markov whitening of samples 40 ms apart trusts their differences to millimetres, so
+    unbinned the fit is the first sample against the last). Binned (the default) the spread
+    over eight jitters is below 0.01 deg; unbinned (`pass_barometer_bin_s` = 0) it was 0.07 deg
+    here, and tenths of a degree on simulated passes with a stop."""
+    from app.estimation.height import pass_level_deg
+
+    rng = np.random.default_rng(3)
+    step_m, speed_mps = 0.2, 10.0
+    x = np.arange(3000) * step_m  # 600 m
+    true_deg = 2.0 + 1.5 * np.sin(2 * np.pi * x / 400.0)
+    t0 = 1.0e9
+    t_bins = t0 + x / speed_mps
+    height = np.cumsum(np.sin(np.radians(true_deg))) * step_m
+    tb = np.arange(t0, t_bins[-1], 0.04)
+    hb = np.interp(tb, t_bins, height) + 7.0 + rng.normal(0.0, 0.04, tb.size)
+    params = HeightParams()
+    deltas = []
+    for _ in range(8):
+        jitter = rng.normal(0.0, 0.003, t_bins.size)
+        fit = pass_level_deg(true_deg, t_bins + jitter, step_m, tb, hb, params)
+        assert fit is not None
+        deltas.append(fit[0])
+    assert float(np.ptp(deltas)) < 0.02 and abs(float(np.mean(deltas))) < 0.05, deltas

@@ -51,8 +51,9 @@ def estimate_cmd(
     """
     from app.trips.prefetch import TripPrefetch
 
-    # The first file is read and gunzipped in a thread while the estimation modules import.
-    prefetch = TripPrefetch(trips)
+    # The files are read and parsed by a reader process (one trip ahead) while this one
+    # imports the estimation modules and then estimates (app.trips.prefetch).
+    prefetch = TripPrefetch(trips, parse=True)
     from app.estimation.batch import run_batch
     from app.estimation.config import load_params
     from app.estimation.export import (

@@ -12,7 +12,7 @@ from app.estimation.params import EstimationParams
 from app.estimation.passes import DemSegmentCache
 from app.estimation.pipeline import estimate_trip
 from app.estimation.products import PassProduct, SegmentEstimate, TripResult
-from app.trips import TripError, parse_trip_bytes
+from app.trips import Trip, TripError, parse_trip_bytes
 from app.trips.prefetch import TripPrefetch
 
 if TYPE_CHECKING:
@@ -47,7 +47,7 @@ def run_batch(
             try:
                 if isinstance(data, TripError):
                     raise data
-                trip = parse_trip_bytes(data)
+                trip = data if isinstance(data, Trip) else parse_trip_bytes(data)
             except TripError as exc:
                 out.failed[name] = str(exc)
                 if on_trip:

@@ -19,6 +19,50 @@ def bin_mean(
     return mean, cnt
 
 
+def bin_means_bridged(
+    pos: np.ndarray, ok: np.ndarray, n_bins: int, *values: np.ndarray
+) -> list[np.ndarray]:
+    """`bin_mean` of each of `values` over the bins of `pos`, with the empty bins that two
+    consecutive usable samples step over filled by linear interpolation between them.
+
+    pos : (n,) sample positions in bin units (bin b covers [b, b + 1)), in sample order (the
+    order the car drove them: increasing or decreasing). ok : (n,) usable samples. values :
+    (n,) arrays. Returns one (n_bins,) array per value, NaN where no sample is and none was
+    stepped over. A car at 25 m/s moves 0.5 m between samples at 50 Hz, so 0.2 m bins would
+    otherwise be empty one in two; a gap in the usable samples (a stop's trim, a raw-stream
+    gap) is not bridged, because only consecutive usable samples are.
+    """
+    idx = np.floor(pos).astype(np.int64)
+    idx[~ok] = -1
+    out = []
+    counts = None
+    for v in values:
+        mean, cnt = bin_mean(idx, v, n_bins)
+        counts = cnt if counts is None else counts
+        out.append(mean)
+    if counts is None or idx.size < 2:
+        return out
+    b0, b1 = idx[:-1], idx[1:]
+    step = b1 - b0
+    pair = ok[:-1] & ok[1:] & (np.abs(step) > 1)
+    for v in values:
+        pair &= np.isfinite(v[:-1]) & np.isfinite(v[1:])
+    sel = np.flatnonzero(pair)
+    if sel.size == 0:
+        return out
+    k = np.abs(step[sel]) - 1  # empty bins strictly between the pair's two bins
+    rep = np.repeat(sel, k)
+    within = np.arange(rep.size) - np.repeat(np.cumsum(k) - k, k) + 1
+    bins = b0[rep] + np.sign(step[rep]) * within
+    frac = (bins + 0.5 - pos[rep]) / (pos[rep + 1] - pos[rep])
+    fill = (bins >= 0) & (bins < n_bins)
+    fill[fill] = counts[bins[fill]] == 0
+    bins, rep, frac = bins[fill], rep[fill], frac[fill]
+    for mean, v in zip(out, values, strict=True):
+        mean[bins] = v[rep] + frac * (v[rep + 1] - v[rep])
+    return out
+
+
 def coarse_mean(
     fine: np.ndarray, fine_i0: int, factor: int, coarse_i0: int, n_coarse: int
 ) -> np.ndarray:

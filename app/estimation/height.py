@@ -651,6 +651,9 @@ def pass_level_deg(
     if float(sb[-1] - sb[0]) < params.pass_min_length_m:
         return None
     y = barometer_height_m[inside] - np.interp(tb, t, h)
+    tb, (sb, y) = _bin_rows(tb, [sb, y], params.pass_barometer_bin_s)
+    if tb.size < 2:
+        return None
     X = np.column_stack([np.ones(tb.size), -np.radians(1.0) * sb])
     block = _Block(
         "barometer",

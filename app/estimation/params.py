@@ -27,6 +27,11 @@ class PreprocessParams:
 
     rate_hz: float = 200.0  # uniform timeline (the paper's sampling rate)
     lowpass_cutoff_hz: float = 4.0  # 2nd-order zero-phase Butterworth on accelerometer and gyro
+    # the low-passed timeline is kept at this rate (every rate_hz / estimation_rate_hz-th
+    # sample; a whole divisor of rate_hz): the signal has nothing left above a few Hz, so every
+    # later step runs on a quarter of the samples. The parameters' sample counts
+    # (`min_forward_samples`, `min_samples_per_bin`, `min_pass_samples`) are counted at rate_hz.
+    estimation_rate_hz: float = 50.0
     speed_lowpass_cutoff_hz: float = 0.5  # OBD-II speed (10 Hz) before differentiation
     gps_speed_lowpass_cutoff_hz: float = 0.2  # GNSS Doppler speed (1 Hz), after outlier removal
     max_obd_clock_offset_s: float = 5.0  # search range for the OBD-to-phone clock offset
@@ -50,6 +55,27 @@ class PreprocessParams:
     obd_clock_refine_s: float = 0.8  # the fine search (and accepted change) is +- this
     obd_clock_refine_rate_hz: float = 50.0  # the fine correlation runs at about this rate
     obd_clock_highpass_hz: float = 0.05  # removes the grade's share of the forward force
+
+    def __post_init__(self) -> None:
+        _ = self.decimation  # validates
+
+    @property
+    def decimation(self) -> int:
+        """The whole factor from `rate_hz` to `estimation_rate_hz` (1: none). ValueError when it
+        is not whole or would leave the low-pass's band too close to the new Nyquist rate."""
+        ratio = self.rate_hz / self.estimation_rate_hz
+        step = round(ratio)
+        if step < 1 or abs(ratio - step) > 1e-9:
+            raise ValueError(
+                f"preprocess.estimation_rate_hz ({self.estimation_rate_hz:g}) must divide "
+                f"preprocess.rate_hz ({self.rate_hz:g}) by a whole number"
+            )
+        if self.estimation_rate_hz < 5.0 * self.lowpass_cutoff_hz:
+            raise ValueError(
+                f"preprocess.estimation_rate_hz ({self.estimation_rate_hz:g}) must be at least "
+                f"5x preprocess.lowpass_cutoff_hz ({self.lowpass_cutoff_hz:g})"
+            )
+        return step
 
 
 @dataclass(frozen=True)
@@ -274,6 +300,11 @@ class HeightParams:
     pass_min_length_m: float = 60.0
     pass_barometer_sigma_m: float = 0.15  # over a pass: noise and a little wander
     pass_barometer_tau_s: float = 60.0
+    # the pass's barometer samples averaged into bins of this length first: the Gauss-Markov
+    # whitening of samples much closer than tau trusts their differences to millimetres, so
+    # without it the fit rests on the pass's first and last samples and a 25 Hz barometer's
+    # white noise (and the profile's time grid) moves the level by tenths of a degree
+    pass_barometer_bin_s: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -8,14 +8,14 @@ drift-corrected against its own offset-corrected anchors (Sec. 4.1.2).
 
 from __future__ import annotations
 
-from collections.abc import MutableMapping
+from collections.abc import Callable, MutableMapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from app.estimation.drift import correct_profile
-from app.estimation.grid import bin_mean, coarse_mean
+from app.estimation.grid import bin_mean, bin_means_bridged, coarse_mean
 from app.estimation.offset import high_similarity_regions, paper_offset, similarity
 from app.estimation.params import EstimationParams
 from app.estimation.products import PassProduct
@@ -116,6 +116,7 @@ def pass_products(
     offset_deg: float,
     params: EstimationParams,
     moving_time_s: np.ndarray | None = None,
+    samples: Callable[[int], int] = int,
 ) -> list[PassProduct]:
     """One `PassProduct` per matched pass with enough usable samples.
 
@@ -128,6 +129,7 @@ def pass_products(
         where the gyro rate is zeroed; `track.moving_clock`), or None (no `moving_time_s` on
         the passes, their drift linear in distance).
     cache : DEM grades per segment, or None without a DEM (then no similarity).
+    samples : a parameter's sample count at the timeline's rate (`Timeline.samples`).
     offset_deg : the trip's offset (Sec. 4.2) in its direction of travel.
 
     A pass is dropped with fewer than `aggregation.min_pass_samples` usable samples or shorter
@@ -140,7 +142,7 @@ def pass_products(
     for mp in match.passes:
         sl = slice(mp.start, mp.stop)
         use_p = use[sl]
-        if use_p.sum() < params.aggregation.min_pass_samples:
+        if use_p.sum() < samples(params.aggregation.min_pass_samples):
             continue
         seg = network.segments[mp.segment_index]
         d = match.distance_m[sl]
@@ -148,24 +150,25 @@ def pass_products(
         ok = use_p & np.isfinite(d)
         if not ok.any():
             continue
-        pidx = np.floor(np.clip(d, 0.0, seg.length_m - 1e-6) / ps).astype(np.int64)
+        pos = np.clip(d, 0.0, seg.length_m - 1e-6) / ps
+        pidx = np.floor(pos).astype(np.int64)
         i0 = int(pidx[ok].min())
         n = int(pidx[ok].max()) - i0 + 1
         if n * ps < params.matching.min_pass_m:
             continue
-        loc = np.where(ok, pidx - i0, -1)
-        gyro, _ = bin_mean(loc, sign * gyro_pitch_deg[sl], n)
         tt = t_s[sl]
-        tbin, _ = bin_mean(loc, tt - tt[0], n)
-        mbin = None
+        series = [sign * gyro_pitch_deg[sl], tt - tt[0]]
         if moving_time_s is not None:
             mt = moving_time_s[sl]
-            mbin, _ = bin_mean(loc, mt - mt[0], n)
+            series.append(mt - mt[0])
+        gyro, tbin, *rest = bin_means_bridged(np.where(ok, pos - i0, -1.0), ok, n, *series)
+        mbin = rest[0] if rest else None
         aidx = np.floor(np.clip(d, 0.0, seg.length_m - 1e-6) / asz).astype(np.int64)
         j0 = i0 // factor
         m = (i0 + n - 1) // factor - j0 + 1
         aloc = np.where(ok & stable[sl], aidx - j0, -1)
-        anchors, _ = bin_mean(aloc, sign * acc_pitch_deg[sl], m, params.anchors.min_samples_per_bin)
+        min_anchor = samples(params.anchors.min_samples_per_bin)
+        anchors, _ = bin_mean(aloc, sign * acc_pitch_deg[sl], m, min_anchor)
         dem_grade = np.full(m, np.nan)
         if cache is not None:
             dem_grade_full = cache.grade(network, mp.segment_index)

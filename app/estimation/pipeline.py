@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -239,7 +239,17 @@ def align_phone(s: TripState) -> TripState:
     """
     tl = s.timeline
     s.alignment = align(
-        tl.t_s, tl.acc, tl.gyro, s.speed_mps, s.accel_mps2, tl.rate_hz, s.params.alignment, s.stops
+        tl.t_s,
+        tl.acc,
+        tl.gyro,
+        s.speed_mps,
+        s.accel_mps2,
+        tl.rate_hz,
+        replace(
+            s.params.alignment,
+            min_forward_samples=tl.samples(s.params.alignment.min_forward_samples),
+        ),
+        s.stops,
     )
     s.stationary = s.alignment.stationary_mask(tl.t_s.size)
     s.moving_clock = moving_clock(s.alignment.stops, tl.t_s.size, tl.rate_hz)
@@ -398,7 +408,7 @@ def profile_track(s: TripState) -> TripState:
         p.drift,
         p.aggregation.profile_bin_m,
         p.anchors.bin_m,
-        p.anchors.min_samples_per_bin,
+        s.timeline.samples(p.anchors.min_samples_per_bin),
         s.moving_clock,
     )
     return s
@@ -531,6 +541,7 @@ def cut_passes(s: TripState) -> TripState:
         s.offset_deg,
         s.params,
         np.interp(s.timeline.t_s - s.timeline.t_s[0], *s.moving_clock),
+        s.timeline.samples,
     )
     if s.offset_method == "paper" and cache is not None:
         paper_offsets_per_pass(s.passes, s.params)

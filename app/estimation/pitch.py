@@ -86,7 +86,7 @@ def roll_estimate(
     straight driving either side.
     """
     acc_roll = np.arctan2(-(sig.f[:, 0] - sig.lateral_mps2), sig.f[:, 2])
-    gyro_roll = np.cumsum(sig.w[:, 1]) / sig.rate_hz
+    gyro_roll = integrate(sig.w[:, 1], sig.rate_hz)
     cutoff = 1.0 / (2 * np.pi * time_constant_s)
     if speed_sigma_mps <= 0:
         return gyro_roll + lowpass_slow(acc_roll - gyro_roll, cutoff, sig.rate_hz)
@@ -100,7 +100,16 @@ def roll_estimate(
 def gyro_pitch(sig: VehicleSignals, roll_rad: np.ndarray) -> np.ndarray:
     """Eq. 1 with roll coupling: integrated pitch (deg) from the first sample (arbitrary level)."""
     rate = sig.w[:, 0] * np.cos(roll_rad) + sig.w[:, 2] * np.sin(roll_rad)
-    return np.degrees(np.cumsum(rate) / sig.rate_hz)
+    return np.degrees(integrate(rate, sig.rate_hz))
+
+
+def integrate(rate: np.ndarray, rate_hz: float) -> np.ndarray:
+    """(n,) trapezoidal running integral of (n,) samples at `rate_hz`, 0 at the first sample
+    (a plain cumulative sum runs half a sample ahead: 10 ms at 50 Hz)."""
+    out = np.empty(rate.size)
+    out[0] = 0.0
+    np.cumsum(0.5 * (rate[1:] + rate[:-1]), out=out[1:])
+    return out / rate_hz
 
 
 def accel_pitch(sig: VehicleSignals) -> np.ndarray:

@@ -4,6 +4,7 @@ and the OBD-to-phone clock offset.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,10 +33,18 @@ class Timeline:
     acc: np.ndarray
     gyro: np.ndarray
     valid: np.ndarray
+    # the rate the parameters' sample counts are counted at (`PreprocessParams.rate_hz`); 0:
+    # rate_hz
+    count_rate_hz: float = 0.0
 
     @property
     def dt_s(self) -> float:
         return 1.0 / self.rate_hz
+
+    def samples(self, count: int) -> int:
+        """A parameter's sample count (at `count_rate_hz`) at this timeline's rate, >= 1."""
+        ratio = self.rate_hz / (self.count_rate_hz or self.rate_hz)
+        return max(1, math.ceil(count * ratio - 1e-9))
 
 
 def lowpass(
@@ -135,7 +144,11 @@ def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
     valid = _gap_mask(acc.t_s, t, params.max_gap_s) & _gap_mask(gyro.t_s, t, params.max_gap_s)
     a = lowpass(a, params.lowpass_cutoff_hz, params.rate_hz)
     g = lowpass(g, params.lowpass_cutoff_hz, params.rate_hz)
-    return Timeline(t, params.rate_hz, a, g, valid)
+    step = params.decimation
+    if step > 1:
+        # the zero-phase low-pass is the anti-alias filter: nothing above ~4 Hz is left to fold
+        t, a, g, valid = t[::step].copy(), a[::step].copy(), g[::step].copy(), valid[::step].copy()
+    return Timeline(t, params.rate_hz / step, a, g, valid, params.rate_hz)
 
 
 def gps_speed(gps: GpsSeries, params: PreprocessParams) -> tuple[np.ndarray, np.ndarray]:

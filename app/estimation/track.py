@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.estimation.drift import correct_profile
-from app.estimation.grid import bin_mean, coarse_mean
+from app.estimation.grid import bin_mean, bin_means_bridged, coarse_mean
 from app.estimation.params import DriftParams, EndsParams
 
 
@@ -135,10 +135,7 @@ def track_bins(
     n = int(total / step_m) + 1
     factor = round(anchor_step_m / step_m)
     m = int(np.ceil(n / factor))
-    idx = np.floor(odometer_m / step_m).astype(np.int64)
-    idx[~use] = -1
-    g_bins, _ = bin_mean(idx, gyro_deg, n)
-    t_bins, _ = bin_mean(idx, t_s - t_s[0], n)
+    g_bins, t_bins = bin_means_bridged(odometer_m / step_m, use, n, gyro_deg, t_s - t_s[0])
     aidx = np.floor(odometer_m / anchor_step_m).astype(np.int64)
     aidx[~(use & stable)] = -1
     a_bins, _ = bin_mean(aidx, acc_deg, m, min_samples_per_bin)

@@ -1,30 +1,67 @@
-"""Trip files read ahead in a background thread, for batches (`roadgrade estimate`).
+"""Trip files read ahead of the estimation, for batches (`roadgrade estimate`).
 
-Reading a file and gunzipping it release the GIL, so a thread doing both for the next trip
-overlaps the work of the main thread: the estimation modules' imports before the first trip,
-the previous trip's estimation after it. Only the bytes are read ahead (JSON parsing holds the
-GIL and would only take turns with the main thread); at most `ahead` documents wait in memory.
+Two ways, the same iteration:
+
+- **A reader process** (`parse=True`, on Linux, when the caller has no other thread yet): one
+  child forked at construction reads, gunzips and parses (`parse_trip_bytes`) every file in
+  turn and hands each `Trip` back through a pipe, pickled. JSON parsing holds the GIL, so only
+  another process can parse while this one works: before the first trip, while the estimation
+  modules import; after it, the next trip while this one is estimated (a batch keeps both
+  cores busy). The pipe holds one message, so the reader is at most one trip ahead.
+- **A reader thread** (otherwise): the file read and the gunzip, which release the GIL, run
+  in a daemon thread; the caller parses the bytes.
+
+A file that cannot be read or parsed gives its `TripError` in its place; the iteration goes
+on. Nothing is lost: a reader that dies raises `RuntimeError` naming the file it was on.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import pickle
 import queue
+import signal
+import struct
+import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-from app.trips.parse import DEFAULT_LIMITS, TripError, TripLimits, read_trip_file
+from app.trips.model import Trip
+from app.trips.parse import DEFAULT_LIMITS, TripError, TripLimits, parse_trip_bytes, read_trip_file
 
 _DONE = object()
+_HEADER = struct.Struct("<Q")  # length of the pickled message that follows
+
+Item = tuple[str, bytes | Trip | TripError]
+
+
+def _read_one(path: str, limits: TripLimits, parse: bool) -> bytes | Trip | TripError:
+    try:
+        data = read_trip_file(path, limits)
+        return parse_trip_bytes(data, limits) if parse else data
+    except TripError as exc:
+        return exc
+    except Exception as exc:  # reported in the trip's place
+        return TripError("file", f"cannot read {path}: {exc}")
+
+
+def fork_available() -> bool:
+    """A reader process can be forked safely here: Linux, and no thread but the caller's
+    (a fork copies locks that other threads might hold)."""
+    return sys.platform == "linux" and hasattr(os, "fork") and threading.active_count() == 1
 
 
 class TripPrefetch:
-    """Iterate ``(path, bytes or TripError)`` over `paths` in order, each file read (and
-    gunzipped) by `read_trip_file` in one daemon thread started at construction.
+    """Iterate ``(path, Trip | bytes | TripError)`` over `paths` in order.
 
-    A file that cannot be read gives its `TripError` in its place; the iteration goes on.
-    Iterate once. `close()` (or leaving a ``with`` block) stops the thread after the file it
-    is reading.
+    parse : hand back parsed `Trip`s, from a reader process when `fork_available()`; else
+        (and with ``parse=False``) the documents' bytes, read and gunzipped by a thread, for
+        the caller to parse.
+    ahead : documents the thread may hold ready (the process is one ahead).
+
+    Iterate once. `close()` (or leaving a ``with`` block) stops the reader.
     """
 
     def __init__(
@@ -32,27 +69,112 @@ class TripPrefetch:
         paths: Sequence[str | Path],
         limits: TripLimits = DEFAULT_LIMITS,
         ahead: int = 1,
+        parse: bool = False,
     ) -> None:
         self.paths = [str(p) for p in paths]
-        self._queue: queue.Queue[object] = queue.Queue(maxsize=max(1, ahead))
-        self._stop = threading.Event()
-        self._thread = threading.Thread(
-            target=self._run, args=(limits,), name="trip-prefetch", daemon=True
-        )
-        self._thread.start()
+        self._limits = limits
+        self._pid = 0
+        self._fd = -1
+        self._next = 0  # index of the next path expected from the reader process
+        self._finished = False
+        self._thread: threading.Thread | None = None
+        if parse and fork_available() and self.paths:
+            self._start_process()
+        else:
+            self._queue: queue.Queue[object] = queue.Queue(maxsize=max(1, ahead))
+            self._stop = threading.Event()
+            self._thread = threading.Thread(
+                target=self._run, args=(limits,), name="trip-prefetch", daemon=True
+            )
+            self._thread.start()
+
+    @property
+    def in_process(self) -> bool:
+        """True when a reader process parses the trips."""
+        return self._pid > 0
+
+    # --- the reader process ------------------------------------------------------------------
+
+    def _start_process(self) -> None:
+        read_fd, write_fd = os.pipe()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            code = 1
+            try:
+                os.close(read_fd)
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                self._serve(write_fd)
+                code = 0
+            finally:
+                os._exit(code)
+        os.close(write_fd)
+        self._pid, self._fd = pid, read_fd
+
+    def _serve(self, fd: int) -> None:
+        with os.fdopen(fd, "wb", buffering=0) as out:
+            for path in self.paths:
+                got = _read_one(path, self._limits, parse=True)
+                if isinstance(got, TripError):
+                    message: tuple[object, ...] = ("error", path, got.field, got.message)
+                else:
+                    message = ("trip", path, got)
+                blob = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+                out.write(_HEADER.pack(len(blob)))
+                view = memoryview(blob)
+                while view:
+                    n = out.write(view)
+                    view = view[n or 0 :]
+
+    def _read_exact(self, n: int) -> bytearray | None:
+        buf = bytearray(n)
+        view = memoryview(buf)
+        got = 0
+        while got < n:
+            k = os.readv(self._fd, [view[got:]])
+            if k == 0:
+                return None
+            got += k
+        return buf
+
+    def _next_from_process(self) -> Item:
+        if self._next >= len(self.paths):
+            self._finished = True
+            self._reap()
+            raise StopIteration
+        path = self.paths[self._next]
+        head = self._read_exact(_HEADER.size)
+        body = None if head is None else self._read_exact(_HEADER.unpack(head)[0])
+        if body is None:
+            status = self._reap()
+            raise RuntimeError(f"the trip reader process ended early ({status}) on {path}")
+        message = pickle.loads(body)
+        self._next += 1
+        if message[0] == "error":
+            return message[1], TripError(message[2], message[3])
+        return message[1], message[2]
+
+    def _reap(self) -> str:
+        if self._pid <= 0:
+            return "not running"
+        try:
+            _, status = os.waitpid(self._pid, 0)
+        except ChildProcessError:
+            return "already reaped"
+        finally:
+            self._pid = -1
+        if os.WIFSIGNALED(status):
+            return f"killed by signal {os.WTERMSIG(status)}"
+        return f"exit code {os.waitstatus_to_exitcode(status)}"
+
+    # --- the reader thread -------------------------------------------------------------------
 
     def _run(self, limits: TripLimits) -> None:
         for path in self.paths:
             if self._stop.is_set():
                 return
-            got: bytes | TripError
-            try:
-                got = read_trip_file(path, limits)
-            except TripError as exc:
-                got = exc
-            except Exception as exc:  # reported in the trip's place
-                got = TripError("file", f"cannot read {path}: {exc}")
-            if not self._put((path, got)):
+            if not self._put((path, _read_one(path, limits, parse=False))):
                 return
         self._put(_DONE)
 
@@ -65,12 +187,8 @@ class TripPrefetch:
                 continue
         return False
 
-    def __iter__(self) -> TripPrefetch:
-        return self
-
-    def __next__(self) -> tuple[str, bytes | TripError]:
-        # A method, not a generator: no frame keeps the last document alive while the caller
-        # works on it.
+    def _next_from_thread(self) -> Item:
+        assert self._thread is not None
         while True:
             try:
                 item = self._queue.get(timeout=0.5)
@@ -83,12 +201,40 @@ class TripPrefetch:
                 raise StopIteration
             return item  # type: ignore[return-value]
 
+    # --- both --------------------------------------------------------------------------------
+
+    def __iter__(self) -> TripPrefetch:
+        return self
+
+    def __next__(self) -> Item:
+        # A method, not a generator: no frame keeps the last document alive while the caller
+        # works on it.
+        if self._thread is None:
+            if self._finished or self._pid < 0:
+                raise StopIteration
+            return self._next_from_process()
+        return self._next_from_thread()
+
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join(timeout=5.0)
+            return
+        if self._pid > 0:
+            if self._next < len(self.paths):  # stopped early: the reader is not needed
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(self._pid, signal.SIGTERM)
+            self._reap()
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
 
     def __enter__(self) -> TripPrefetch:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def __del__(self) -> None:
+        if getattr(self, "_pid", 0) > 0 or getattr(self, "_fd", -1) >= 0:
+            self.close()
