@@ -224,6 +224,8 @@ class _Block:
     w: np.ndarray = field(default_factory=lambda: np.zeros(0))  # robust weights
     # the whitened rows of the last observations kept: (keep mask's bytes, X, y)
     _rows: tuple[bytes, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    # the random field's covariance (k, k) between all the observations, once
+    _field: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.w.size != self.y.size:
@@ -245,14 +247,25 @@ class _Block:
         self._rows = (key, Xw, yw)
         return Xw, yw
 
+    def field_covariance(self) -> np.ndarray:
+        """(k, k) squared-exponential covariance (m^2) of the field between the observations
+        at `xy_m`, computed once (the robust rounds only drop rows of it)."""
+        if self._field is None:
+            assert self.xy_m is not None
+            x, y = self.xy_m[:, 0], self.xy_m[:, 1]
+            d2 = np.subtract.outer(x, x)
+            d2 *= d2
+            dy = np.subtract.outer(y, y)
+            d2 += dy * dy
+            self._field = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
+        return self._field
+
     def _whiten(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         X, y, sig = self.X[keep], self.y[keep], self.sigma[keep]
         if self.xy_m is not None:
             from scipy.linalg import solve_triangular
 
-            xy = self.xy_m[keep]
-            d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1)
-            K = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
+            K = self.field_covariance()[np.ix_(keep, keep)]
             K[np.diag_indices_from(K)] += sig**2
             L = np.linalg.cholesky(K)
             return (

@@ -5,7 +5,9 @@ trip file into numpy arrays (read, gunzip, orjson, np.asarray per array), in the
 
 The trip is the longest of the scenario's simulated fleet (`hour`: one hour at 200 Hz, written
 to out/bench/ once, as bench/bench_pipeline.py does). Each process is started fresh; medians of
-`--repeat` runs. Also `roadgrade --help` and `roadgrade estimate --help`. Results:
+`--repeat` runs, wall and CPU time (the CPU of `roadgrade estimate` includes its trip reader
+process, which parses on the second core). Also `roadgrade --help` and `roadgrade estimate
+--help`. Results:
 out/load/cli_ratio.json.
 """
 
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -34,14 +37,23 @@ arrays = [np.asarray(v, dtype=np.float64) for s in doc["streams"].values() for v
 ROADGRADE = str(Path(sys.executable).with_name("roadgrade"))
 
 
-def wall_s(cmd: list[str], repeat: int) -> float:
+def timed(cmd: list[str], repeat: int) -> tuple[float, float]:
+    """Medians over `repeat` fresh processes of (wall s, CPU s: user + system of the process
+    and every process it waited for, e.g. `roadgrade estimate`'s trip reader)."""
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    times = []
+    walls, cpus = [], []
     for _ in range(repeat):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=ROOT)
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+        walls.append(time.perf_counter() - t)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return statistics.median(walls), statistics.median(cpus)
+
+
+def wall_s(cmd: list[str], repeat: int) -> float:
+    return timed(cmd, repeat)[0]
 
 
 def main() -> None:
@@ -80,8 +92,8 @@ def main() -> None:
         str(out),
         str(trip),
     ]
-    load_s = wall_s([sys.executable, "-c", LOAD_ONLY, str(trip)], args.repeat)
-    estimate_s = wall_s(estimate, args.repeat)
+    load_s, load_cpu_s = timed([sys.executable, "-c", LOAD_ONLY, str(trip)], args.repeat)
+    estimate_s, estimate_cpu_s = timed(estimate, args.repeat)
     help_s = wall_s([ROADGRADE, "--help"], args.repeat)
     estimate_help_s = wall_s([ROADGRADE, "estimate", "--help"], args.repeat)
     result = {
@@ -90,6 +102,9 @@ def main() -> None:
         "load_only_s": round(load_s, 2),
         "estimate_s": round(estimate_s, 2),
         "estimate_over_load_only": round(estimate_s / load_s, 2),
+        "load_only_cpu_s": round(load_cpu_s, 2),
+        "estimate_cpu_s": round(estimate_cpu_s, 2),
+        "estimate_over_load_only_cpu": round(estimate_cpu_s / load_cpu_s, 2),
         "help_s": round(help_s, 2),
         "estimate_help_s": round(estimate_help_s, 2),
         "command": " ".join(estimate),
