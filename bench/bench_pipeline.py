@@ -2,7 +2,9 @@
 only to load that trip file into numpy arrays. Also CRH over 100 trips x 5,000 bins.
 
 Run: ./.venv/bin/python bench/bench_pipeline.py [--repeat 5] [--out out/bench]
-    [--filters compiled|estimate|lapack]
+    [--filters compiled|estimate|lapack] [--param group.name=value ...] [--vs-param ...]
+`--param`: the pipeline's parameters (defaults otherwise); `--vs-param`: a second parameter set
+timed in turns with the first, e.g. `--vs-param preprocess.estimation_rate_hz=200`.
 `--filters`: the filters' recursions as a worker runs them (`compiled`, scipy.signal, the
 default), as `roadgrade estimate` does (`estimate`: scipy.signal's second-order-section loop
 loaded without its package, app/estimation/filters.py) or in LAPACK only (`lapack`, where that
@@ -43,6 +45,15 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("out/bench"))
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--filters", choices=("compiled", "estimate", "lapack"), default="compiled")
+    ap.add_argument(
+        "--param", action="append", default=[], help="group.name=value for the pipeline"
+    )
+    ap.add_argument(
+        "--vs-param",
+        action="append",
+        default=None,
+        help="group.name=value of a second parameter set, timed in turns with the first",
+    )
     args = ap.parse_args()
     from app.estimation import filters
 
@@ -55,7 +66,7 @@ def main() -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from app.aggregation import discover_truth
     from app.elevation import open_dem
-    from app.estimation.params import EstimationParams
+    from app.estimation.config import load_params
     from app.estimation.pipeline import DemSegmentCache, estimate_trip
     from app.roads import build_network, read_roads
     from app.simulation.fleet import generate, write_world
@@ -68,7 +79,8 @@ def main() -> int:
     trip_path = sorted((world / "trips").glob("*.json.gz"))[0]
     network = build_network(read_roads(world / "roads.geojson"))
     dem = open_dem(world / "dem.tif")
-    params = EstimationParams()
+    params = load_params(None, args.param)
+    vs = None if args.vs_param is None else load_params(None, args.vs_param)
     trip = load_trip(trip_path)
     minutes = trip.duration_s / 60.0
     print(
@@ -78,7 +90,9 @@ def main() -> int:
     )
     # warm-up (imports, caches)
     estimate_trip(trip, network, dem, params)
-    raw, full_load, proc = [], [], []
+    if vs is not None:
+        estimate_trip(trip, network, dem, vs)
+    raw, full_load, proc, proc_vs = [], [], [], []
     stages: dict[str, list[float]] = {}
     for _ in range(args.repeat):
         t0 = time.perf_counter()
@@ -95,6 +109,10 @@ def main() -> int:
         proc.append(t3 - t2)
         for k, v in res.stage_seconds.items():
             stages.setdefault(k, []).append(v)
+        if vs is not None:
+            t4 = time.perf_counter()
+            estimate_trip(tr, network, dem, vs, dem_cache=DemSegmentCache.for_params(dem, vs))
+            proc_vs.append(time.perf_counter() - t4)
     med = statistics.median
     scale = 60.0 / minutes  # per hour of driving
     print(
@@ -109,6 +127,11 @@ def main() -> int:
     print(
         "  stages (s per hour):", ", ".join(f"{k} {med(v) * scale:.3f}" for k, v in stages.items())
     )
+    if proc_vs:
+        print(
+            f"  pipeline with {' '.join(args.vs_param)} (in turns): {med(proc_vs) * scale:.3f} s; "
+            f"this / that {med(proc) / med(proc_vs):.2f}"
+        )
     # CRH over 100 trips x 5,000 bins
     rng = np.random.default_rng(0)
     truth = rng.normal(0, 2, 5000)
