@@ -269,3 +269,29 @@ def test_the_drift_follows_a_bias_that_changes_within_the_slow_first_minute() ->
         errs.append(float(np.quantile(np.abs(out - truth)[x < 300.0], 0.9)))
     assert errs[1] < 0.25, errs
     assert errs[0] > 2 * errs[1], errs
+
+
+def test_the_access_road_into_the_corner_is_not_matched_onto_the_loop() -> None:
+    # The parking lot's access road (off the map) runs into the loop's first corner at 36-45
+    # degrees to both legs, down the hill into the tight turn: without the GNSS course its last
+    # 40-50 m each way are matched onto the legs, which gave the passes the access road's grade
+    # there (docs/method.md, "Situations where real drives show error", item 4).
+    from app.roads import build_network, roads_from_geojson
+
+    sim = generate("situations", 11)
+    net = build_network(roads_from_geojson(sim.roads_geojson))
+    base = EstimationParams()
+    blind = replace(base, matching=replace(base.matching, max_course_diff_deg=0.0))
+
+    def off_network_matched_m(st, params: EstimationParams) -> float:
+        r = estimate_trip(parse_trip(st.doc), net, None, params, keep_signals=True)
+        assert r.status == "processed", r.reason
+        assert r.signals is not None
+        m, se = r.signals.extras["match"], st.series
+        off = np.interp(r.signals.t_s, se["t_s"], np.isnan(se["loop_s_m"]).astype(float)) > 0.5
+        step = np.diff(r.signals.odometer_m, prepend=r.signals.odometer_m[0])
+        return float(step[(m.segment_index >= 0) & off].sum())
+
+    for st in sim.trips[:4]:
+        assert off_network_matched_m(st, blind) > 60.0
+        assert off_network_matched_m(st, base) < 15.0  # the junction's last metres at most

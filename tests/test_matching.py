@@ -441,3 +441,106 @@ def test_chain_fit_separates_gnss_error_from_position_at_a_turn() -> None:
     straight = np.tile([1.0, 0.0], (t.size, 1))
     g_straight = fit_chain(odo, true_route + 3.0, np.zeros(t.size), straight, t, use, model)
     assert np.median(g_straight(odo) - true_route) > 2.0
+
+
+# --------------------------------------------------------------------------- the GNSS course
+def true_course_deg(d: Drive, rng: np.random.Generator, noise_deg: float = 3.0) -> np.ndarray:
+    """The course a receiver reports on a simulated drive: the route's tangent at each fix
+    (in the direction of travel) plus noise."""
+    net = monaco()
+    k = np.round(d.fix_t_s * 200).astype(int)
+    gx, gy = net.direction_xy_at(d.true_seg[k], d.true_dist_m[k])
+    heading = np.degrees(np.arctan2(gx * d.true_dir[k], gy * d.true_dir[k]))
+    return (heading + rng.normal(0.0, noise_deg, heading.size)) % 360.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_the_course_gate_keeps_drives_on_the_network(seed: int) -> None:
+    # Turns at junctions (within the GNSS error of both segments) and noisy courses do not
+    # break the matching of a drive that is on the network throughout.
+    d = drive(seed)
+    course = true_course_deg(d, np.random.default_rng(seed))
+    r = run(d, fix_course_deg=course)
+    ok = on_truth(d, r)
+    assert ok.mean() >= 0.95
+    assert ok.mean() >= on_truth(d, matched(seed)).mean() - 0.01
+
+
+def test_a_road_off_the_map_beside_a_mapped_one_is_not_matched_with_the_course() -> None:
+    # A parking lot's access road (not on the map) comes in at 40 deg to road "a" and joins it
+    # at its east end, where the car turns north onto "b": for its last 45 m the access road
+    # is within the search radius of "a", and without the course it is matched onto "a",
+    # whose grade a pass there would then take.
+    net = tiny_network()
+    a, b = net.index_of("a:0"), net.index_of("b:0")
+    end_x, end_y = net.xy_at(np.array([a]), np.array([float(net.length_m[a])]))
+    node = np.array([float(end_x[0]), float(end_y[0])])
+    ang = np.radians(40.0)
+    approach = np.array([np.cos(ang), np.sin(ang)])  # heading east-north-east into the node
+    v, dt = 5.0, 0.1
+    s_in = np.arange(0.0, 120.0, v * dt)
+    xy_in = node - (120.0 - s_in)[:, None] * approach
+    s_b = np.arange(v * dt, 150.0, v * dt)
+    xy_b = node + s_b[:, None] * np.array([0.0, 1.0])
+    xy = np.vstack([xy_in, xy_b])
+    course = np.concatenate(
+        [np.full(s_in.size, 90.0 - np.degrees(ang)), np.zeros(s_b.size)]
+    )  # clockwise from north
+    t = np.arange(xy.shape[0]) * dt
+    odo = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    fix = np.arange(0, t.size, 10)  # 1 Hz fixes, no GNSS error
+    lon, lat = net.projection.to_lonlat(xy[fix, 0], xy[fix, 1])
+    offset = np.abs(xy[fix, 1] - node[1])
+    beside = (np.arange(fix.size) < s_in.size // 10) & (offset > 10.0) & (offset < 30.0)
+    assert beside.sum() >= 5
+    blind = match_trip(net, t[fix], lon, lat, t, odo, PARAMS)
+    assert (blind.fix_segment_index[beside] == a).all()  # the access road taken for "a"
+    r = match_trip(net, t[fix], lon, lat, t, odo, PARAMS, fix_course_deg=course[fix])
+    assert (r.fix_segment_index[beside] == -1).all()
+    assert not (r.segment_index[: s_in.size - 40] == a).any()  # nothing up to 20 m out
+    on_b = np.arange(t.size) > s_in.size + 20
+    assert (r.segment_index[on_b] == b).mean() >= 0.95
+    # With the gate off the course changes nothing.
+    off = match_trip(
+        net,
+        t[fix],
+        lon,
+        lat,
+        t,
+        odo,
+        replace(PARAMS, max_course_diff_deg=0.0),
+        fix_course_deg=course[fix],
+    )
+    assert (off.fix_segment_index == blind.fix_segment_index).all()
+
+
+def test_a_chain_seen_only_beyond_a_segment_end_is_not_matched() -> None:
+    # A car comes up a road off the map that runs in line with "b" into its first node from
+    # the south, waits 3 m short of the node, then turns west onto "a". Its fixes short of the
+    # node lie beyond b's end (within max_end_overshoot_m) and head along b: on their own they
+    # make a chain on "b" that never projects inside it, which would give b a pass of the
+    # off-map road's grade. Such a chain is no evidence of b: it stays unmatched.
+    net = tiny_network()
+    a, b = net.index_of("a:0"), net.index_of("b:0")
+    node_x, node_y = net.xy_at(np.array([b]), np.array([0.0]))
+    node = np.array([float(node_x[0]), float(node_y[0])])
+    v, dt = 5.0, 0.1
+    s_in = np.arange(0.0, 57.0, v * dt)
+    xy_in = node + np.column_stack([np.zeros(s_in.size), s_in - 60.0])  # north, to 3 m short
+    xy_stop = np.tile(xy_in[-1], (60, 1))  # 6 s standing
+    s_a = np.arange(v * dt, 200.0, v * dt)
+    xy_a = node + np.column_stack([-s_a, np.zeros(s_a.size)])  # west along a
+    xy = np.vstack([xy_in, xy_stop, xy_a])
+    course = np.concatenate(
+        [np.zeros(s_in.size), np.full(xy_stop.shape[0], np.nan), np.full(s_a.size, 270.0)]
+    )
+    t = np.arange(xy.shape[0]) * dt
+    odo = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    fix = np.arange(0, t.size, 10)
+    lon, lat = net.projection.to_lonlat(xy[fix, 0], xy[fix, 1])
+    r = match_trip(net, t[fix], lon, lat, t, odo, PARAMS, fix_course_deg=course[fix])
+    assert not (r.fix_segment_index == b).any()
+    assert not (r.segment_index == b).any()
+    assert not any(p.segment_index == b for p in r.passes)
+    on_a = np.arange(t.size) > s_in.size + xy_stop.shape[0] + 30
+    assert (r.segment_index[on_a] == a).mean() >= 0.95

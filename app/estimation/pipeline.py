@@ -415,6 +415,7 @@ def match_roads(s: TripState) -> TripState:
         return s
     g = s.trip.gps
     acc_m = g.accuracy_m if np.isfinite(g.accuracy_m).any() else None
+    course = g.bearing_deg if np.isfinite(g.bearing_deg).any() else None
     s.match = match_trip(
         s.network,
         g.t_s,
@@ -424,6 +425,7 @@ def match_roads(s: TripState) -> TripState:
         s.odometer_m,
         s.params.matching,
         fix_accuracy_m=acc_m,
+        fix_course_deg=course,
     )
     if not s.match.passes:
         raise TripDataError("no part of the trip matches the road network")

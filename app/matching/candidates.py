@@ -115,6 +115,9 @@ def find_candidates(
     search_radius_m: float,
     max_candidates: int,
     max_overshoot_m: float = np.inf,
+    course_deg: np.ndarray | None = None,
+    max_course_diff_deg: float = 0.0,
+    course_gate_offset_m: float = np.inf,
 ) -> CandidateStates:
     """States of every fix: up to ``max_candidates`` nearest segments within the radius, each
     in the directions its oneway flag allows.
@@ -126,6 +129,12 @@ def find_candidates(
     sigma_m : (T,) GNSS standard deviation per fix, metres.
     search_radius_m : float
     max_candidates : int, segments per fix.
+    course_deg : (T,) optional GNSS course per fix (degrees clockwise from north in the
+        projection's grid), NaN where the receiver gives none (standing still).
+    max_course_diff_deg, course_gate_offset_m : a state farther than ``course_gate_offset_m``
+        from its fix whose direction of travel differs from the fix's course by more than
+        ``max_course_diff_deg`` is dropped (0 switches the gate off): the car is moving across
+        that road, on one off the map beside it, not along it.
 
     Returns
     -------
@@ -163,7 +172,27 @@ def find_candidates(
     second[1:] = rep[1:] == rep[:-1]
     direction = np.where(second | (oneway[rep] < 0), -1, 1).astype(np.int8)
     s_fix, s_seg, s_along, s_offset = fix[rep], seg[rep], along[rep], offset[rep]
-    col = np.arange(rep.size) - np.searchsorted(s_fix, s_fix, side="left")
+    if course_deg is not None and max_course_diff_deg > 0 and s_fix.size:
+        # the segment's direction anywhere within the fix's error of the projection (an error
+        # as large sideways as the offset is as large along the road): on a bend the nearest
+        # point's tangent is not the car's
+        length = network.length_m[s_seg]
+        diff = np.full(s_fix.size, np.inf)
+        for shift in (-1.0, 0.0, 1.0):
+            at = np.clip(s_along + shift * s_offset, 0.0, length)
+            gx, gy = network.direction_xy_at(s_seg, at)
+            heading = np.degrees(np.arctan2(gx * direction, gy * direction))
+            diff = np.minimum(diff, np.abs((course_deg[s_fix] - heading + 180.0) % 360.0 - 180.0))
+        across = (s_offset > course_gate_offset_m) & (diff > max_course_diff_deg)  # NaN: kept
+        keep_dir = ~across
+        s_fix, s_seg, s_along, s_offset = (
+            s_fix[keep_dir],
+            s_seg[keep_dir],
+            s_along[keep_dir],
+            s_offset[keep_dir],
+        )
+        direction = direction[keep_dir]
+    col = np.arange(s_fix.size) - np.searchsorted(s_fix, s_fix, side="left")
     k = int(col.max()) + 1 if col.size else 1
 
     seg_tk = np.full((n_fix, k), -1, dtype=np.int64)

@@ -3,11 +3,15 @@
 1. Candidates (`app.matching.candidates`): segments within ``search_radius_m`` of each fix,
    at most ``max_candidates``, one state per drivable direction; Gaussian emission on the
    perpendicular offset with sigma = ``gps_sigma_m`` or the fix's reported accuracy clipped to
-   [``min_sigma_m``, ``max_sigma_m``].
+   [``min_sigma_m``, ``max_sigma_m``]. With the fixes' GNSS course, a state farther than
+   ``course_gate_offset_m`` whose direction differs from the course by more than
+   ``max_course_diff_deg`` is none (a car on a road off the map beside a mapped one).
 2. Viterbi over the states with transitions that compare the route distance with the
    odometer delta (`app.matching.hmm`); chains break where a fix has no candidate or no
    transition is possible, so stretches off the network stay unmatched instead of being forced
-   onto a road. Fixes without a position (NaN) are skipped, so an outage is bridged.
+   onto a road; a chain of fewer than three fixes, or of fewer than three inside a segment
+   (the rest beyond its end node), stays unmatched too. Fixes without a position (NaN) are
+   skipped, so an outage is bridged.
 3. Per chain, the route through the matched segments (shortest routes fill the gaps between
    fixes) and a robust fit of route position against the odometer (`app.matching.refine`)
    that places every IMU sample; passes shorter than ``min_pass_m`` are dropped.
@@ -75,7 +79,13 @@ def _check_params(params: MatchParams) -> None:
         value = getattr(params, name)
         if not (np.isfinite(value) and value > 0):
             raise MatchingError(f"MatchParams.{name} must be a positive number, got {value!r}")
-    for name in ("min_pass_m", "max_backtrack_m", "odometer_rel_tolerance"):
+    for name in (
+        "min_pass_m",
+        "max_backtrack_m",
+        "odometer_rel_tolerance",
+        "max_course_diff_deg",
+        "course_gate_offset_m",
+    ):
         value = getattr(params, name)
         if not (np.isfinite(value) and value >= 0):
             raise MatchingError(f"MatchParams.{name} must be >= 0, got {value!r}")
@@ -94,6 +104,7 @@ def match_trip(
     odometer_m: ArrayLike,
     params: MatchParams,
     fix_accuracy_m: ArrayLike | None = None,
+    fix_course_deg: ArrayLike | None = None,
 ) -> MatchResult:
     """Match one trip to the network.
 
@@ -108,6 +119,10 @@ def match_trip(
     params : MatchParams
     fix_accuracy_m : (n_fixes,) optional reported horizontal accuracy (1 sigma, metres); NaN
         where unknown.
+    fix_course_deg : (n_fixes,) optional GNSS course (bearing, degrees clockwise from north);
+        NaN where unknown. With it, a candidate farther than ``course_gate_offset_m`` whose
+        direction differs from the course by more than ``max_course_diff_deg`` is no candidate
+        (`find_candidates`).
 
     Returns
     -------
@@ -148,6 +163,9 @@ def match_trip(
         acc = _as_1d("fix_accuracy_m", fix_accuracy_m, n_fix)
         good = np.isfinite(acc) & (acc > 0)
         sigma[good] = np.clip(acc[good], params.min_sigma_m, params.max_sigma_m)
+    course = None
+    if fix_course_deg is not None:
+        course = _as_1d("fix_course_deg", fix_course_deg, n_fix)
 
     n_smp = t_smp.size
     result = MatchResult(
@@ -179,6 +197,9 @@ def match_trip(
         params.search_radius_m,
         params.max_candidates,
         params.max_end_overshoot_m,
+        None if course is None else course[present],
+        params.max_course_diff_deg,
+        params.course_gate_offset_m,
     )
     odo_fix = np.interp(t_fix, t_smp, odo)
     model = TransitionModel(
@@ -190,7 +211,19 @@ def match_trip(
     state, chain = viterbi(network, states, odo_fix, model)
     if (chain >= 0).any():
         size = np.bincount(chain[chain >= 0])
-        short = (chain >= 0) & (size[np.maximum(chain, 0)] < _MIN_CHAIN_FIXES)
+        # ... nor does a chain of which fewer fixes project inside a segment: fixes beyond a
+        # segment's end node (within max_end_overshoot_m) say where the vehicle is not, so a
+        # chain of those alone (a car waiting on a road off the map in line with a side
+        # street, then turning away) was never seen on the segment
+        on = state >= 0
+        col_on = np.maximum(state, 0)
+        travel_on = np.take_along_axis(states.travel_m, col_on[:, None], axis=1)[:, 0]
+        seg_on = np.take_along_axis(states.seg, col_on[:, None], axis=1)[:, 0]
+        seg_len = network.length_m[np.maximum(seg_on, 0)]
+        inside = on & (travel_on > 1e-6) & (travel_on < seg_len - 1e-6)
+        n_inside = np.bincount(chain[chain >= 0], weights=inside[chain >= 0], minlength=size.size)
+        c = np.maximum(chain, 0)
+        short = (chain >= 0) & ((size[c] < _MIN_CHAIN_FIXES) | (n_inside[c] < _MIN_CHAIN_FIXES))
         state[short] = -1
         chain[short] = -1
 

@@ -30,3 +30,10 @@ class MatchParams:
     gnss_white_sigma_m: float = 1.5  # white part of the GNSS error (the rest is correlated)
     max_end_overshoot_m: float = 12.0  # a fix this far beyond a segment's end is not on it
     lane_offset_sigma_m: float = 3.0  # prior sd of driving beside the road centreline
+    # a fix farther than course_gate_offset_m from a segment whose course (GNSS bearing)
+    # differs from the segment's direction of travel by more than max_course_diff_deg is not
+    # on it: a car on a road off the map beside a mapped one (a parking lot's access road into
+    # a corner) moves across the mapped road, not along it; within a lane or so of the centre
+    # line the car may be turning in the junction itself. max_course_diff_deg = 0: no gate.
+    max_course_diff_deg: float = 25.0
+    course_gate_offset_m: float = 5.0
