@@ -1,6 +1,7 @@
 """The base figures of `roadgrade evaluate` without its sweeps, for before/after comparisons.
 
-Indiv-Prof, Agg-Prof-Final and the trip-only profiles (all height sources, with the DEM), and
+Indiv-Prof, Agg-Prof-Final and the trip-only profiles (all height sources, with the DEM, or
+without it with `--no-dem`: barometer and GNSS altitude), and
 their split by situation, every metre of every seed pooled (`ErrorSample.merge`), from the
 evaluation's own functions (`app.evaluation.experiment`). About 30 s per `situations` seed,
 1-1.5 min per `paper`, `hard` or `crowd` seed on one core.
@@ -24,6 +25,8 @@ from app.evaluation.metrics import ErrorSample
 
 
 def main(argv: list[str]) -> None:
+    with_dem = "--no-dem" not in argv
+    argv = [a for a in argv if a != "--no-dem"]
     scenario, seeds_text, out = argv[0], argv[1], argv[2]
     seeds = [int(s) for s in seeds_text.split(",")]
     params = load_params(None, argv[3:])
@@ -33,7 +36,9 @@ def main(argv: list[str]) -> None:
     for seed in seeds:
         with tempfile.TemporaryDirectory() as tmp:
             world = ex.world_from_simulation(scenario, seed, Path(tmp), with_bad_source=False)
-            base = ex.process_all(world, world.trips, params, keep=True, progress=None)
+            base = ex.process_all(
+                world, world.trips, params, keep=True, progress=None, with_dem=with_dem
+            )
             ok = [r for r in base.results if r.status == "processed"]
             parts = {"Indiv-Prof": ex.indiv_errors(world, ok)}
             agg = ex.aggregate_errors(world, ok, params)
@@ -50,12 +55,13 @@ def main(argv: list[str]) -> None:
         "scenario": scenario,
         "seeds": seeds,
         "params": argv[3:],
+        "dem": with_dem,
         "seconds": round(time.time() - start),
         "pooled": {k: v.summary() for k, v in pooled.items()},
         "per_seed": per_seed,
     }
     Path(out).write_text(json.dumps(res, indent=1))
-    print(scenario, seeds, argv[3:], f"{res['seconds']} s")
+    print(scenario, seeds, argv[3:], "" if with_dem else "no DEM", f"{res['seconds']} s")
     for k, v in res["pooled"].items():
         if v["ae50_deg"] is not None:
             print(f"  {k:40s} {v['ae50_deg']:.3f} / {v['ae90_deg']:.3f}  {v['evaluated_m']:.0f} m")
