@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import sys
@@ -83,6 +84,28 @@ def _click_exceptions() -> tuple[type[Exception], ...]:
     return tuple(kinds)
 
 
+def _exit_at_once() -> None:
+    """After a command that succeeded with no other thread left: flush and leave without the
+    interpreter's teardown (tearing down scipy's modules and an hour-long trip's arrays takes
+    0.15 s of `roadgrade estimate`; the operating system frees the memory anyway). Atexit
+    handlers are skipped, so only where no thread could still be working; logging is flushed."""
+    import threading
+
+    if (
+        threading.active_count() > 1
+        or sys.gettrace() is not None  # a debugger, or coverage: their data is saved at exit
+        or "coverage" in sys.modules
+        or os.environ.get("ROADGRADE_NO_FAST_EXIT")
+    ):
+        return
+    if "logging" in sys.modules:
+        sys.modules["logging"].shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # closed or broken: nothing to say
+            stream.flush()
+    os._exit(0)
+
+
 def main() -> None:
     """Console-script entry point: errors are one clear line unless --debug is given."""
     _register()
@@ -90,6 +113,7 @@ def main() -> None:
         rc = app(standalone_mode=False)
         if isinstance(rc, int) and rc:
             sys.exit(rc)  # click returns a raised Exit's code when not standalone
+        _exit_at_once()
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except typer.Abort:
