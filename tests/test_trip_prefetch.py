@@ -101,6 +101,17 @@ assert isinstance(got[3][1], TripError) and "not valid JSON" in str(got[3][1])
 assert pid <= 0  # reaped at the end: no zombie
 assert list(files) == []
 
+# the arrays come in a memory file, mapped and writable; without memfd, in the stream
+trip = got[0][1]
+assert not trip.accelerometer.xyz.flags.owndata and trip.accelerometer.xyz.flags.writeable
+trip.accelerometer.xyz[0, 0] += 1.0  # a private mapping: changing it is allowed
+import app.trips.prefetch as prefetch
+prefetch._memfd = lambda: -1
+with TripPrefetch(good, parse=True) as files:
+    streamed = list(files)
+for (_, a), (_, b) in zip(streamed, [got[0], got[4]]):
+    assert np.array_equal(a.gyroscope.xyz, b.gyroscope.xyz)
+
 # closed early: the reader is stopped and reaped, not left running
 files = TripPrefetch(good * 10, parse=True)
 pid = files._pid

@@ -385,14 +385,17 @@ def sosfiltfilt(
     sos = np.asarray(sos, dtype=np.float64)
     if _signal is not None:
         return np.asarray(_signal.sosfiltfilt(sos, x, axis=axis, padlen=padlen))
-    cols, shape = _as_columns(x, axis)
     ntaps = 2 * sos.shape[0] + 1
     ntaps -= min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
     edge = 3 * ntaps if padlen is None else padlen
-    if cols.shape[0] <= edge:
+    if np.shape(x)[axis] <= edge:
         raise ValueError(
             f"The length of the input vector x must be greater than padlen, which is {edge}."
         )
+    kernel = _sos_kernel()
+    if kernel is not None:
+        return _sosfiltfilt_rows(kernel, sos, x, axis, edge)
+    cols, shape = _as_columns(x, axis)
     ext = _odd_extension(cols, edge)
     zi = sosfilt_zi(sos)[:, :, None]  # (n_sections, 2, 1): times each column's first value
     y = _cascade(sos, ext, zi * ext[:1])
@@ -401,6 +404,30 @@ def sosfiltfilt(
     if edge > 0:
         y = y[edge:-edge]
     return _from_columns(y, shape, axis)
+
+
+def _sosfiltfilt_rows(
+    kernel: Any, sos: np.ndarray, x: np.ndarray, axis: int, edge: int
+) -> np.ndarray:
+    """`sosfiltfilt` in scipy.signal's compiled loop, which filters C-ordered rows in place:
+    the padded signal is built once as rows, filtered forward, copied reversed and filtered
+    again, with no other copy (the same sums as the column path, in the same order)."""
+    moved = np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1)
+    shape = moved.shape
+    rows = moved.reshape(-1, shape[-1])
+    n = rows.shape[1]
+    ext = np.empty((rows.shape[0], n + 2 * edge))
+    ext[:, edge : edge + n] = rows
+    if edge > 0:  # scipy.signal's "odd" padding, as `_odd_extension`
+        ext[:, :edge] = 2 * rows[:, :1] - rows[:, edge:0:-1]
+        ext[:, -edge:] = 2 * rows[:, -1:] - rows[:, -2 : -(edge + 2) : -1]
+    sos = np.ascontiguousarray(sos)
+    zi = sosfilt_zi(sos)[None, :, :]  # (1, n_sections, 2): times each row's first value
+    kernel(sos, ext, zi * ext[:, :1, None])
+    rev = ext[:, ::-1].copy()
+    kernel(sos, rev, zi * rev[:, :1, None])
+    y = rev[:, ::-1][:, edge : edge + n].reshape(shape)
+    return np.ascontiguousarray(np.moveaxis(y, -1, axis))
 
 
 def _fast_length(n: int) -> int:

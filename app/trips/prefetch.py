@@ -18,10 +18,12 @@ on. Nothing is lost: a reader that dies raises `RuntimeError` naming the file it
 from __future__ import annotations
 
 import contextlib
+import mmap
 import os
 import pickle
 import queue
 import signal
+import socket
 import struct
 import sys
 import threading
@@ -32,7 +34,8 @@ from app.trips.model import Trip
 from app.trips.parse import DEFAULT_LIMITS, TripError, TripLimits, parse_trip_bytes, read_trip_file
 
 _DONE = object()
-_HEADER = struct.Struct("<Q")  # length of the pickled message that follows
+# a message: the pickle's length, its out-of-band buffers, whether they come in a memory file
+_HEADER = struct.Struct("<QIB")
 
 Item = tuple[str, bytes | Trip | TripError]
 
@@ -45,6 +48,14 @@ def _read_one(path: str, limits: TripLimits, parse: bool) -> bytes | Trip | Trip
         return exc
     except Exception as exc:  # reported in the trip's place
         return TripError("file", f"cannot read {path}: {exc}")
+
+
+def _memfd() -> int:
+    """An anonymous memory file (Linux memfd), or -1 where there is none."""
+    try:
+        return os.memfd_create("roadgrade-trip", os.MFD_CLOEXEC)
+    except (AttributeError, OSError):
+        return -1
 
 
 def fork_available() -> bool:
@@ -74,7 +85,7 @@ class TripPrefetch:
         self.paths = [str(p) for p in paths]
         self._limits = limits
         self._pid = 0
-        self._fd = -1
+        self._sock: socket.socket | None = None
         self._next = 0  # index of the next path expected from the reader process
         self._finished = False
         self._thread: threading.Thread | None = None
@@ -96,47 +107,104 @@ class TripPrefetch:
     # --- the reader process ------------------------------------------------------------------
 
     def _start_process(self) -> None:
-        read_fd, write_fd = os.pipe()
+        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         sys.stdout.flush()
         sys.stderr.flush()
         pid = os.fork()
         if pid == 0:  # the child: never returns
             code = 1
             try:
-                os.close(read_fd)
+                parent.close()
                 signal.signal(signal.SIGINT, signal.SIG_DFL)
-                self._serve(write_fd)
+                self._serve(child)
                 code = 0
             finally:
                 os._exit(code)
-        os.close(write_fd)
-        self._pid, self._fd = pid, read_fd
+        child.close()
+        self._pid, self._sock = pid, parent
 
-    def _serve(self, fd: int) -> None:
-        with os.fdopen(fd, "wb", buffering=0) as out:
+    def _serve(self, sock: socket.socket) -> None:
+        """The reader's loop: each message pickled (protocol 5) with its arrays' buffers out of
+        band, written into an anonymous memory file (memfd) whose descriptor goes along with
+        the message (SCM_RIGHTS), so the parent maps the arrays instead of copying them
+        through the socket; without memfd the buffers follow the message in the stream."""
+        with sock:
             for path in self.paths:
                 got = _read_one(path, self._limits, parse=True)
                 if isinstance(got, TripError):
                     message: tuple[object, ...] = ("error", path, got.field, got.message)
                 else:
                     message = ("trip", path, got)
-                blob = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-                out.write(_HEADER.pack(len(blob)))
-                view = memoryview(blob)
-                while view:
-                    n = out.write(view)
-                    view = view[n or 0 :]
+                buffers: list[pickle.PickleBuffer] = []
+                blob = pickle.dumps(message, protocol=5, buffer_callback=buffers.append)
+                raws = [b.raw() for b in buffers]
+                sizes = [r.nbytes for r in raws]
+                memfd = _memfd() if raws else -1
+                if memfd >= 0:
+                    with os.fdopen(memfd, "wb", closefd=False) as f:
+                        for r in raws:
+                            f.write(r)
+                head = _HEADER.pack(len(blob), len(sizes), int(memfd >= 0))
+                head += struct.pack(f"<{len(sizes)}Q", *sizes)
+                if memfd >= 0:
+                    socket.send_fds(sock, [head], [memfd])
+                    os.close(memfd)
+                else:
+                    sock.sendall(head)
+                sock.sendall(blob)
+                if memfd < 0:
+                    for r in raws:
+                        sock.sendall(r)
 
     def _read_exact(self, n: int) -> bytearray | None:
+        assert self._sock is not None
         buf = bytearray(n)
         view = memoryview(buf)
         got = 0
         while got < n:
-            k = os.readv(self._fd, [view[got:]])
+            k = self._sock.recv_into(view[got:])
             if k == 0:
                 return None
             got += k
         return buf
+
+    def _receive(self) -> tuple[object, ...] | None:
+        """One message from the reader, its arrays mapped from the memory file it sent; None
+        when the reader is gone."""
+        assert self._sock is not None
+        first, fds, _, _ = socket.recv_fds(self._sock, _HEADER.size, 1)
+        if not first:
+            return None
+        rest = self._read_exact(_HEADER.size - len(first))
+        if rest is None:
+            return None
+        blob_len, n_buffers, mapped = _HEADER.unpack(bytes(first) + bytes(rest))
+        sizes_raw = self._read_exact(8 * n_buffers)
+        blob = self._read_exact(blob_len)
+        if sizes_raw is None or blob is None or (mapped and not fds):
+            return None
+        sizes = struct.unpack(f"<{n_buffers}Q", sizes_raw)
+        total = sum(sizes)
+        if mapped:
+            try:
+                # private and writable: the arrays may be changed in place, the file is not
+                memory = memoryview(
+                    mmap.mmap(fds[0], total, flags=mmap.MAP_PRIVATE) if total else bytearray(0)
+                )
+            finally:
+                for fd in fds:
+                    os.close(fd)
+        else:
+            data = self._read_exact(total)
+            if data is None:
+                return None
+            memory = memoryview(data)
+        views, at = [], 0
+        for n in sizes:
+            views.append(memory[at : at + n])
+            at += n
+        message: tuple[object, ...] = pickle.loads(blob, buffers=views)
+        return message
 
     def _next_from_process(self) -> Item:
         if self._next >= len(self.paths):
@@ -144,16 +212,17 @@ class TripPrefetch:
             self._reap()
             raise StopIteration
         path = self.paths[self._next]
-        head = self._read_exact(_HEADER.size)
-        body = None if head is None else self._read_exact(_HEADER.unpack(head)[0])
-        if body is None:
+        message = self._receive()
+        if message is None:
             status = self._reap()
             raise RuntimeError(f"the trip reader process ended early ({status}) on {path}")
-        message = pickle.loads(body)
         self._next += 1
+        name = str(message[1])
         if message[0] == "error":
-            return message[1], TripError(message[2], message[3])
-        return message[1], message[2]
+            return name, TripError(str(message[2]), str(message[3]))
+        trip = message[2]
+        assert isinstance(trip, Trip)
+        return name, trip
 
     def _reap(self) -> str:
         if self._pid <= 0:
@@ -225,9 +294,9 @@ class TripPrefetch:
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(self._pid, signal.SIGTERM)
             self._reap()
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
 
     def __enter__(self) -> TripPrefetch:
         return self
@@ -236,5 +305,5 @@ class TripPrefetch:
         self.close()
 
     def __del__(self) -> None:
-        if getattr(self, "_pid", 0) > 0 or getattr(self, "_fd", -1) >= 0:
+        if getattr(self, "_pid", 0) > 0 or getattr(self, "_sock", None) is not None:
             self.close()
