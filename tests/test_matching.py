@@ -544,3 +544,50 @@ def test_a_chain_seen_only_beyond_a_segment_end_is_not_matched() -> None:
     assert not any(p.segment_index == b for p in r.passes)
     on_a = np.arange(t.size) > s_in.size + xy_stop.shape[0] + 30
     assert (r.segment_index[on_a] == a).mean() >= 0.95
+
+
+def test_a_chain_that_never_leaves_a_junction_is_not_matched() -> None:
+    # A car comes up a road off the map in line with "b" into b's first node from the south,
+    # waits at the node (a yield line), then turns west onto "a"; its GNSS error is 5 m north
+    # until it has turned. The fixes up to the turn project 0-5 m into b, heading along it, and
+    # no transition leads from them onto a (the car would have driven backwards out of b): a
+    # chain of its own on b, every fix within max_end_overshoot_m of b's first node, which
+    # would give b a pass of the off-map road's grade (docs/method.md, "Situations where real
+    # drives show error", item 5). It never shows the car farther along b than the GNSS error
+    # at the junction: it stays unmatched, and the drive along a keeps its match.
+    net = tiny_network()
+    a, b = net.index_of("a:0"), net.index_of("b:0")
+    node_x, node_y = net.xy_at(np.array([b]), np.array([0.0]))
+    node = np.array([float(node_x[0]), float(node_y[0])])
+    v, dt = 5.0, 0.1
+    s_in = np.arange(0.0, 60.0, v * dt)
+    xy_in = node + np.column_stack([np.zeros(s_in.size), s_in - 60.0])  # north, to the node
+    xy_stop = np.tile(node, (60, 1))  # 6 s standing at the node
+    s_a = np.arange(v * dt, 200.0, v * dt)
+    xy_a = node + np.column_stack([-s_a, np.zeros(s_a.size)])  # west along a
+    xy = np.vstack([xy_in, xy_stop, xy_a])
+    course = np.concatenate(
+        [np.zeros(s_in.size), np.full(xy_stop.shape[0], np.nan), np.full(s_a.size, 270.0)]
+    )
+    t = np.arange(xy.shape[0]) * dt
+    odo = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    fix = np.arange(0, t.size, 10)
+    turn = s_in.size + xy_stop.shape[0]
+    north = np.interp(t[fix], [0.0, t[turn], t[turn + 30]], [5.0, 5.0, 0.0])
+    lon, lat = net.projection.to_lonlat(xy[fix, 0], xy[fix, 1] + north)
+    kept = match_trip(
+        net,
+        t[fix],
+        lon,
+        lat,
+        t,
+        odo,
+        replace(PARAMS, drop_junction_visits=False),
+        fix_course_deg=course[fix],
+    )
+    assert (kept.fix_segment_index == b).sum() >= 3  # the chain on b without the rule
+    r = match_trip(net, t[fix], lon, lat, t, odo, PARAMS, fix_course_deg=course[fix])
+    assert not (r.fix_segment_index == b).any()
+    assert not any(p.segment_index == b for p in r.passes)
+    on_a = np.arange(t.size) > turn + 40
+    assert (r.segment_index[on_a] == a).mean() >= 0.95

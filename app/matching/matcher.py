@@ -209,6 +209,10 @@ def match_trip(
         max_cost=params.max_transition_cost,
     )
     state, chain = viterbi(network, states, odo_fix, model)
+    if params.drop_junction_visits and (chain >= 0).any():
+        back = _junction_visits(network, states, state, chain, params.max_end_overshoot_m)
+        state[back] = -1
+        chain[back] = -1
     if (chain >= 0).any():
         size = np.bincount(chain[chain >= 0])
         # ... nor does a chain of which fewer fixes project inside a segment: fixes beyond a
@@ -287,6 +291,41 @@ def match_trip(
         )
         _place_samples(network, route, g, t_fix, t_smp, odo, params, result)
     return result
+
+
+def _junction_visits(
+    network: RoadNetwork,
+    states: CandidateStates,
+    state: np.ndarray,
+    chain: np.ndarray,
+    near_m: float,
+) -> np.ndarray:
+    """(T,) bool: the fixes of every chain that is one visit of one segment (one direction)
+    all of whose fixes lie within `near_m` of the same node of it.
+
+    Such a chain never shows the car farther along the segment than the GNSS error at the
+    junction, and the chain breaks at both ends (no transition leads on): the car was at the
+    junction, not on the segment (a car waiting at the yield line of a road off the map in line
+    with a side street, then turning onto the main road, its fixes scattered a few metres into
+    the side street; docs/method.md, "Situations where real drives show error").
+    """
+    out = np.zeros(state.size, dtype=bool)
+    fix = np.flatnonzero(state >= 0)
+    if fix.size == 0:
+        return out
+    col = state[fix]
+    seg = states.seg[fix, col]
+    direc = states.direction[fix, col]
+    travel = states.travel_m[fix, col]
+    ch = chain[fix]
+    bounds = np.r_[0, np.flatnonzero(ch[1:] != ch[:-1]) + 1, fix.size]
+    for a, b in itertools.pairwise(bounds.tolist()):
+        if (seg[a:b] != seg[a]).any() or (direc[a:b] != direc[a]).any():
+            continue
+        length = float(network.length_m[seg[a]])
+        if min(float(travel[a:b].max()), length - float(travel[a:b].min())) <= near_m:
+            out[fix[a:b]] = True
+    return out
 
 
 def _gap_routes(

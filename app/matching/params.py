@@ -37,3 +37,7 @@ class MatchParams:
     # line the car may be turning in the junction itself. max_course_diff_deg = 0: no gate.
     max_course_diff_deg: float = 25.0
     course_gate_offset_m: float = 5.0
+    # a chain that is one visit of one segment, all its fixes within max_end_overshoot_m of the
+    # same node, is no pass: it never shows the car farther along than the GNSS error at the
+    # junction (`matcher._junction_visits`). False: such chains are kept.
+    drop_junction_visits: bool = True
