@@ -11,13 +11,14 @@ path from there on.
 from __future__ import annotations
 
 import hashlib
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import orjson
 
 from app.trips import Trip, TripError
+from app.trips.inflate import ERRORS as INFLATE_ERRORS
+from app.trips.inflate import gzip_decompressobj
 from app.trips.parse import TripLimits, parse_trip
 
 JSON_MEDIA_TYPE = "application/json"
@@ -115,12 +116,12 @@ def gunzip_capped(data: bytes, max_bytes: int) -> bytes:
     total = 0
     rest = data
     while True:
-        d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        d = gzip_decompressobj()
         chunk = rest
         while chunk:
             try:
                 piece = d.decompress(chunk, max_bytes - total + 1)
-            except zlib.error as exc:
+            except INFLATE_ERRORS as exc:
                 raise MalformedBodyError(f"corrupt gzip data: {exc}") from None
             total += len(piece)
             if total > max_bytes:

@@ -17,7 +17,6 @@ same way.
 from __future__ import annotations
 
 import gzip
-import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,8 @@ import numpy as np
 import orjson
 
 from app.geodesy import TrackPlane
+from app.trips.inflate import ERRORS as INFLATE_ERRORS
+from app.trips.inflate import gzip_decompressobj
 from app.trips.model import (
     GRAVITY_MPS2,
     SCHEMA,
@@ -113,7 +114,7 @@ def load_trip(path: str | Path, limits: TripLimits = DEFAULT_LIMITS) -> Trip:
 def read_trip_file(path: str | Path, limits: TripLimits = DEFAULT_LIMITS) -> bytes:
     """A trip file's JSON document as bytes: read, and gunzipped when it starts with gzip's
     magic number (within `limits.max_decompressed_bytes`). No parsing: the file read and
-    zlib both release the GIL, so this can run in a thread beside other work
+    inflate both release the GIL, so this can run in a thread beside other work
     (`app.trips.prefetch`)."""
     p = Path(path)
     try:
@@ -127,10 +128,10 @@ def read_trip_file(path: str | Path, limits: TripLimits = DEFAULT_LIMITS) -> byt
 
 def decompress_gzip(data: bytes, max_bytes: int) -> bytes:
     """Decompress gzip data, refusing output larger than `max_bytes` (gzip bombs)."""
-    d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+    d = gzip_decompressobj()
     try:
         out = d.decompress(data, max_bytes + 1)
-    except zlib.error as exc:
+    except INFLATE_ERRORS as exc:
         raise TripError("body", f"corrupt gzip data: {exc}") from exc
     if len(out) > max_bytes or d.unconsumed_tail:
         raise TripError("body", f"decompressed trip exceeds {max_bytes} bytes")

@@ -1,5 +1,6 @@
 """`roadgrade estimate` as a whole process, as a ratio to a process that only loads the same
-trip file into numpy arrays (read, gunzip, orjson, np.asarray per array), in the same run.
+trip file into numpy arrays (read, gunzip, orjson, np.asarray per array), in the same run;
+also against the same load-only process with ISA-L's gunzip (as `roadgrade estimate` has it).
 
     ./.venv/bin/python bench/load/cli_ratio.py [--scenario hour] [--seed 1] [--repeat 3]
 
@@ -34,6 +35,8 @@ import numpy as np, orjson
 doc = orjson.loads(gzip.decompress(open(sys.argv[1], "rb").read()))
 arrays = [np.asarray(v, dtype=np.float64) for s in doc["streams"].values() for v in s.values()]
 """
+# the same with ISA-L's inflate, as `roadgrade estimate` decompresses (app/trips/inflate.py)
+LOAD_ONLY_ISAL = LOAD_ONLY.replace("import gzip, sys", "import sys; from isal import igzip as gzip")
 ROADGRADE = str(Path(sys.executable).with_name("roadgrade"))
 
 
@@ -94,6 +97,7 @@ def main() -> None:
     ]
     load_s, load_cpu_s = timed([sys.executable, "-c", LOAD_ONLY, str(trip)], args.repeat)
     estimate_s, estimate_cpu_s = timed(estimate, args.repeat)
+    load_isal_s, _ = timed([sys.executable, "-c", LOAD_ONLY_ISAL, str(trip)], args.repeat)
     help_s = wall_s([ROADGRADE, "--help"], args.repeat)
     estimate_help_s = wall_s([ROADGRADE, "estimate", "--help"], args.repeat)
     result = {
@@ -102,6 +106,8 @@ def main() -> None:
         "load_only_s": round(load_s, 2),
         "estimate_s": round(estimate_s, 2),
         "estimate_over_load_only": round(estimate_s / load_s, 2),
+        "load_only_isal_s": round(load_isal_s, 2),
+        "estimate_over_load_only_isal": round(estimate_s / load_isal_s, 2),
         "load_only_cpu_s": round(load_cpu_s, 2),
         "estimate_cpu_s": round(estimate_cpu_s, 2),
         "estimate_over_load_only_cpu": round(estimate_cpu_s / load_cpu_s, 2),
