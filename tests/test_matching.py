@@ -514,20 +514,18 @@ def test_a_road_off_the_map_beside_a_mapped_one_is_not_matched_with_the_course()
     assert (off.fix_segment_index == blind.fix_segment_index).all()
 
 
-def test_a_chain_seen_only_beyond_a_segment_end_is_not_matched() -> None:
-    # A car comes up a road off the map that runs in line with "b" into its first node from
-    # the south, waits 3 m short of the node, then turns west onto "a". Its fixes short of the
-    # node lie beyond b's end (within max_end_overshoot_m) and head along b: on their own they
-    # make a chain on "b" that never projects inside it, which would give b a pass of the
-    # off-map road's grade. Such a chain is no evidence of b: it stays unmatched.
-    net = tiny_network()
-    a, b = net.index_of("a:0"), net.index_of("b:0")
-    node_x, node_y = net.xy_at(np.array([b]), np.array([0.0]))
+def _up_b_then_west_on_a(
+    net, short_of_node_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """A drive up a road off the map in line with "b" into b's first node from the south (at
+    5 m/s, to `short_of_node_m` short of the node), 6 s standing, then west along "a".
+    Returns (t (n,) s, xy (n, 2) m, GNSS course (n,) deg, odometer (n,) m, the turn's sample)."""
+    node_x, node_y = net.xy_at(np.array([net.index_of("b:0")]), np.array([0.0]))
     node = np.array([float(node_x[0]), float(node_y[0])])
     v, dt = 5.0, 0.1
-    s_in = np.arange(0.0, 57.0, v * dt)
-    xy_in = node + np.column_stack([np.zeros(s_in.size), s_in - 60.0])  # north, to 3 m short
-    xy_stop = np.tile(xy_in[-1], (60, 1))  # 6 s standing
+    s_in = np.arange(0.0, 60.0 - short_of_node_m, v * dt)
+    xy_in = node + np.column_stack([np.zeros(s_in.size), s_in - 60.0])  # north
+    xy_stop = np.tile(xy_in[-1] if short_of_node_m > 0 else node, (60, 1))
     s_a = np.arange(v * dt, 200.0, v * dt)
     xy_a = node + np.column_stack([-s_a, np.zeros(s_a.size)])  # west along a
     xy = np.vstack([xy_in, xy_stop, xy_a])
@@ -536,13 +534,25 @@ def test_a_chain_seen_only_beyond_a_segment_end_is_not_matched() -> None:
     )
     t = np.arange(xy.shape[0]) * dt
     odo = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    return t, xy, course, odo, s_in.size + xy_stop.shape[0]
+
+
+def test_a_chain_seen_only_beyond_a_segment_end_is_not_matched() -> None:
+    # A car comes up a road off the map that runs in line with "b" into its first node from
+    # the south, waits 3 m short of the node, then turns west onto "a". Its fixes short of the
+    # node lie beyond b's end (within max_end_overshoot_m) and head along b: on their own they
+    # make a chain on "b" that never projects inside it, which would give b a pass of the
+    # off-map road's grade. Such a chain is no evidence of b: it stays unmatched.
+    net = tiny_network()
+    a, b = net.index_of("a:0"), net.index_of("b:0")
+    t, xy, course, odo, turn = _up_b_then_west_on_a(net, short_of_node_m=3.0)
     fix = np.arange(0, t.size, 10)
     lon, lat = net.projection.to_lonlat(xy[fix, 0], xy[fix, 1])
     r = match_trip(net, t[fix], lon, lat, t, odo, PARAMS, fix_course_deg=course[fix])
     assert not (r.fix_segment_index == b).any()
     assert not (r.segment_index == b).any()
     assert not any(p.segment_index == b for p in r.passes)
-    on_a = np.arange(t.size) > s_in.size + xy_stop.shape[0] + 30
+    on_a = np.arange(t.size) > turn + 30
     assert (r.segment_index[on_a] == a).mean() >= 0.95
 
 
@@ -557,22 +567,8 @@ def test_a_chain_that_never_leaves_a_junction_is_not_matched() -> None:
     # at the junction: it stays unmatched, and the drive along a keeps its match.
     net = tiny_network()
     a, b = net.index_of("a:0"), net.index_of("b:0")
-    node_x, node_y = net.xy_at(np.array([b]), np.array([0.0]))
-    node = np.array([float(node_x[0]), float(node_y[0])])
-    v, dt = 5.0, 0.1
-    s_in = np.arange(0.0, 60.0, v * dt)
-    xy_in = node + np.column_stack([np.zeros(s_in.size), s_in - 60.0])  # north, to the node
-    xy_stop = np.tile(node, (60, 1))  # 6 s standing at the node
-    s_a = np.arange(v * dt, 200.0, v * dt)
-    xy_a = node + np.column_stack([-s_a, np.zeros(s_a.size)])  # west along a
-    xy = np.vstack([xy_in, xy_stop, xy_a])
-    course = np.concatenate(
-        [np.zeros(s_in.size), np.full(xy_stop.shape[0], np.nan), np.full(s_a.size, 270.0)]
-    )
-    t = np.arange(xy.shape[0]) * dt
-    odo = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    t, xy, course, odo, turn = _up_b_then_west_on_a(net, short_of_node_m=0.0)
     fix = np.arange(0, t.size, 10)
-    turn = s_in.size + xy_stop.shape[0]
     north = np.interp(t[fix], [0.0, t[turn], t[turn + 30]], [5.0, 5.0, 0.0])
     lon, lat = net.projection.to_lonlat(xy[fix, 0], xy[fix, 1] + north)
     kept = match_trip(

@@ -150,7 +150,8 @@ def pass_products(
         ok = use_p & np.isfinite(d)
         if not ok.any():
             continue
-        pos = np.clip(d, 0.0, seg.length_m - 1e-6) / ps
+        along_m = np.clip(d, 0.0, seg.length_m - 1e-6)
+        pos = along_m / ps
         pidx = np.floor(pos).astype(np.int64)
         i0 = int(pidx[ok].min())
         n = int(pidx[ok].max()) - i0 + 1
@@ -163,7 +164,7 @@ def pass_products(
             series.append(mt - mt[0])
         gyro, tbin, *rest = bin_means_bridged(np.where(ok, pos - i0, -1.0), ok, n, *series)
         mbin = rest[0] if rest else None
-        aidx = np.floor(np.clip(d, 0.0, seg.length_m - 1e-6) / asz).astype(np.int64)
+        aidx = np.floor(along_m / asz).astype(np.int64)
         j0 = i0 // factor
         m = (i0 + n - 1) // factor - j0 + 1
         aloc = np.where(ok & stable[sl], aidx - j0, -1)
