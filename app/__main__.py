@@ -1,5 +1,5 @@
 """`python -m app` runs the roadgrade command line."""
 
-from app.cli import main
+from app.entry import main
 
 main()

@@ -52,8 +52,9 @@ def estimate_cmd(
     from app.trips.prefetch import TripPrefetch
 
     # The files are read and parsed by a reader process (one trip ahead) while this one
-    # imports the estimation modules and then estimates (app.trips.prefetch).
-    prefetch = TripPrefetch(trips, parse=True)
+    # imports the estimation modules and then estimates (app.trips.prefetch); the console
+    # script started it before the command line's imports where it could (app.entry).
+    prefetch = TripPrefetch.adopt(trips) or TripPrefetch(trips, parse=True)
     from app.estimation.batch import run_batch
     from app.estimation.config import load_params
     from app.estimation.export import (

@@ -17,6 +17,7 @@ on. Nothing is lost: a reader that dies raises `RuntimeError` naming the file it
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import mmap
 import os
@@ -29,6 +30,7 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
+from typing import ClassVar
 
 from app.trips.model import Trip
 from app.trips.parse import DEFAULT_LIMITS, TripError, TripLimits, parse_trip_bytes, read_trip_file
@@ -73,7 +75,13 @@ class TripPrefetch:
     ahead : documents the thread may hold ready (the process is one ahead).
 
     Iterate once. `close()` (or leaving a ``with`` block) stops the reader.
+
+    `start_early` starts one before the caller knows it will want it (the console script,
+    `app.entry`, before the command line's imports); `adopt` hands it to the caller that asks
+    for the same files.
     """
+
+    _early: ClassVar[TripPrefetch | None] = None
 
     def __init__(
         self,
@@ -98,6 +106,33 @@ class TripPrefetch:
                 target=self._run, args=(limits,), name="trip-prefetch", daemon=True
             )
             self._thread.start()
+
+    @classmethod
+    def start_early(cls, paths: Sequence[str | Path]) -> None:
+        """Start a parsing reader process for `paths` now, for `adopt` to hand over later;
+        nothing where no reader process can be forked. One not adopted is stopped at exit."""
+        if cls._early is not None or not paths or not fork_available():
+            return
+        cls._early = cls(paths, parse=True)
+        atexit.register(cls._drop_early)
+
+    @classmethod
+    def adopt(cls, paths: Sequence[str | Path]) -> TripPrefetch | None:
+        """The reader `start_early` started, if it reads exactly `paths` (in that order);
+        else None, and that reader, if any, is stopped."""
+        early, cls._early = cls._early, None
+        if early is None:
+            return None
+        if early.paths == [str(p) for p in paths] and early._next == 0:
+            return early
+        early.close()
+        return None
+
+    @classmethod
+    def _drop_early(cls) -> None:
+        early, cls._early = cls._early, None
+        if early is not None:
+            early.close()
 
     @property
     def in_process(self) -> bool:

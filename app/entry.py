@@ -1,0 +1,74 @@
+"""The `roadgrade` console script's entry point (`python -m app` too).
+
+`roadgrade estimate` hands its trip files to a reader process (`app.trips.prefetch`) that reads,
+gunzips and parses them while this process imports the estimation modules. Started from the
+command's body, the reader would first wait for the command line's own imports and argument
+parsing (typer, click and every command's module: ~0.2 s of an hour-long trip's 2-3 s). So it
+is started here, before those imports, for the trip files `estimate_trip_args` reads from the
+arguments the way the command will; the command adopts it when its own list of trips is the
+same (`TripPrefetch.adopt`), else it is stopped and the command starts its own. Anything this
+reading does not expect (another command, `--help`, an unknown or a short option): no early
+reader, the command line goes on as it would have.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# `roadgrade estimate`'s options that take a value, and the root command's flags (before the
+# command's name). tests/test_cli_entry.py checks them against the commands' definitions.
+ESTIMATE_VALUE_OPTIONS = frozenset(
+    {"--out", "--roads", "--dem", "--individual", "--config", "--param", "--method"}
+)
+ROOT_FLAGS = frozenset({"--debug"})
+
+
+def estimate_trip_args(argv: list[str]) -> list[str] | None:
+    """The trip files `roadgrade estimate` will get from `argv` (without the program's name),
+    as the command sees them (``str(Path(arg))``); None where `argv` is not a plain `estimate`
+    call with at least one trip."""
+    i = 0
+    while i < len(argv) and argv[i] in ROOT_FLAGS:
+        i += 1
+    if i >= len(argv) or argv[i] != "estimate":
+        return None
+    rest = argv[i + 1 :]
+    trips: list[str] = []
+    j = 0
+    only_arguments = False
+    while j < len(rest):
+        arg = rest[j]
+        if only_arguments or arg == "-" or not arg.startswith("-"):
+            trips.append(str(Path(arg)))
+        elif arg == "--":
+            only_arguments = True
+        elif arg in ESTIMATE_VALUE_OPTIONS:
+            j += 1  # the option's value
+            if j >= len(rest):
+                return None
+        elif not (arg.startswith("--") and arg.split("=", 1)[0] in ESTIMATE_VALUE_OPTIONS):
+            return None  # --help, an unknown or a short option: the command line decides
+        j += 1
+    return trips or None
+
+
+def _start_estimate_reader(argv: list[str]) -> None:
+    trips = estimate_trip_args(argv)
+    if trips is None:
+        return
+    from app.trips.prefetch import TripPrefetch
+
+    TripPrefetch.start_early(trips)
+
+
+def main() -> None:
+    """Start `roadgrade estimate`'s trip reader where it applies, then the command line."""
+    _start_estimate_reader(sys.argv[1:])
+    from app.cli import main as cli_main
+
+    cli_main()
+
+
+if __name__ == "__main__":  # pragma: no cover - `python -m app.entry`
+    main()

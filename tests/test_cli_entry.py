@@ -1,0 +1,145 @@
+"""The console script's entry point (`app.entry`): `roadgrade estimate`'s trip reader started
+before the command line's imports, for exactly the trips the command will read, and adopted
+by the command (or stopped)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.entry import ESTIMATE_VALUE_OPTIONS, ROOT_FLAGS, estimate_trip_args
+
+
+@pytest.mark.parametrize(
+    ("argv", "trips"),
+    [
+        (["estimate", "--out", "o.geojson", "a.json", "b.json.gz"], ["a.json", "b.json.gz"]),
+        (["--debug", "estimate", "a.json", "--roads", "r.osm", "--out=o.geojson"], ["a.json"]),
+        (["estimate", "--param", "x.y=1", "--param=z.w=2", "--out", "o", "t//a"], ["t/a"]),
+        (["estimate", "--out", "o", "--", "--odd-name.json"], ["--odd-name.json"]),
+        (["estimate", "--out", "o", "-"], ["-"]),
+        (["estimate", "--out", "o"], None),  # no trip: nothing to read
+        (["estimate", "--out"], None),  # the option's value missing: the command line says so
+        (["estimate", "--help", "a.json"], None),
+        (["estimate", "-h", "a.json"], None),
+        (["estimate", "--no-such-option", "a.json"], None),
+        (["simulate", "--out", "w", "a.json"], None),
+        ([], None),
+        (["--debug"], None),
+    ],
+)
+def test_the_trips_are_read_from_the_arguments_as_the_command_reads_them(
+    argv: list[str], trips: list[str] | None
+) -> None:
+    assert estimate_trip_args(argv) == trips
+
+
+def _click_command(name: str | None):
+    import typer.main
+
+    from app.cli import _register, app
+
+    _register()
+    group = typer.main.get_command(app)
+    return group if name is None else group.commands[name]  # type: ignore[attr-defined]
+
+
+def test_the_option_tables_match_the_commands_definitions() -> None:
+    """An option added to `roadgrade estimate` (or the root) must be added to app.entry too,
+    or a call using it would get no early reader (a lost speed-up, not a wrong result)."""
+    estimate = _click_command("estimate")
+    taking_value = {
+        opt
+        for p in estimate.params
+        if p.param_type_name == "option" and not p.is_flag
+        for opt in p.opts
+    }
+    assert taking_value == ESTIMATE_VALUE_OPTIONS
+    root = _click_command(None)
+    root_flags = {
+        opt for p in root.params if p.param_type_name == "option" and p.is_flag for opt in p.opts
+    }
+    assert root_flags - {"--help"} == ROOT_FLAGS
+    assert all(p.is_flag for p in root.params if p.param_type_name == "option")
+
+
+# In a fresh interpreter: a fork needs a process with no other thread.
+_ADOPT_CHECK = r"""
+import os, sys
+from pathlib import Path
+import numpy as np
+from app.entry import _start_estimate_reader
+from app.trips import Trip
+from app.trips.parse import parse_trip_bytes, read_trip_file
+from app.trips.prefetch import TripPrefetch
+
+world = Path(sys.argv[1])
+good = sorted((world / "trips").glob("*.json.gz"))[:2]
+argv = ["estimate", "--roads", str(world / "roads.geojson"), "--out", "o.geojson"]
+argv += [str(p) for p in good]
+
+_start_estimate_reader(argv)
+early = TripPrefetch._early
+assert early is not None and early.in_process
+got = TripPrefetch.adopt(good)  # the command's list: Paths
+assert got is early and TripPrefetch._early is None
+trips = list(got)
+assert [n for n, _ in trips] == [str(p) for p in good]
+for (_, trip), p in zip(trips, good):
+    want = parse_trip_bytes(read_trip_file(p))
+    assert isinstance(trip, Trip) and trip.trip_id == want.trip_id
+    assert np.array_equal(trip.gyroscope.xyz, want.gyroscope.xyz)
+
+# another list of trips: not adopted, and the early reader is stopped and reaped
+_start_estimate_reader(argv)
+pid = TripPrefetch._early._pid
+assert TripPrefetch.adopt(good[::-1]) is None and TripPrefetch._early is None
+try:
+    os.kill(pid, 0)
+    raise AssertionError("the early reader is still there after it was not adopted")
+except ProcessLookupError:
+    pass
+assert TripPrefetch.adopt(good) is None  # nothing left to adopt
+print("ok")
+"""
+
+
+def test_the_command_adopts_the_early_reader_only_for_its_own_trips(small_world) -> None:
+    _, world = small_world
+    proc = subprocess.run(
+        [sys.executable, "-c", _ADOPT_CHECK, str(world)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+def test_a_usage_error_leaves_no_reader_behind(small_world, tmp_path: Path) -> None:
+    """The early reader started, then the command line refuses the call (no --out): it
+    says so at once, and no reader process outlives it."""
+    _, world = small_world
+    trip = sorted((world / "trips").glob("*.json.gz"))[0]
+    script = (
+        "import os, sys; sys.argv = ['roadgrade', 'estimate', sys.argv[1]]\n"
+        "from app.trips.prefetch import TripPrefetch\n"
+        "import app.entry\n"
+        "try:\n"
+        "    app.entry.main()\n"
+        "finally:\n"
+        "    e = TripPrefetch._early\n"
+        "    print('pid', e._pid if e is not None else 0, file=sys.stderr)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script, str(trip)], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2 and "Missing option '--out'" in proc.stderr, proc.stderr
+    pid = int(proc.stderr.split("pid ")[1].split()[0])
+    assert pid > 0  # it had started
+    with pytest.raises(ProcessLookupError):
+        import os
+
+        os.kill(pid, 0)
