@@ -4,11 +4,11 @@
 gunzips and parses them while this process imports the estimation modules. Started from the
 command's body, the reader would first wait for the command line's own imports and argument
 parsing (typer, click and every command's module: ~0.2 s of an hour-long trip's 2-3 s). So it
-is started here, before those imports, for the trip files `estimate_trip_args` reads from the
-arguments the way the command will; the command adopts it when its own list of trips is the
-same (`TripPrefetch.adopt`), else it is stopped and the command starts its own. Anything this
-reading does not expect (another command, `--help`, an unknown or a short option): no early
-reader, the command line goes on as it would have.
+is started here (`app.trips.reader.start_early`: before numpy too), for the trip files
+`estimate_trip_args` reads from the arguments the way the command will; the command adopts it
+when its own list of trips is the same (`TripPrefetch.adopt`), else it is stopped and the
+command starts its own. Anything this reading does not expect (another command, `--help`, an
+unknown or a short option): no early reader, the command line goes on as it would have.
 """
 
 from __future__ import annotations
@@ -57,9 +57,9 @@ def _start_estimate_reader(argv: list[str]) -> None:
     trips = estimate_trip_args(argv)
     if trips is None:
         return
-    from app.trips.prefetch import TripPrefetch
+    from app.trips.reader import start_early  # nothing heavy: it forks before numpy imports
 
-    TripPrefetch.start_early(trips)
+    start_early(trips)
 
 
 def main() -> None:

@@ -72,7 +72,7 @@ import os, sys
 from pathlib import Path
 import numpy as np
 from app.entry import _start_estimate_reader
-from app.trips import Trip
+from app.trips import Trip, reader
 from app.trips.parse import parse_trip_bytes, read_trip_file
 from app.trips.prefetch import TripPrefetch
 
@@ -82,10 +82,10 @@ argv = ["estimate", "--roads", str(world / "roads.geojson"), "--out", "o.geojson
 argv += [str(p) for p in good]
 
 _start_estimate_reader(argv)
-early = TripPrefetch._early
-assert early is not None and early.in_process
+pid = reader.early_pid()
+assert pid > 0
 got = TripPrefetch.adopt(good)  # the command's list: Paths
-assert got is early and TripPrefetch._early is None
+assert got is not None and got.in_process and got._pid == pid and reader.early_pid() == 0
 trips = list(got)
 assert [n for n, _ in trips] == [str(p) for p in good]
 for (_, trip), p in zip(trips, good):
@@ -95,8 +95,9 @@ for (_, trip), p in zip(trips, good):
 
 # another list of trips: not adopted, and the early reader is stopped and reaped
 _start_estimate_reader(argv)
-pid = TripPrefetch._early._pid
-assert TripPrefetch.adopt(good[::-1]) is None and TripPrefetch._early is None
+pid = reader.early_pid()
+assert pid > 0
+assert TripPrefetch.adopt(good[::-1]) is None and reader.early_pid() == 0
 try:
     os.kill(pid, 0)
     raise AssertionError("the early reader is still there after it was not adopted")
@@ -125,13 +126,12 @@ def test_a_usage_error_leaves_no_reader_behind(small_world, tmp_path: Path) -> N
     trip = sorted((world / "trips").glob("*.json.gz"))[0]
     script = (
         "import os, sys; sys.argv = ['roadgrade', 'estimate', sys.argv[1]]\n"
-        "from app.trips.prefetch import TripPrefetch\n"
+        "from app.trips import reader\n"
         "import app.entry\n"
         "try:\n"
         "    app.entry.main()\n"
         "finally:\n"
-        "    e = TripPrefetch._early\n"
-        "    print('pid', e._pid if e is not None else 0, file=sys.stderr)\n"
+        "    print('pid', reader.early_pid(), file=sys.stderr)\n"
     )
     proc = subprocess.run(
         [sys.executable, "-c", script, str(trip)], capture_output=True, text=True, timeout=60
@@ -143,3 +143,16 @@ def test_a_usage_error_leaves_no_reader_behind(small_world, tmp_path: Path) -> N
         import os
 
         os.kill(pid, 0)
+
+
+def test_the_early_reader_forks_before_numpy_is_imported() -> None:
+    """The point of app.trips.reader: its child gunzips the first file while numpy and the
+    parser import, so nothing on the way to the fork may import numpy."""
+    check = (
+        "import sys, app.entry, app.trips.reader\n"
+        "heavy = [m for m in sys.modules if m.split('.')[0] in ('numpy', 'orjson', 'typer')]\n"
+        "assert not heavy, heavy\n"
+        "print('ok')\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr

@@ -105,8 +105,8 @@ assert list(files) == []
 trip = got[0][1]
 assert not trip.accelerometer.xyz.flags.owndata and trip.accelerometer.xyz.flags.writeable
 trip.accelerometer.xyz[0, 0] += 1.0  # a private mapping: changing it is allowed
-import app.trips.prefetch as prefetch
-prefetch._memfd = lambda: -1
+import app.trips.reader as reader
+reader._memfd = lambda: -1
 with TripPrefetch(good, parse=True) as files:
     streamed = list(files)
 for (_, a), (_, b) in zip(streamed, [got[0], got[4]]):

@@ -3,8 +3,9 @@
 Two ways, the same iteration:
 
 - **A reader process** (`parse=True`, on Linux, when the caller has no other thread yet): one
-  child forked at construction reads, gunzips and parses (`parse_trip_bytes`) every file in
-  turn and hands each `Trip` back through a pipe, pickled. JSON parsing holds the GIL, so only
+  child forked at construction (`app.trips.reader`) reads, gunzips and parses
+  (`parse_trip_bytes`) every file in turn and hands each `Trip` back through a socket,
+  pickled, its arrays in a memory file. JSON parsing holds the GIL, so only
   another process can parse while this one works: before the first trip, while the estimation
   modules import; after it, the next trip while this one is estimated (a batch keeps both
   cores busy). The pipe holds one message, so the reader is at most one trip ahead.
@@ -17,7 +18,6 @@ on. Nothing is lost: a reader that dies raises `RuntimeError` naming the file it
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import mmap
 import os
@@ -26,44 +26,29 @@ import queue
 import signal
 import socket
 import struct
-import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import ClassVar
 
+from app.trips import reader
+from app.trips.files import DEFAULT_LIMITS, TripError, TripLimits, read_trip_file
 from app.trips.model import Trip
-from app.trips.parse import DEFAULT_LIMITS, TripError, TripLimits, parse_trip_bytes, read_trip_file
+from app.trips.reader import fork_available
+
+__all__ = ["TripPrefetch", "fork_available"]
 
 _DONE = object()
-# a message: the pickle's length, its out-of-band buffers, whether they come in a memory file
-_HEADER = struct.Struct("<QIB")
 
 Item = tuple[str, bytes | Trip | TripError]
 
 
-def _read_one(path: str, limits: TripLimits, parse: bool) -> bytes | Trip | TripError:
+def _read_bytes(path: str, limits: TripLimits) -> bytes | TripError:
     try:
-        data = read_trip_file(path, limits)
-        return parse_trip_bytes(data, limits) if parse else data
+        return read_trip_file(path, limits)
     except TripError as exc:
         return exc
     except Exception as exc:  # reported in the trip's place
         return TripError("file", f"cannot read {path}: {exc}")
-
-
-def _memfd() -> int:
-    """An anonymous memory file (Linux memfd), or -1 where there is none."""
-    try:
-        return os.memfd_create("roadgrade-trip", os.MFD_CLOEXEC)
-    except (AttributeError, OSError):
-        return -1
-
-
-def fork_available() -> bool:
-    """A reader process can be forked safely here: Linux, and no thread but the caller's
-    (a fork copies locks that other threads might hold)."""
-    return sys.platform == "linux" and hasattr(os, "fork") and threading.active_count() == 1
 
 
 class TripPrefetch:
@@ -81,8 +66,6 @@ class TripPrefetch:
     for the same files.
     """
 
-    _early: ClassVar[TripPrefetch | None] = None
-
     def __init__(
         self,
         paths: Sequence[str | Path],
@@ -90,15 +73,11 @@ class TripPrefetch:
         ahead: int = 1,
         parse: bool = False,
     ) -> None:
-        self.paths = [str(p) for p in paths]
-        self._limits = limits
-        self._pid = 0
-        self._sock: socket.socket | None = None
-        self._next = 0  # index of the next path expected from the reader process
-        self._finished = False
-        self._thread: threading.Thread | None = None
+        self._sock: socket.socket | None
+        self._thread: threading.Thread | None
+        self._attach(paths, limits, 0, None)
         if parse and fork_available() and self.paths:
-            self._start_process()
+            self._pid, self._sock = reader.start(self.paths, limits)
         else:
             self._queue: queue.Queue[object] = queue.Queue(maxsize=max(1, ahead))
             self._stop = threading.Event()
@@ -109,30 +88,35 @@ class TripPrefetch:
 
     @classmethod
     def start_early(cls, paths: Sequence[str | Path]) -> None:
-        """Start a parsing reader process for `paths` now, for `adopt` to hand over later;
-        nothing where no reader process can be forked. One not adopted is stopped at exit."""
-        if cls._early is not None or not paths or not fork_available():
-            return
-        cls._early = cls(paths, parse=True)
-        atexit.register(cls._drop_early)
+        """Fork a parsing reader for `paths` now (`app.trips.reader.start_early`), for `adopt`
+        to hand over; nothing where no reader process can be forked."""
+        reader.start_early(paths)
 
     @classmethod
     def adopt(cls, paths: Sequence[str | Path]) -> TripPrefetch | None:
-        """The reader `start_early` started, if it reads exactly `paths` (in that order);
-        else None, and that reader, if any, is stopped."""
-        early, cls._early = cls._early, None
-        if early is None:
+        """A `TripPrefetch` over the reader `start_early` started, if it reads exactly `paths`
+        (in that order); else None, and that reader, if any, is stopped."""
+        taken = reader.take_early(paths)
+        if taken is None:
             return None
-        if early.paths == [str(p) for p in paths] and early._next == 0:
-            return early
-        early.close()
-        return None
+        prefetch = cls.__new__(cls)
+        prefetch._attach(paths, DEFAULT_LIMITS, *taken)
+        return prefetch
 
-    @classmethod
-    def _drop_early(cls) -> None:
-        early, cls._early = cls._early, None
-        if early is not None:
-            early.close()
+    def _attach(
+        self,
+        paths: Sequence[str | Path],
+        limits: TripLimits,
+        pid: int,
+        sock: socket.socket | None,
+    ) -> None:
+        self.paths = [str(p) for p in paths]
+        self._limits = limits
+        self._pid = pid
+        self._sock = sock
+        self._next = 0  # index of the next path expected from the reader process
+        self._finished = False
+        self._thread = None
 
     @property
     def in_process(self) -> bool:
@@ -140,56 +124,6 @@ class TripPrefetch:
         return self._pid > 0
 
     # --- the reader process ------------------------------------------------------------------
-
-    def _start_process(self) -> None:
-        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        pid = os.fork()
-        if pid == 0:  # the child: never returns
-            code = 1
-            try:
-                parent.close()
-                signal.signal(signal.SIGINT, signal.SIG_DFL)
-                self._serve(child)
-                code = 0
-            finally:
-                os._exit(code)
-        child.close()
-        self._pid, self._sock = pid, parent
-
-    def _serve(self, sock: socket.socket) -> None:
-        """The reader's loop: each message pickled (protocol 5) with its arrays' buffers out of
-        band, written into an anonymous memory file (memfd) whose descriptor goes along with
-        the message (SCM_RIGHTS), so the parent maps the arrays instead of copying them
-        through the socket; without memfd the buffers follow the message in the stream."""
-        with sock:
-            for path in self.paths:
-                got = _read_one(path, self._limits, parse=True)
-                if isinstance(got, TripError):
-                    message: tuple[object, ...] = ("error", path, got.field, got.message)
-                else:
-                    message = ("trip", path, got)
-                buffers: list[pickle.PickleBuffer] = []
-                blob = pickle.dumps(message, protocol=5, buffer_callback=buffers.append)
-                raws = [b.raw() for b in buffers]
-                sizes = [r.nbytes for r in raws]
-                memfd = _memfd() if raws else -1
-                if memfd >= 0:
-                    with os.fdopen(memfd, "wb", closefd=False) as f:
-                        for r in raws:
-                            f.write(r)
-                head = _HEADER.pack(len(blob), len(sizes), int(memfd >= 0))
-                head += struct.pack(f"<{len(sizes)}Q", *sizes)
-                if memfd >= 0:
-                    socket.send_fds(sock, [head], [memfd])
-                    os.close(memfd)
-                else:
-                    sock.sendall(head)
-                sock.sendall(blob)
-                if memfd < 0:
-                    for r in raws:
-                        sock.sendall(r)
 
     def _read_exact(self, n: int) -> bytearray | None:
         assert self._sock is not None
@@ -207,13 +141,13 @@ class TripPrefetch:
         """One message from the reader, its arrays mapped from the memory file it sent; None
         when the reader is gone."""
         assert self._sock is not None
-        first, fds, _, _ = socket.recv_fds(self._sock, _HEADER.size, 1)
+        first, fds, _, _ = socket.recv_fds(self._sock, reader.HEADER.size, 1)
         if not first:
             return None
-        rest = self._read_exact(_HEADER.size - len(first))
+        rest = self._read_exact(reader.HEADER.size - len(first))
         if rest is None:
             return None
-        blob_len, n_buffers, mapped = _HEADER.unpack(bytes(first) + bytes(rest))
+        blob_len, n_buffers, mapped = reader.HEADER.unpack(bytes(first) + bytes(rest))
         sizes_raw = self._read_exact(8 * n_buffers)
         blob = self._read_exact(blob_len)
         if sizes_raw is None or blob is None or (mapped and not fds):
@@ -278,7 +212,7 @@ class TripPrefetch:
         for path in self.paths:
             if self._stop.is_set():
                 return
-            if not self._put((path, _read_one(path, limits, parse=False))):
+            if not self._put((path, _read_bytes(path, limits))):
                 return
         self._put(_DONE)
 
