@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import orjson
 
 from app.trips import Trip, TripError
+from app.trips.document import loads_document
 from app.trips.inflate import ERRORS as INFLATE_ERRORS
 from app.trips.inflate import gzip_decompressobj
 from app.trips.parse import TripLimits, parse_trip
@@ -195,7 +196,7 @@ def decode_upload(
 
 def _decode_json(body: bytes, limits: TripLimits) -> Trip:
     try:
-        doc = orjson.loads(body)
+        doc = loads_document(body)  # orjson's document, the big arrays read into numpy
     except orjson.JSONDecodeError as exc:
         raise MalformedBodyError(f"body is not valid JSON: {exc}") from None
     return parse_trip(doc, limits)

@@ -25,6 +25,7 @@ import numpy as np
 import orjson
 
 from app.geodesy import TrackPlane
+from app.trips.document import NumberArray, loads_document
 from app.trips.files import (  # the numpy-free part (app.trips.files), re-exported here
     DEFAULT_LIMITS,
     TripError,
@@ -75,7 +76,7 @@ def parse_trip_bytes(data: bytes, limits: TripLimits = DEFAULT_LIMITS) -> Trip:
     elif len(data) > limits.max_decompressed_bytes:
         raise TripError("body", f"trip exceeds {limits.max_decompressed_bytes} bytes")
     try:
-        doc = orjson.loads(data)
+        doc = loads_document(data)
     except orjson.JSONDecodeError as exc:
         raise TripError("body", f"not valid JSON: {exc}") from exc
     return parse_trip(doc, limits)
@@ -109,6 +110,13 @@ def _array(obj: Mapping[str, Any], key: str, path: str, limits: TripLimits) -> n
     if key not in obj or obj[key] is None:
         raise TripError(f"{path}.{key}", "required array is missing")
     raw = obj[key]
+    if isinstance(raw, NumberArray):  # read straight into numpy (app.trips.document)
+        if len(raw) > limits.max_samples_per_stream:
+            raise TripError(
+                f"{path}.{key}",
+                f"{len(raw)} samples exceed the limit of {limits.max_samples_per_stream}",
+            )
+        return raw.values
     if isinstance(raw, np.ndarray):  # in-memory documents (simulator, importers)
         if raw.ndim != 1 or raw.size > limits.max_samples_per_stream:
             raise TripError(
