@@ -47,6 +47,7 @@ _PROBE = textwrap.dedent(
 def loaded_by(*args: str) -> set[str]:
     """The top-level and dotted module names loaded by `roadgrade ARGS` (run to its end)."""
     env = {k: v for k, v in os.environ.items() if k != "TYPER_USE_RICH"}
+    env["ROADGRADE_NO_FAST_EXIT"] = "1"  # the probe reports at exit, which os._exit skips
     proc = subprocess.run(
         [sys.executable, "-c", _PROBE, *args],
         capture_output=True,
@@ -55,6 +56,7 @@ def loaded_by(*args: str) -> set[str]:
         env=env,
     )
     assert proc.returncode in (0, 2), proc.stderr
+    assert "\nLOADED " in proc.stdout, proc.stdout  # the probe did report
     line = proc.stdout.rpartition("\nLOADED ")[2]
     return set(line.split())
 
@@ -79,6 +81,8 @@ def test_estimate_loads_no_service_library(small_world, tmp_path: Path) -> None:
     )
     assert orjson.loads(out.read_bytes())["type"] == "FeatureCollection"
     assert_not_loaded(modules, (*SERVICE, "jinja2", "pydantic_settings", "markdown_it"))
+    # nor rich's progress bar, its standard output being no terminal (app.cli.progress)
+    assert_not_loaded(modules, ("rich.progress",))
     # nor the scipy subpackages that cost a second or more to import (app.estimation.filters
     # and the close-pair search stand in for them), nor pyosmium for a GeoJSON network
     assert_not_loaded(modules, (*HEAVY_SCIPY, "osmium"))
