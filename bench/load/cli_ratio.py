@@ -1,6 +1,7 @@
 """`roadgrade estimate` as a whole process, as a ratio to a process that only loads the same
 trip file into numpy arrays (read, gunzip, orjson, np.asarray per array), in the same run;
-also against the same load-only process with ISA-L's gunzip (as `roadgrade estimate` has it).
+also against load-only processes that load as `roadgrade estimate` does: with ISA-L's gunzip,
+and with ISA-L and the big arrays read straight into numpy (`app.trips.document`, simdjson).
 
     ./.venv/bin/python bench/load/cli_ratio.py [--scenario hour] [--seed 1] [--repeat 3]
 
@@ -37,6 +38,19 @@ arrays = [np.asarray(v, dtype=np.float64) for s in doc["streams"].values() for v
 """
 # the same with ISA-L's inflate, as `roadgrade estimate` decompresses (app/trips/inflate.py)
 LOAD_ONLY_ISAL = LOAD_ONLY.replace("import gzip, sys", "import sys; from isal import igzip as gzip")
+# ... and the big arrays straight into numpy, the rest of the document as orjson has it
+LOAD_ONLY_FAST = """
+import sys
+import numpy as np
+from isal import igzip
+from app.trips.document import NumberArray, loads_document
+doc = loads_document(igzip.decompress(open(sys.argv[1], "rb").read()))
+arrays = [
+    v.values if isinstance(v, NumberArray) else np.asarray(v, dtype=np.float64)
+    for s in doc["streams"].values()
+    for v in s.values()
+]
+"""
 ROADGRADE = str(Path(sys.executable).with_name("roadgrade"))
 
 
@@ -98,6 +112,7 @@ def main() -> None:
     load_s, load_cpu_s = timed([sys.executable, "-c", LOAD_ONLY, str(trip)], args.repeat)
     estimate_s, estimate_cpu_s = timed(estimate, args.repeat)
     load_isal_s, _ = timed([sys.executable, "-c", LOAD_ONLY_ISAL, str(trip)], args.repeat)
+    load_fast_s, _ = timed([sys.executable, "-c", LOAD_ONLY_FAST, str(trip)], args.repeat)
     help_s = wall_s([ROADGRADE, "--help"], args.repeat)
     estimate_help_s = wall_s([ROADGRADE, "estimate", "--help"], args.repeat)
     result = {
@@ -108,6 +123,8 @@ def main() -> None:
         "estimate_over_load_only": round(estimate_s / load_s, 2),
         "load_only_isal_s": round(load_isal_s, 2),
         "estimate_over_load_only_isal": round(estimate_s / load_isal_s, 2),
+        "load_only_isal_simdjson_s": round(load_fast_s, 2),
+        "estimate_over_load_only_isal_simdjson": round(estimate_s / load_fast_s, 2),
         "load_only_cpu_s": round(load_cpu_s, 2),
         "estimate_cpu_s": round(estimate_cpu_s, 2),
         "estimate_over_load_only_cpu": round(estimate_cpu_s / load_cpu_s, 2),
