@@ -15,12 +15,12 @@ segments share this (`track.track_bins`, `passes.drift_corrected_pass`).
 
 from __future__ import annotations
 
-import itertools
+import functools
 
 import numpy as np
 
 from app.estimation.params import DriftParams
-from app.estimation.robust import mad_sigma
+from app.estimation.robust import MAD_TO_SIGMA, mad_sigma
 
 # weight of the light curvature term (per knot, relative to the data's total weight): it only
 # keeps windows without anchors well posed
@@ -98,33 +98,79 @@ def fit_drift_on_knots(
     # ridge of weight (anchor_sigma / slope_prior)^2 / h_i^2 on each knot difference:
     # negligible for long, well-anchored windows, decisive for windows with few anchors (no
     # slope extrapolated from noise). A light curvature term smooths the rest.
-    D1 = np.diff(np.eye(n_k), 1, axis=0)
-    D2 = np.diff(np.eye(n_k), 2, axis=0) if n_k >= 3 else np.zeros((0, n_k))
     lam1 = (anchor_sigma_deg / slope_prior_deg_per_unit) ** 2 / (h * h)
     lam2 = _CURVATURE_WEIGHT * max(float(w.sum()), 1.0) / max(n_k, 1)
-    ridge = (D1.T * lam1) @ D1 + lam2 * (D2.T @ D2) + 1e-9 * np.eye(n_k)
+    ridge = _difference_ridge(lam1, lam2)
     c = np.zeros(n_k)
     for it in range(2):
         AtW = A.T * w
         c = np.linalg.solve(AtW @ A + ridge, AtW @ diff_deg)
         if it == 0:
             r = diff_deg - A @ c
-            scale = mad_sigma(r) + 1e-6
+            scale = _mad_sigma(r) + 1e-6
             huber = np.minimum(1.0, huber_threshold_sigma * scale / np.maximum(np.abs(r), 1e-12))
             w = w * huber
     return c
 
 
+@functools.lru_cache(maxsize=64)
+def _difference_matrices(n_k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(D1 (n_k - 1, n_k), D2^T D2 (n_k, n_k), 1e-9 I): the first and second difference
+    matrices of `n_k` knot values, once per size (read-only)."""
+    D1 = np.diff(np.eye(n_k), 1, axis=0)
+    D2 = np.diff(np.eye(n_k), 2, axis=0) if n_k >= 3 else np.zeros((0, n_k))
+    out = (D1, D2.T @ D2, 1e-9 * np.eye(n_k))
+    for m in out:
+        m.flags.writeable = False
+    return out
+
+
+def _difference_ridge(lam1: np.ndarray, lam2: float) -> np.ndarray:
+    """(n_k, n_k) D1^T diag(lam1) D1 + lam2 D2^T D2 + 1e-9 I (lam1 (n_k - 1,) per interval)."""
+    D1, D2tD2, eps = _difference_matrices(lam1.size + 1)
+    return (D1.T * lam1) @ D1 + lam2 * D2tD2 + eps
+
+
+def _median(x: np.ndarray) -> float:
+    """`np.median` of a 1-D float array (the same order statistics and mean of the middle
+    two; NaN if any is NaN), without its dispatch."""
+    n = x.size
+    half = n // 2
+    kth = [half - 1, half, -1] if n % 2 == 0 else [half, -1]
+    part = np.partition(x, kth)
+    if np.isnan(part[-1]):
+        return float("nan")
+    if n % 2:
+        return float(part[half])
+    return float((part[half - 1] + part[half]) / 2.0)
+
+
+def _mad_sigma(r: np.ndarray) -> float:
+    """`robust.mad_sigma` of the (k,) residuals, by `_median` (the fit runs once per pass)."""
+    if r.size == 0:
+        return mad_sigma(r)
+    return MAD_TO_SIGMA * _median(np.abs(r - _median(r)))
+
+
 def refine_knots(knots: np.ndarray, max_step: float) -> np.ndarray:
     """(k',) `knots` (increasing) with knots added evenly inside every interval longer than
-    `max_step` (same unit), so that none is; `max_step` <= 0 leaves them as they are."""
+    `max_step` (same unit), so that none is; `max_step` <= 0 leaves them as they are.
+
+    An interval (a, b) cut into k gets a + i (b - a) / k, i = 1 .. k - 1, and b: the points of
+    ``np.linspace(a, b, k + 1)[1:]``, all intervals at once.
+    """
     if max_step <= 0 or knots.size < 2:
         return knots
-    parts = [knots[:1]]
-    for a, b in itertools.pairwise(knots):
-        k = max(int(np.ceil((b - a) / max_step - 1e-9)), 1)
-        parts.append(np.linspace(a, b, k + 1)[1:])
-    return np.concatenate(parts)
+    gaps = np.diff(knots)
+    k = np.maximum(np.ceil(gaps / max_step - 1e-9), 1.0).astype(np.int64)
+    if np.all(k == 1):
+        return knots.copy()
+    interval = np.repeat(np.arange(gaps.size), k)
+    i = np.arange(interval.size) - np.repeat(np.cumsum(k) - k, k) + 1  # 1 .. k per interval
+    added = i.astype(float) * (gaps / k)[interval] + knots[interval]
+    ends = i == k[interval]
+    added[ends] = knots[1:][interval[ends]]
+    return np.concatenate([knots[:1], added])
 
 
 def correct_profile(

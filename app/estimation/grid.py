@@ -34,19 +34,33 @@ def bin_means_bridged(
     """
     idx = np.floor(pos).astype(np.int64)
     idx[~ok] = -1
-    out = []
+    finite = [np.isfinite(v) for v in values]
+    out: list[np.ndarray] = []
     counts = None
-    for v in values:
-        mean, cnt = bin_mean(idx, v, n_bins)
-        counts = cnt if counts is None else counts
-        out.append(mean)
+    if values and all(f.all() for f in finite):
+        # every value known: the samples in range, and so the counts, are the same for all
+        inside = np.flatnonzero((idx >= 0) & (idx < n_bins))
+        bins_in = idx[inside]
+        counts = np.bincount(bins_in, minlength=n_bins).astype(float)
+        has = counts >= 1
+        for v in values:
+            total = np.bincount(bins_in, weights=v[inside], minlength=n_bins)
+            mean = np.full(n_bins, np.nan)
+            mean[has] = total[has] / counts[has]
+            out.append(mean)
+    else:
+        for v in values:
+            mean, cnt = bin_mean(idx, v, n_bins)
+            counts = cnt if counts is None else counts
+            out.append(mean)
     if counts is None or idx.size < 2:
         return out
     b0, b1 = idx[:-1], idx[1:]
     step = b1 - b0
     pair = ok[:-1] & ok[1:] & (np.abs(step) > 1)
-    for v in values:
-        pair &= np.isfinite(v[:-1]) & np.isfinite(v[1:])
+    for f in finite:
+        if not f.all():
+            pair &= f[:-1] & f[1:]
     sel = np.flatnonzero(pair)
     if sel.size == 0:
         return out
@@ -71,8 +85,9 @@ def coarse_mean(
     fi = fine_i0 + np.arange(fine.size)
     ci = fi // factor - coarse_i0
     ok = (ci >= 0) & (ci < n_coarse) & np.isfinite(fine)
-    cnt = np.bincount(ci[ok], minlength=n_coarse)
-    tot = np.bincount(ci[ok], weights=fine[ok], minlength=n_coarse)
+    ci_ok = ci[ok]
+    cnt = np.bincount(ci_ok, minlength=n_coarse)
+    tot = np.bincount(ci_ok, weights=fine[ok], minlength=n_coarse)
     has = cnt > 0
     out[has] = tot[has] / cnt[has]
     return out

@@ -126,9 +126,11 @@ class HeightProfile:
 
     On the 2 m grid of the track: x_m (m,) distance, h_m (m,) integrated grade, cos_m (m,)
     integral of cos(grade) (what the offset multiplies), chain (m,) chain index (-1 in a hole
-    too long to bridge), phi (m, J) integrals of the drift's hat functions (m). `table`
-    (m, 1 + J) holds C and the Phi_j side by side (phi is a view of it): the rows the
-    observations interpolate between.
+    too long to bridge), knots_m (J,) the drift's knots. The integrals Phi_j (m) of the drift's
+    hat functions are 0 before the stretch of grid where hat j is nonzero and constant after
+    it, so only that stretch is kept: hat_lo (J,) its first grid index, hat_len (J,) its
+    length, hat_start (J,) where in `hat_cum` (flat) a zero and then Phi_j over the stretch
+    begin. `columns` gives the rows [C, Phi_0..J] at grid indices.
     """
 
     x_m: np.ndarray
@@ -137,11 +139,24 @@ class HeightProfile:
     chain: np.ndarray
     n_chains: int
     knots_m: np.ndarray
-    table: np.ndarray
+    hat_cum: np.ndarray
+    hat_start: np.ndarray
+    hat_lo: np.ndarray
+    hat_len: np.ndarray
 
     @property
     def phi(self) -> np.ndarray:
-        return self.table[:, 1:]
+        """(m, J) the Phi_j on the whole grid (m)."""
+        return self.columns(np.arange(self.x_m.size))[:, 1:]
+
+    def columns(self, index: np.ndarray) -> np.ndarray:
+        """(n, 1 + J) rows [C, Phi_0..J] (m) at the (n,) grid indices `index`."""
+        # 0 before hat j's stretch (the zero at hat_start), Phi_j over it, its last value after
+        within = np.clip(index[:, None] - self.hat_lo[None, :] + 1, 0, self.hat_len[None, :])
+        out = np.empty((index.size, 1 + self.hat_lo.size))
+        out[:, 0] = self.cos_m[index]
+        out[:, 1:] = self.hat_cum[self.hat_start[None, :] + within]
+        return out
 
     @classmethod
     def from_grade(
@@ -170,21 +185,30 @@ class HeightProfile:
         n_knots = max(int(np.ceil(total / params.drift_knot_m)), 1) + 1
         knots = np.linspace(0.0, total, n_knots)
         spacing = knots[1] - knots[0]
-        columns = np.zeros((1 + n_knots, g.size))
-        columns[0] = np.cumsum(cos_rad) * step_m
         # a hat is zero beyond one knot spacing of its knot, so its integral is 0 before that
         # stretch and constant after it: the cumulative sum over the stretch (with a zero
         # either side) is the cumulative sum over the whole grid, without the (m, J) matrix
         lo = np.clip(np.searchsorted(x_m, knots - spacing, side="left") - 1, 0, g.size)
         hi = np.clip(np.searchsorted(x_m, knots + spacing, side="right") + 1, 0, g.size)
+        length = np.maximum(hi - lo, 0)
+        pieces = []
         for j in range(n_knots):
             i0, i1 = int(lo[j]), int(hi[j])
             hat = np.clip(1.0 - np.abs(x_m[i0:i1] - knots[j]) / spacing, 0, 1)
-            if i1 > i0:
-                columns[1 + j, i0:i1] = np.cumsum(hat * cos_rad[i0:i1]) * step_m
-                columns[1 + j, i1:] = columns[1 + j, i1 - 1]
-        table = np.ascontiguousarray(columns.T)
-        return cls(x_m, h, table[:, 0], chain, int(chain.max()) + 1, knots, table)
+            pieces += [np.zeros(1), np.cumsum(hat * cos_rad[i0:i1]) * step_m]
+        hat_start = np.concatenate(([0], np.cumsum(length[:-1] + 1)))
+        return cls(
+            x_m,
+            h,
+            np.cumsum(cos_rad) * step_m,
+            chain,
+            int(chain.max()) + 1,
+            knots,
+            np.concatenate(pieces),
+            hat_start,
+            lo,
+            length,
+        )
 
     def height_at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(ok mask, h) at distances `s_m`: inside the grid and on a chain."""
@@ -202,7 +226,7 @@ class HeightProfile:
         f = np.clip(pos - i0, 0.0, 1.0)[:, None]
         i1 = np.minimum(i0 + 1, self.x_m.size - 1)
         # linear between grid points
-        cols = self.table[i0] * (1.0 - f) + self.table[i1] * f
+        cols = self.columns(i0) * (1.0 - f) + self.columns(i1) * f
         chain = self.chain[np.clip(np.round(pos).astype(np.int64), 0, self.x_m.size - 1)]
         return ok, h, chain, cols
 
@@ -224,8 +248,13 @@ class _Block:
     w: np.ndarray = field(default_factory=lambda: np.zeros(0))  # robust weights
     # the whitened rows of the last observations kept: (keep mask's bytes, X, y)
     _rows: tuple[bytes, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    # their normal equations: (the whitened X they belong to, X^T X, X^T y)
+    _normal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     # the random field's covariance (k, k) between all the observations, once
     _field: np.ndarray | None = field(default=None, repr=False)
+    # the field's whitening of all the observations, once: (L, L^-1 X, L^-1 y), L (k, k) the
+    # Cholesky factor of their whole covariance
+    _field_rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.w.size != self.y.size:
@@ -238,6 +267,10 @@ class _Block:
         the error model the whitening rests on (the next innovation of a Gauss-Markov error
         would carry the whole error at the weight of an innovation). The rows are kept while
         the same observations are (X, y and sigma do not change once the fit has started).
+
+        A random-field block without some of its observations has one row per observation
+        still: the rows of all of them with the dropped ones projected out (`_whiten_field`),
+        whose normal equations and residual sum of squares are those of the kept ones.
         """
         keep = self.w > 0
         key = keep.tobytes()
@@ -247,42 +280,101 @@ class _Block:
         self._rows = (key, Xw, yw)
         return Xw, yw
 
+    def normal(self) -> tuple[np.ndarray, np.ndarray]:
+        """The normal equations of `whitened`'s rows: ((p, p) Xw^T Xw, (p,) Xw^T yw), kept
+        with the rows (a block whose observations did not change adds the same again)."""
+        Xw, yw = self.whitened()
+        if self._normal is None or self._normal[0] is not Xw:
+            self._normal = (Xw, Xw.T @ Xw, Xw.T @ yw)
+        return self._normal[1], self._normal[2]
+
     def field_covariance(self) -> np.ndarray:
         """(k, k) squared-exponential covariance (m^2) of the field between the observations
         at `xy_m`, computed once (the robust rounds only drop rows of it)."""
         if self._field is None:
             assert self.xy_m is not None
             x, y = self.xy_m[:, 0], self.xy_m[:, 1]
-            d2 = np.subtract.outer(x, x)
-            d2 *= d2
+            # sigma^2 exp(-0.5 d^2 / L^2), d^2 (m^2) the squared distance, in place
+            cov = np.subtract.outer(x, x)
+            cov *= cov
             dy = np.subtract.outer(y, y)
-            d2 += dy * dy
-            self._field = self.field_sigma_m**2 * np.exp(-0.5 * d2 / self.field_length_m**2)
+            dy *= dy
+            cov += dy
+            cov *= -0.5
+            cov /= self.field_length_m**2
+            np.exp(cov, out=cov)
+            cov *= self.field_sigma_m**2
+            self._field = cov
         return self._field
 
     def _whiten(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        X, y, sig = self.X[keep], self.y[keep], self.sigma[keep]
         if self.xy_m is not None:
-            from scipy.linalg import solve_triangular
-
-            K = self.field_covariance()[np.ix_(keep, keep)]
-            K[np.diag_indices_from(K)] += sig**2
-            L = np.linalg.cholesky(K)
-            return (
-                solve_triangular(L, X, lower=True, check_finite=False),
-                solve_triangular(L, y, lower=True, check_finite=False),
-            )
-        Xs, ys = X / sig[:, None], y / sig
-        if self.t_s is None or self.tau_s <= 0 or y.size < 2:
+            return self._whiten_field(keep)
+        sig = self.sigma[keep]
+        Xs, ys = self.X[keep], self.y[keep] / sig
+        Xs /= sig[:, None]  # the standardised rows (in the copy the mask made)
+        if self.t_s is None or self.tau_s <= 0 or ys.size < 2:
             return Xs, ys
         # first-order Gauss-Markov error: e_i = rho e_(i-1) + sqrt(1 - rho^2) n_i (Kalman
         # innovations of the standardised error)
         rho = np.exp(-np.diff(self.t_s[keep]) / self.tau_s)
         scale = 1.0 / np.sqrt(1.0 - rho**2)
-        Xw, yw = Xs.copy(), ys.copy()
-        Xw[1:] = (Xs[1:] - rho[:, None] * Xs[:-1]) * scale[:, None]
+        # (Xs[1:] - rho Xs[:-1]) scale, without temporaries
+        Xw = np.empty_like(Xs)
+        Xw[0] = Xs[0]
+        np.multiply(rho[:, None], Xs[:-1], out=Xw[1:])
+        np.subtract(Xs[1:], Xw[1:], out=Xw[1:])
+        Xw[1:] *= scale[:, None]
+        yw = ys.copy()
         yw[1:] = (ys[1:] - rho * ys[:-1]) * scale
         return Xw, yw
+
+    def _whiten_field(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The random field's whitening of the `keep` observations (generalised least squares
+        under Cov = field + diag(sigma^2)).
+
+        All of them: L^-1 X and L^-1 y, L the Cholesky factor of their covariance K (once).
+        Without the few observations d: for vectors u, v over the kept ones,
+        u^T (K_kk)^-1 v = (L^-1 u~)^T P (L^-1 v~), where u~ is u with zeros at d (the inverse
+        of a principal block: (K_kk)^-1 = W_kk - W_kd (W_dd)^-1 W_dk with W = K^-1), and
+        P = I - C (C^T C)^-1 C^T projects out C = L^-1 E_d, the whitened unit vectors of d. So
+        the rows P (L^-1 X - C X_d), P (L^-1 y - C y_d), k of them, have the normal equations
+        and residual sum of squares of the kept observations' own whitening, without a new
+        factorisation of their covariance (O(k^2 |d|) rather than O(k^3)).
+        """
+        from scipy.linalg import solve_triangular
+
+        drop = np.flatnonzero(~keep)
+        if drop.size > keep.size // 4:
+            # many dropped: the kept observations' own factorisation is cheaper
+            K = self.field_covariance()[np.ix_(keep, keep)]
+            K[np.diag_indices_from(K)] += self.sigma[keep] ** 2
+            L = np.linalg.cholesky(K)
+            return (
+                solve_triangular(L, self.X[keep], lower=True, check_finite=False),
+                solve_triangular(L, self.y[keep], lower=True, check_finite=False),
+            )
+        if self._field_rows is None:
+            K = self.field_covariance().copy()
+            K[np.diag_indices_from(K)] += self.sigma**2
+            L = np.linalg.cholesky(K)
+            self._field_rows = (
+                L,
+                solve_triangular(L, self.X, lower=True, check_finite=False),
+                solve_triangular(L, self.y, lower=True, check_finite=False),
+            )
+        L, Xa, ya = self._field_rows
+        if drop.size == 0:
+            return Xa, ya
+        unit = np.zeros((keep.size, drop.size))
+        unit[drop, np.arange(drop.size)] = 1.0
+        C = solve_triangular(L, unit, lower=True, check_finite=False)  # (k, |d|)
+        Xt = Xa - C @ self.X[drop]
+        yt = ya - C @ self.y[drop]
+        Q = np.linalg.qr(C)[0]  # an orthonormal basis of C's columns, (k, |d|)
+        Xt -= Q @ (Q.T @ Xt)
+        yt -= Q @ (Q.T @ yt)
+        return Xt, yt
 
     @property
     def total_sigma_m(self) -> np.ndarray:
@@ -326,11 +418,19 @@ class _Design:
 def _bin_rows(
     t_s: np.ndarray, values: list[np.ndarray], bin_s: float
 ) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Average (n,) samples into bins of `bin_s` seconds (times increasing)."""
+    """Average (n,) samples into bins of `bin_s` seconds (times increasing): the mean time and
+    the means of `values` of each bin that holds samples, in time order."""
     if bin_s <= 0:
         return t_s, values
     k = np.floor((t_s - t_s[0]) / bin_s).astype(np.int64)
-    _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
+    step = np.diff(k)
+    if k.size and np.all(step >= 0):
+        # the bins of increasing times are runs: their index counts the runs begun (what
+        # np.unique's inverse is for sorted bins)
+        inv = np.concatenate(([0], np.cumsum(step > 0)))
+        cnt = np.bincount(inv)
+    else:
+        _, inv, cnt = np.unique(k, return_inverse=True, return_counts=True)
     out = [np.bincount(inv, weights=v, minlength=cnt.size) / cnt for v in [t_s, *values]]
     return out[0], out[1:]
 
@@ -401,7 +501,7 @@ def fit_level(
     # stage 1, the level: no drift (a drift free to trade against the offset made the offset
     # worse against a precise barometer: paper s1 Indiv-Prof AE90 0.25 -> 0.34)
     prior = _prior_rows(design, params, 1e-4)
-    beta, X, y, rows = _solve(blocks, prior, params)
+    beta, N, rows = _solve(blocks, prior, params)
     # stage 2, the drift: the barometer alone resolves height over hundreds of metres; the
     # level and the sources' terms held at stage 1's
     drift = np.zeros(design.n_drift)
@@ -409,17 +509,18 @@ def fit_level(
         held = _prior_rows(design, params, params.drift_prior_deg, hold=beta)
         baro = [b for b in blocks if b.name == "barometer"]
         drift = _solve(baro, held, params, robust=False)[0][1 : 1 + design.n_drift].copy()
-    N = X.T @ X
     try:
         cov = np.linalg.inv(N)
     except np.linalg.LinAlgError:
         return None
-    dof = max(y.size - design.p, 1)
-    chi2 = float(((y - X @ beta) ** 2).sum()) / dof
+    # the observations kept and the prior rows (a random field's rows stand for its kept ones)
+    n_rows = sum(int(np.count_nonzero(b.w > 0)) for b in blocks) + prior[1].size
+    dof = max(n_rows - design.p, 1)
+    chi2 = sum(float(((yw - Xw @ beta) ** 2).sum()) for Xw, yw in rows) / dof
     a = cov[:, 0]
     var_c = float(a @ N @ a)
     sources: dict[str, SourceReport] = {}
-    for b, (Xw, _) in zip(blocks, rows, strict=True):
+    for b, (Xw, _) in zip(blocks, rows[:-1], strict=True):
         share = float(np.sum((Xw @ a) ** 2)) / max(var_c, 1e-300)
         r = b.y - b.X @ beta
         terms = {
@@ -441,14 +542,24 @@ def _solve(
     prior: tuple[np.ndarray, np.ndarray],
     params: HeightParams,
     robust: bool = True,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+) -> tuple[np.ndarray, np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     """Whitened least squares over the blocks and prior rows, outliers dropped between rounds.
-    Returns (beta, X, y, the blocks' whitened rows) of the last round."""
+
+    Returns (beta (p,), the normal matrix X^T X (p, p) of all the whitened rows, the rows
+    (Xw, yw) of each block and then of the prior) of the last round. A round adds the normal
+    equations of the blocks (`_Block.normal`, kept while a block's observations are), so only
+    the blocks that lost an outlier are whitened and multiplied again.
+    """
+    Xp, yp = prior
+    prior_normal = (Xp.T @ Xp, Xp.T @ yp)
     for it in range(params.robust_iterations + 1):
-        rows = [b.whitened() for b in blocks]
-        X = np.vstack([r[0] for r in rows] + [prior[0]])
-        y = np.concatenate([r[1] for r in rows] + [prior[1]])
-        beta, *_ = np.linalg.lstsq(X, y, rcond=None)
+        rows = [b.whitened() for b in blocks] + [prior]
+        N, rhs = prior_normal[0].copy(), prior_normal[1].copy()
+        for b in blocks:
+            G, g = b.normal()
+            N += G
+            rhs += g
+        beta = _least_squares(rows, N, rhs)
         if it == params.robust_iterations or not robust:
             break
         changed = False
@@ -460,7 +571,52 @@ def _solve(
                 b.w = w
         if not changed:
             break  # the same rows again: the next rounds would solve the same system
-    return beta, X, y, rows
+    return beta, N, rows
+
+
+# iterative refinement of the normal equations' solution: at most this many corrections, and
+# the last must be below this fraction of the solution (in the equilibrated unknowns)
+_REFINE_STEPS = 3
+_REFINE_TOL = 1e-11
+
+
+def _least_squares(
+    rows: list[tuple[np.ndarray, np.ndarray]], N: np.ndarray, rhs: np.ndarray
+) -> np.ndarray:
+    """The least-squares solution (p,) of the stacked rows [(X_k, y_k)], given their normal
+    matrix N = sum X_k^T X_k (p, p) and rhs = sum X_k^T y_k (p,).
+
+    The normal equations, equilibrated (unit diagonal) and solved by Cholesky, then refined
+    against the rows' residuals, x += N^-1 X^T (y - X x) (semi-normal equations with iterative
+    refinement: each correction shrinks the error by about cond(N) * eps, so two or three bring
+    the solution to that of an orthogonal factorisation of the rows). Where N is not positive
+    definite or the corrections do not settle, `np.linalg.lstsq` on the stacked rows (SVD;
+    the minimum-norm solution of a rank-deficient system) as before.
+    """
+    from scipy.linalg import cho_factor, cho_solve
+
+    d = np.sqrt(np.diag(N))
+    if np.all(d > 0) and np.all(np.isfinite(N)):
+        scale = 1.0 / d
+        try:
+            factor = cho_factor(N * scale[:, None] * scale[None, :], check_finite=False)
+        except np.linalg.LinAlgError:
+            factor = None
+        if factor is not None:
+            z = cho_solve(factor, rhs * scale, check_finite=False)
+            for _ in range(_REFINE_STEPS):
+                x = z * scale
+                g = np.zeros_like(rhs)
+                for X, y in rows:
+                    g += X.T @ (y - X @ x)
+                dz = cho_solve(factor, g * scale, check_finite=False)
+                z = z + dz
+                if np.max(np.abs(dz)) <= _REFINE_TOL * max(np.max(np.abs(z)), 1e-300):
+                    return z * scale
+    X = np.vstack([r[0] for r in rows])
+    y = np.concatenate([r[1] for r in rows])
+    beta, *_ = np.linalg.lstsq(X, y, rcond=None)
+    return beta
 
 
 def _gnss_block(
@@ -642,7 +798,7 @@ def pass_level_deg(
     grade_deg, time_s : (n,) the pass's offset-corrected grade in its direction of travel (deg)
         and the time of each bin (s, trip clock), on a grid of `step_m`; NaN where unknown.
     barometer_t_s, barometer_height_m : the barometric height (m) with the trip fit's weather,
-        cabin and scale terms removed.
+        cabin and scale terms removed, at increasing times (s; as every series of a trip).
 
     Model: b(t) - h(s(t)) = alpha - delta * s(t) + e, e the barometer's Gauss-Markov error;
     delta ~ N(0, pass_prior_deg). Returns (delta deg, its standard error) or None when the pass
@@ -656,14 +812,16 @@ def pass_level_deg(
     t = time_s[ok][order]
     s = np.arange(g.size) * step_m
     h = np.cumsum(np.sin(np.radians(g))) * step_m
-    inside = (barometer_t_s >= t[0]) & (barometer_t_s <= t[-1])
-    tb = barometer_t_s[inside]
+    # the samples within the pass's time span [t0, t1] (a slice of the increasing times)
+    i0 = int(np.searchsorted(barometer_t_s, t[0], side="left"))
+    i1 = int(np.searchsorted(barometer_t_s, t[-1], side="right"))
+    tb = barometer_t_s[i0:i1]
     if tb.size < params.pass_min_barometer_samples:
         return None
     sb = np.interp(tb, t, s)
     if float(sb[-1] - sb[0]) < params.pass_min_length_m:
         return None
-    y = barometer_height_m[inside] - np.interp(tb, t, h)
+    y = barometer_height_m[i0:i1] - np.interp(tb, t, h)
     tb, (sb, y) = _bin_rows(tb, [sb, y], params.pass_barometer_bin_s)
     if tb.size < 2:
         return None

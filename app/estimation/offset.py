@@ -41,19 +41,46 @@ def similarity(
     Inputs are (m,) on one grid of `step_m`; NaN where either is unknown. var is in deg^2; s is
     NaN where the window holds less than `min_coverage` of its samples.
     """
-    diff = dem_grade_deg - gyro_grade_deg
+    return similarities([(dem_grade_deg, gyro_grade_deg)], step_m, d_sim_m, min_coverage)[0]
+
+
+def similarities(
+    pairs: list[tuple[np.ndarray, np.ndarray]],
+    step_m: float,
+    d_sim_m: float,
+    min_coverage: float = 1.0 / 3.0,
+) -> list[np.ndarray]:
+    """`similarity` of each (dem_grade_deg, gyro_grade_deg) pair of (m_k,) arrays, one (m_k,)
+    array each, computed for all of them at once.
+
+    The pairs' differences are laid end to end with a window of unknown bins between them, so
+    no window reaches from one into the next: each window's sum adds the same samples in the
+    same order, and the zeros that stand for the unknown bins beyond a pair's ends, as one by
+    one (the moving means of the count, the sum and the sum of squares side by side, too).
+    """
+    win = max(round(d_sim_m / step_m), 3)
+    gap = np.full(win, np.nan)
+    parts: list[np.ndarray] = []
+    for dem, gyro in pairs:
+        parts += [np.asarray(dem, dtype=float) - gyro, gap]
+    if not parts:
+        return []
+    diff = np.concatenate(parts)
     ok = np.isfinite(diff)
     x = np.where(ok, diff, 0.0)
-    win = max(round(d_sim_m / step_m), 3)
-    cnt = moving_mean(ok.astype(float), win, mode="constant")
-    m1 = moving_mean(x, win, mode="constant")
-    m2 = moving_mean(x * x, win, mode="constant")
+    means = moving_mean(np.column_stack([ok.astype(float), x, x * x]), win, mode="constant")
+    cnt, m1, m2 = means[:, 0], means[:, 1], means[:, 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = m1 / cnt
         var = np.clip(m2 / cnt - mean * mean, 0.0, None)
     s = np.power(2.0, -var)
     s[cnt < min_coverage] = np.nan
-    return s
+    out = []
+    start = 0
+    for dem, _ in pairs:
+        out.append(s[start : start + len(dem)])
+        start += len(dem) + win
+    return out
 
 
 def high_similarity_regions(
@@ -193,9 +220,19 @@ def close_pairs(xy_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarr
     of four of its neighbours, all of them at once with numpy (no tree, and no scipy.spatial,
     a quarter of a second to import). xy_m : (n, 2) finite metric coordinates.
     """
+    i, j, _, _ = _near_pairs(xy_m, radius_m)
+    return i, j
+
+
+def _near_pairs(
+    xy_m: np.ndarray, radius_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`close_pairs` with the pairs' coordinate differences: (i, j, dx_m, dy_m), i < j and
+    dx_m = x_i - x_j or x_j - x_i (m; one sign for both of a pair's differences)."""
     n = xy_m.shape[0]
     if n < 2:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        empty = np.zeros(0, np.int64), np.zeros(0)
+        return empty[0], empty[0], empty[1], empty[1]
     cell = np.floor(xy_m / radius_m).astype(np.int64)
     cx = cell[:, 0] - cell[:, 0].min()
     cy = cell[:, 1] - cell[:, 1].min() + 1  # a row of cells either side: no wrap-around
@@ -203,7 +240,9 @@ def close_pairs(xy_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarr
     cid = cx * rows + cy
     order = np.argsort(cid, kind="stable")
     cells, start, count = np.unique(cid[order], return_index=True, return_counts=True)
-    found_i, found_j = [], []
+    # the coordinates in cell order: the candidates below are positions in `order`
+    x_sorted, y_sorted = xy_m[order, 0], xy_m[order, 1]
+    found_i, found_j, found_dx, found_dy = [], [], [], []
     r2 = radius_m * radius_m
     for dx, dy in _HALF_NEIGHBOURS:
         target = cells + dx * rows + dy
@@ -222,14 +261,25 @@ def close_pairs(xy_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarr
         if dx == 0 and dy == 0:
             same = pa < pb
             pa, pb = pa[same], pb[same]
-        i, j = order[pa], order[pb]
-        ddx = xy_m[i, 0] - xy_m[j, 0]
-        ddy = xy_m[i, 1] - xy_m[j, 1]
+        ddx = x_sorted[pa] - x_sorted[pb]
+        ddy = y_sorted[pa] - y_sorted[pb]
         near = ddx * ddx + ddy * ddy <= r2
-        i, j = i[near], j[near]
-        found_i.append(np.minimum(i, j))
-        found_j.append(np.maximum(i, j))
-    return np.concatenate(found_i), np.concatenate(found_j)
+        i, j = order[pa[near]], order[pb[near]]
+        if dx == 0 and dy == 0:
+            # one cell's points are in index order (a stable sort): i < j already
+            found_i.append(i)
+            found_j.append(j)
+        else:
+            found_i.append(np.minimum(i, j))
+            found_j.append(np.maximum(i, j))
+        found_dx.append(ddx[near])
+        found_dy.append(ddy[near])
+    return (
+        np.concatenate(found_i),
+        np.concatenate(found_j),
+        np.concatenate(found_dx),
+        np.concatenate(found_dy),
+    )
 
 
 def revisit_pairs(
@@ -246,26 +296,33 @@ def revisit_pairs(
     idx = np.flatnonzero(grid & np.isfinite(xy_m).all(axis=1))
     if idx.size < params.min_revisit_points:
         return empty
-    pi, pj = close_pairs(xy_m[idx], params.revisit_radius_m)
+    pi, pj, pdx, pdy = _near_pairs(xy_m[idx], params.revisit_radius_m)
     if pi.size == 0:
         return empty
     i, j = idx[pi], idx[pj]
     sep = np.abs(distance_m[i] - distance_m[j])
-    far = sep >= params.revisit_min_separation_m
-    i, j = i[far], j[far]
-    if i.size == 0:
+    far = np.flatnonzero(sep >= params.revisit_min_separation_m)
+    if far.size == 0:
         return empty
-    first = np.minimum(i, j)
-    second = np.maximum(i, j)
+    # pi < pj and idx increases: the first of each pair is the lower index
+    first, second = i[far], j[far]
     # one pair per stretch of road: the closest match in each revisit_step_m of the first pass
     # (of equally close ones the lowest (first, second)), in the order of the stretches;
     # a minimum per stretch rather than a sort of every pair
     key = np.floor(distance_m[first] / params.revisit_step_m).astype(np.int64)
     key -= key.min()
-    d = np.hypot(xy_m[first, 0] - xy_m[second, 0], xy_m[first, 1] - xy_m[second, 1])
+    # the closest by hypot(dx, dy) (m; it ignores the differences' common sign). Its square
+    # first: a pair as close as the closest by hypot is within a few rounding errors of the
+    # least squared distance, so hypot is needed only for the pairs near that
+    pdx, pdy = pdx[far], pdy[far]
+    d2 = pdx * pdx + pdy * pdy
     closest = np.full(int(key.max()) + 1, np.inf)
-    np.minimum.at(closest, key, d)
-    cand = np.flatnonzero(d == closest[key])
+    np.minimum.at(closest, key, d2)
+    near = np.flatnonzero(d2 <= closest[key] * (1.0 + 1e-9))
+    d = np.hypot(pdx[near], pdy[near])
+    closest[:] = np.inf
+    np.minimum.at(closest, key[near], d)
+    cand = near[d == closest[key[near]]]
     cand = cand[np.lexsort((second[cand], first[cand], key[cand]))]
     keep = cand[np.concatenate(([True], np.diff(key[cand]) != 0))]
     first, second = first[keep], second[keep]

@@ -16,7 +16,7 @@ import numpy as np
 
 from app.estimation.drift import correct_profile
 from app.estimation.grid import bin_mean, bin_means_bridged, coarse_mean
-from app.estimation.offset import high_similarity_regions, paper_offset, similarity
+from app.estimation.offset import high_similarity_regions, paper_offset, similarities
 from app.estimation.params import EstimationParams
 from app.estimation.products import PassProduct
 
@@ -139,6 +139,8 @@ def pass_products(
     asz = params.anchors.bin_m
     factor = round(asz / ps)
     out: list[PassProduct] = []
+    # (pass, its DEM grade, its drift-corrected gyro grade) on the anchor grid
+    compared: list[tuple[PassProduct, np.ndarray, np.ndarray]] = []
     for mp in match.passes:
         sl = slice(mp.start, mp.stop)
         use_p = use[sl]
@@ -201,15 +203,21 @@ def pass_products(
             gyro, i0, ps, mbin, pp.direction, anchors, j0, asz, seg.length_m, params
         )
         if base is not None and cache is not None:
-            q = coarse_mean(base, i0, factor, j0, m)
-            pp.similarity = similarity(
-                dem_grade, q, asz, params.offset.d_sim_m, params.offset.min_similarity_coverage
-            ).astype(np.float32)
+            compared.append((pp, dem_grade, coarse_mean(base, i0, factor, j0, m)))
         if base is not None:
             # the drift fit is linear in the anchors and its robust weights see only residuals,
             # so against offset-corrected anchors it is this profile shifted by the offset
             pp.indiv_deg = (base - pp.direction * pp.offset_deg).astype(np.float32)
         out.append(pp)
+    # the similarities of all the passes at once (the same windows as one by one)
+    sims = similarities(
+        [(dem, q) for _, dem, q in compared],
+        asz,
+        params.offset.d_sim_m,
+        params.offset.min_similarity_coverage,
+    )
+    for (pp, _, _), sim in zip(compared, sims, strict=True):
+        pp.similarity = sim.astype(np.float32)
     return out
 
 
