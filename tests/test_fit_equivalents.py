@@ -209,3 +209,23 @@ def test_loop_closures_are_the_closest_far_pair_of_each_stretch(seed: int) -> No
     np.testing.assert_array_equal(first, [r[1] for r in ref])
     np.testing.assert_array_equal(second, [r[2] for r in ref])
     assert np.all(sigma >= op.closure_min_sigma_m)
+
+
+@pytest.mark.parametrize("tau_s", [0.0, 30.0])
+def test_normal_equations_updated_by_the_changed_rows_are_the_rows_own(tau_s: float) -> None:
+    rng = np.random.default_rng(11)
+    k, p = 500, 9
+    t = np.cumsum(rng.uniform(0.5, 2.0, k))
+    X, y = rng.normal(size=(k, p)), rng.normal(size=k)
+    block = _Block("gnss", X, y, rng.uniform(1.0, 3.0, k), t_s=t, tau_s=tau_s)
+    block.normal()
+    for _ in range(4):  # outliers dropped, some back again, as the robust rounds do
+        w = np.ones(k)
+        w[rng.choice(k, 8, replace=False)] = 0.0
+        w[[0, k - 1]] = rng.integers(0, 2, 2)  # the ends too
+        assert block._changed_rows(block.w > 0, w > 0) is not None  # the update, not a new sum
+        block.w = w
+        G, g = block.normal()
+        Xw, yw = block.whitened()
+        np.testing.assert_allclose(G, Xw.T @ Xw, rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(g, Xw.T @ yw, rtol=1e-12, atol=1e-10)

@@ -42,12 +42,10 @@ def bin_means_bridged(
         inside = np.flatnonzero((idx >= 0) & (idx < n_bins))
         bins_in = idx[inside]
         counts = np.bincount(bins_in, minlength=n_bins).astype(float)
-        has = counts >= 1
-        for v in values:
-            total = np.bincount(bins_in, weights=v[inside], minlength=n_bins)
-            mean = np.full(n_bins, np.nan)
-            mean[has] = total[has] / counts[has]
-            out.append(mean)
+        with np.errstate(invalid="ignore"):
+            for v in values:
+                # 0 / 0, NaN, in the bins without a sample
+                out.append(np.bincount(bins_in, weights=v[inside], minlength=n_bins) / counts)
     else:
         for v in values:
             mean, cnt = bin_mean(idx, v, n_bins)

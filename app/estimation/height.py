@@ -151,12 +151,18 @@ class HeightProfile:
 
     def columns(self, index: np.ndarray) -> np.ndarray:
         """(n, 1 + J) rows [C, Phi_0..J] (m) at the (n,) grid indices `index`."""
-        # 0 before hat j's stretch (the zero at hat_start), Phi_j over it, its last value after
-        within = np.clip(index[:, None] - self.hat_lo[None, :] + 1, 0, self.hat_len[None, :])
         out = np.empty((index.size, 1 + self.hat_lo.size))
         out[:, 0] = self.cos_m[index]
-        out[:, 1:] = self.hat_cum[self.hat_start[None, :] + within]
+        out[:, 1:] = self.hat_cum[self._hat_index(index)]
         return out
+
+    def _hat_index(self, index: np.ndarray) -> np.ndarray:
+        """(n, J) where in `hat_cum` Phi_j is at the (n,) grid indices `index`: the zero
+        before hat j's stretch, Phi_j over it, its last value after."""
+        within = index[:, None] - (self.hat_lo - 1)[None, :]
+        np.clip(within, 0, self.hat_len[None, :], out=within)
+        within += self.hat_start[None, :]
+        return within
 
     @classmethod
     def from_grade(
@@ -223,10 +229,29 @@ class HeightProfile:
         step = float(self.x_m[1] - self.x_m[0]) if self.x_m.size > 1 else 1.0
         pos = np.clip((s_m - self.x_m[0]) / step, 0.0, self.x_m.size - 1.0)
         i0 = np.minimum(pos.astype(np.int64), max(self.x_m.size - 2, 0))
-        f = np.clip(pos - i0, 0.0, 1.0)[:, None]
+        f = np.clip(pos - i0, 0.0, 1.0)
+        g = 1.0 - f
         i1 = np.minimum(i0 + 1, self.x_m.size - 1)
-        # linear between grid points
-        cols = self.columns(i0) * (1.0 - f) + self.columns(i1) * f
+        # linear between grid points: row(i0) (1 - f) + row(i1) f
+        cols = np.empty((s_m.size, 1 + self.hat_lo.size))
+        cols[:, 0] = self.cos_m[i0] * g + self.cos_m[i1] * f
+        # Phi_j at both points is its last value past hat j's stretch and 0 before it: those
+        # for all knots at once, then the few knots whose stretch holds i0 or i1 (those j
+        # with hi_j > i0 and lo_j <= i1, a run of them as lo and hi increase) by their values
+        hi = self.hat_lo + self.hat_len
+        last = self.hat_cum[self.hat_start + self.hat_len]
+        ends = np.where(hi[None, :] <= i0[:, None], last[None, :], 0.0)
+        phi = cols[:, 1:]
+        np.multiply(ends, g[:, None], out=phi)
+        ends *= f[:, None]
+        phi += ends
+        j_first = np.searchsorted(hi, i0, side="right")
+        j_count = np.maximum(np.searchsorted(self.hat_lo, i1, side="right") - j_first, 0)
+        row = np.repeat(np.arange(s_m.size), j_count)
+        j = np.repeat(j_first - np.cumsum(j_count) + j_count, j_count) + np.arange(row.size)
+        within0 = np.clip(i0[row] - self.hat_lo[j] + 1, 0, self.hat_len[j]) + self.hat_start[j]
+        within1 = np.clip(i1[row] - self.hat_lo[j] + 1, 0, self.hat_len[j]) + self.hat_start[j]
+        phi[row, j] = self.hat_cum[within0] * g[row] + self.hat_cum[within1] * f[row]
         chain = self.chain[np.clip(np.round(pos).astype(np.int64), 0, self.x_m.size - 1)]
         return ok, h, chain, cols
 
@@ -248,8 +273,11 @@ class _Block:
     w: np.ndarray = field(default_factory=lambda: np.zeros(0))  # robust weights
     # the whitened rows of the last observations kept: (keep mask's bytes, X, y)
     _rows: tuple[bytes, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
-    # their normal equations: (the whitened X they belong to, X^T X, X^T y)
-    _normal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    # their normal equations: (the whitened X they belong to, X^T X, X^T y, the keep mask and
+    # the whitened y of those rows)
+    _normal: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = field(
+        default=None, repr=False
+    )
     # the random field's covariance (k, k) between all the observations, once
     _field: np.ndarray | None = field(default=None, repr=False)
     # the field's whitening of all the observations, once: (L, L^-1 X, L^-1 y), L (k, k) the
@@ -282,11 +310,55 @@ class _Block:
 
     def normal(self) -> tuple[np.ndarray, np.ndarray]:
         """The normal equations of `whitened`'s rows: ((p, p) Xw^T Xw, (p,) Xw^T yw), kept
-        with the rows (a block whose observations did not change adds the same again)."""
+        with the rows (a block whose observations did not change adds the same again).
+
+        After a robust round changed a few observations of a block whitened row by row (AR(1)
+        or independent errors), only the rows that changed are taken out and put in: a row is
+        the same while its observation and the one before it (the Gauss-Markov innovation's)
+        are. The fit's solve refines against the rows themselves (`_least_squares`), so the
+        update's rounding does not reach the solution.
+        """
         Xw, yw = self.whitened()
-        if self._normal is None or self._normal[0] is not Xw:
-            self._normal = (Xw, Xw.T @ Xw, Xw.T @ yw)
-        return self._normal[1], self._normal[2]
+        cached = self._normal
+        if cached is not None and cached[0] is Xw:
+            return cached[1], cached[2]
+        keep = self.w > 0
+        G = g = None
+        if cached is not None and self.xy_m is None:
+            changed = self._changed_rows(cached[3], keep)
+            if changed is not None:
+                old, new = changed
+                A, B = cached[0][old], Xw[new]
+                G = cached[1] - A.T @ A + B.T @ B
+                g = cached[2] - A.T @ cached[4][old] + B.T @ yw[new]
+        if G is None or g is None:
+            G, g = Xw.T @ Xw, Xw.T @ yw
+        self._normal = (Xw, G, g, keep, yw)
+        return G, g
+
+    def _changed_rows(
+        self, keep_before: np.ndarray, keep: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rows (positions among the kept observations) of the whitening of `keep_before`
+        that are not in that of `keep`, and of `keep` that were not in the other: a row stays
+        while its observation stays and so does the kept one before it (for an AR(1) error;
+        for independent errors its observation alone). None if that is most of them."""
+
+        def before(kept: np.ndarray) -> np.ndarray:
+            # per observation: the kept observation before it (-1 for none), -2 where not kept
+            idx = np.flatnonzero(kept)
+            out = np.full(kept.size, -2, dtype=np.int64)
+            sequential = self.t_s is not None and self.tau_s > 0 and idx.size >= 2
+            out[idx] = np.concatenate(([-1], idx[:-1])) if sequential else -1
+            return out
+
+        prev_before, prev = before(keep_before), before(keep)
+        idx_before, idx = np.flatnonzero(keep_before), np.flatnonzero(keep)
+        old = np.flatnonzero(prev[idx_before] != prev_before[idx_before])
+        new = np.flatnonzero(prev_before[idx] != prev[idx])
+        if 4 * (old.size + new.size) > idx.size:
+            return None
+        return old, new
 
     def field_covariance(self) -> np.ndarray:
         """(k, k) squared-exponential covariance (m^2) of the field between the observations
@@ -835,10 +907,12 @@ def pass_level_deg(
         tau_s=params.pass_barometer_tau_s,
     )
     Xw, yw = block.whitened()
-    Xp = np.vstack([Xw, [0.0, 1.0 / params.pass_prior_deg]])
-    yp = np.concatenate([yw, [0.0]])
-    beta, *_ = np.linalg.lstsq(Xp, yp, rcond=None)
-    cov = np.linalg.inv(Xp.T @ Xp)
+    # the whitened rows and the prior's row (0, 1 / pass_prior_deg) = 0, by their (2, 2)
+    # normal equations
+    N = Xw.T @ Xw
+    N[1, 1] += (1.0 / params.pass_prior_deg) ** 2
+    beta = np.linalg.solve(N, Xw.T @ yw)
+    cov = np.linalg.inv(N)
     return float(beta[1]), float(np.sqrt(cov[1, 1]))
 
 

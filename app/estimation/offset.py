@@ -14,6 +14,7 @@ shape similarity so that bridges and overpasses do not count).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -220,19 +221,30 @@ def close_pairs(xy_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarr
     of four of its neighbours, all of them at once with numpy (no tree, and no scipy.spatial,
     a quarter of a second to import). xy_m : (n, 2) finite metric coordinates.
     """
-    i, j, _, _ = _near_pairs(xy_m, radius_m)
-    return i, j
-
-
-def _near_pairs(
-    xy_m: np.ndarray, radius_m: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """`close_pairs` with the pairs' coordinate differences: (i, j, dx_m, dy_m), i < j and
-    dx_m = x_i - x_j or x_j - x_i (m; one sign for both of a pair's differences)."""
     n = xy_m.shape[0]
     if n < 2:
-        empty = np.zeros(0, np.int64), np.zeros(0)
-        return empty[0], empty[0], empty[1], empty[1]
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    found_i, found_j = [], []
+    order, chunks = _near_pair_chunks(xy_m, radius_m)
+    for same_cell, pa, pb, _, _ in chunks:
+        i, j = order[pa], order[pb]
+        if same_cell:
+            # one cell's points are in index order (a stable sort): i < j already
+            found_i.append(i)
+            found_j.append(j)
+        else:
+            found_i.append(np.minimum(i, j))
+            found_j.append(np.maximum(i, j))
+    return np.concatenate(found_i), np.concatenate(found_j)
+
+
+def _near_pair_chunks(
+    xy_m: np.ndarray, radius_m: float
+) -> tuple[np.ndarray, Iterator[tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
+    """The pairs of `close_pairs` in chunks, one per neighbouring cell offset: (order, chunks),
+    `order` (n,) the points in cell order and each chunk (same_cell, pa, pb, dx_m, dy_m): the
+    pairs' positions in `order` (pa < pb within one cell) and their coordinate differences
+    x[order[pa]] - x[order[pb]] (m). xy_m : (n, 2), n >= 2."""
     cell = np.floor(xy_m / radius_m).astype(np.int64)
     cx = cell[:, 0] - cell[:, 0].min()
     cy = cell[:, 1] - cell[:, 1].min() + 1  # a row of cells either side: no wrap-around
@@ -242,44 +254,33 @@ def _near_pairs(
     cells, start, count = np.unique(cid[order], return_index=True, return_counts=True)
     # the coordinates in cell order: the candidates below are positions in `order`
     x_sorted, y_sorted = xy_m[order, 0], xy_m[order, 1]
-    found_i, found_j, found_dx, found_dy = [], [], [], []
     r2 = radius_m * radius_m
-    for dx, dy in _HALF_NEIGHBOURS:
-        target = cells + dx * rows + dy
-        pos = np.minimum(np.searchsorted(cells, target), cells.size - 1)
-        hit = cells[pos] == target
-        a, b = np.flatnonzero(hit), pos[hit]
-        na, nb, sa, sb = count[a], count[b], start[a], start[b]
-        # every point of cell a against every point of cell b (positions in `order`)
-        first_a = np.cumsum(na) - na
-        pa = np.repeat(sa - first_a, na) + np.arange(int(na.sum()))
-        nb_a, sb_a = np.repeat(nb, na), np.repeat(sb, na)
-        first_b = np.cumsum(nb_a) - nb_a
-        total = int(nb_a.sum())
-        pb = np.repeat(sb_a - first_b, nb_a) + np.arange(total)
-        pa = np.repeat(pa, nb_a)
-        if dx == 0 and dy == 0:
-            same = pa < pb
-            pa, pb = pa[same], pb[same]
-        ddx = x_sorted[pa] - x_sorted[pb]
-        ddy = y_sorted[pa] - y_sorted[pb]
-        near = ddx * ddx + ddy * ddy <= r2
-        i, j = order[pa[near]], order[pb[near]]
-        if dx == 0 and dy == 0:
-            # one cell's points are in index order (a stable sort): i < j already
-            found_i.append(i)
-            found_j.append(j)
-        else:
-            found_i.append(np.minimum(i, j))
-            found_j.append(np.maximum(i, j))
-        found_dx.append(ddx[near])
-        found_dy.append(ddy[near])
-    return (
-        np.concatenate(found_i),
-        np.concatenate(found_j),
-        np.concatenate(found_dx),
-        np.concatenate(found_dy),
-    )
+
+    def chunks() -> Iterator[tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        for dx, dy in _HALF_NEIGHBOURS:
+            target = cells + dx * rows + dy
+            pos = np.minimum(np.searchsorted(cells, target), cells.size - 1)
+            hit = cells[pos] == target
+            a, b = np.flatnonzero(hit), pos[hit]
+            na, nb, sa, sb = count[a], count[b], start[a], start[b]
+            # every point of cell a against every point of cell b (positions in `order`)
+            first_a = np.cumsum(na) - na
+            pa = np.repeat(sa - first_a, na) + np.arange(int(na.sum()))
+            nb_a, sb_a = np.repeat(nb, na), np.repeat(sb, na)
+            first_b = np.cumsum(nb_a) - nb_a
+            total = int(nb_a.sum())
+            pb = np.repeat(sb_a - first_b, nb_a) + np.arange(total)
+            pa = np.repeat(pa, nb_a)
+            same_cell = dx == 0 and dy == 0
+            if same_cell:
+                same = pa < pb
+                pa, pb = pa[same], pb[same]
+            ddx = x_sorted[pa] - x_sorted[pb]
+            ddy = y_sorted[pa] - y_sorted[pb]
+            near = np.flatnonzero(ddx * ddx + ddy * ddy <= r2)
+            yield same_cell, pa[near], pb[near], ddx[near], ddy[near]
+
+    return order, chunks()
 
 
 def revisit_pairs(
@@ -296,33 +297,40 @@ def revisit_pairs(
     idx = np.flatnonzero(grid & np.isfinite(xy_m).all(axis=1))
     if idx.size < params.min_revisit_points:
         return empty
-    pi, pj, pdx, pdy = _near_pairs(xy_m[idx], params.revisit_radius_m)
-    if pi.size == 0:
-        return empty
-    i, j = idx[pi], idx[pj]
-    sep = np.abs(distance_m[i] - distance_m[j])
-    far = np.flatnonzero(sep >= params.revisit_min_separation_m)
-    if far.size == 0:
-        return empty
-    # pi < pj and idx increases: the first of each pair is the lower index
-    first, second = i[far], j[far]
     # one pair per stretch of road: the closest match in each revisit_step_m of the first pass
-    # (of equally close ones the lowest (first, second)), in the order of the stretches;
-    # a minimum per stretch rather than a sort of every pair
-    key = np.floor(distance_m[first] / params.revisit_step_m).astype(np.int64)
-    key -= key.min()
-    # the closest by hypot(dx, dy) (m; it ignores the differences' common sign). Its square
-    # first: a pair as close as the closest by hypot is within a few rounding errors of the
-    # least squared distance, so hypot is needed only for the pairs near that
-    pdx, pdy = pdx[far], pdy[far]
-    d2 = pdx * pdx + pdy * pdy
-    closest = np.full(int(key.max()) + 1, np.inf)
-    np.minimum.at(closest, key, d2)
-    near = np.flatnonzero(d2 <= closest[key] * (1.0 + 1e-9))
+    # (of equally close ones the lowest (first, second)), in the order of the stretches; the
+    # closest by hypot(dx, dy) (m). A pair as close as that is within a few rounding errors of
+    # the stretch's least squared distance, so each chunk of pairs keeps only those near the
+    # least so far, and hypot is taken for those left near the least of all
+    order, chunks = _near_pair_chunks(xy_m[idx], params.revisit_radius_m)
+    obs = idx[order]  # the grid index of each position in cell order
+    s_sorted = distance_m[obs]
+    key0 = int(np.floor(np.min(distance_m[idx]) / params.revisit_step_m))
+    n_keys = int(np.floor(np.max(distance_m[idx]) / params.revisit_step_m)) - key0 + 1
+    least = np.full(n_keys, np.inf)  # least squared distance per stretch so far (m^2)
+    kept: list[tuple[np.ndarray, ...]] = []
+    tol = 1.0 + 1e-9
+    for _, pa, pb, ddx, ddy in chunks:
+        far = np.flatnonzero(np.abs(s_sorted[pa] - s_sorted[pb]) >= params.revisit_min_separation_m)
+        i, j = obs[pa[far]], obs[pb[far]]
+        # the first of a pair is its lower grid index
+        first, second = np.minimum(i, j), np.maximum(i, j)
+        key = np.floor(distance_m[first] / params.revisit_step_m).astype(np.int64) - key0
+        pdx, pdy = ddx[far], ddy[far]
+        d2 = pdx * pdx + pdy * pdy
+        np.minimum.at(least, key, d2)
+        near = np.flatnonzero(d2 <= least[key] * tol)
+        kept.append((first[near], second[near], key[near], pdx[near], pdy[near], d2[near]))
+    if not kept or sum(k[0].size for k in kept) == 0:
+        return empty
+    first, second, key, pdx, pdy, d2 = (np.concatenate(c) for c in zip(*kept, strict=True))
+    near = np.flatnonzero(d2 <= least[key] * tol)
+    first, second, key = first[near], second[near], key[near]
+    # |x_first - x_second| (hypot ignores the differences' common sign)
     d = np.hypot(pdx[near], pdy[near])
-    closest[:] = np.inf
-    np.minimum.at(closest, key[near], d)
-    cand = near[d == closest[key[near]]]
+    closest = np.full(n_keys, np.inf)
+    np.minimum.at(closest, key, d)
+    cand = np.flatnonzero(d == closest[key])
     cand = cand[np.lexsort((second[cand], first[cand], key[cand]))]
     keep = cand[np.concatenate(([True], np.diff(key[cand]) != 0))]
     first, second = first[keep], second[keep]
