@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from app.estimation.drift import _median, refine_knots
-from app.estimation.grid import bin_mean, bin_means_bridged
+from app.estimation.grid import bin_mean, bin_means_bridged, coarse_mean
 from app.estimation.height import HeightProfile, _bin_rows, _Block, _least_squares
 from app.estimation.offset import close_pairs, revisit_pairs, similarities, similarity
 from app.estimation.params import HeightParams, OffsetParams
@@ -229,3 +229,21 @@ def test_normal_equations_updated_by_the_changed_rows_are_the_rows_own(tau_s: fl
         Xw, yw = block.whitened()
         np.testing.assert_allclose(G, Xw.T @ Xw, rtol=1e-12, atol=1e-10)
         np.testing.assert_allclose(g, Xw.T @ yw, rtol=1e-12, atol=1e-10)
+
+
+def test_coarse_means_are_the_means_of_their_fine_bins() -> None:
+    rng = np.random.default_rng(12)
+    for _ in range(300):
+        n, factor = int(rng.integers(0, 60)), int(rng.integers(1, 11))
+        fine = rng.normal(size=n)
+        fine[rng.uniform(size=n) < rng.choice([0.0, 0.2])] = np.nan
+        fine_i0, coarse_i0 = int(rng.integers(-20, 40)), int(rng.integers(-5, 10))
+        n_coarse = int(rng.integers(0, 15))
+        ref = np.full(n_coarse, np.nan)
+        for c in range(n_coarse):
+            k = np.arange(n)
+            inside = ((fine_i0 + k) // factor == coarse_i0 + c) & np.isfinite(fine)
+            if inside.any():
+                ref[c] = np.bincount(np.zeros(inside.sum(), np.int64), weights=fine[inside])[0]
+                ref[c] /= inside.sum()
+        np.testing.assert_array_equal(coarse_mean(fine, fine_i0, factor, coarse_i0, n_coarse), ref)

@@ -78,17 +78,30 @@ def bin_means_bridged(
 def coarse_mean(
     fine: np.ndarray, fine_i0: int, factor: int, coarse_i0: int, n_coarse: int
 ) -> np.ndarray:
-    """Average a fine grid (starting at bin fine_i0) over the bins of a coarse grid."""
-    out = np.full(n_coarse, np.nan)
-    fi = fine_i0 + np.arange(fine.size)
-    ci = fi // factor - coarse_i0
-    ok = (ci >= 0) & (ci < n_coarse) & np.isfinite(fine)
-    ci_ok = ci[ok]
-    cnt = np.bincount(ci_ok, minlength=n_coarse)
-    tot = np.bincount(ci_ok, weights=fine[ok], minlength=n_coarse)
-    has = cnt > 0
-    out[has] = tot[has] / cnt[has]
-    return out
+    """Average a fine grid (starting at bin fine_i0) over the bins of a coarse grid: (n_coarse,)
+    means of the finite fine bins in each coarse bin (fine bin i in coarse bin i // factor),
+    NaN where none is."""
+    # the fine bins that fall in the coarse grid: a slice, fine_i0 + k in
+    # [coarse_i0 factor, (coarse_i0 + n_coarse) factor)
+    k0 = max(coarse_i0 * factor - fine_i0, 0)
+    k1 = min((coarse_i0 + n_coarse) * factor - fine_i0, fine.size)
+    if k1 <= k0:
+        return np.full(n_coarse, np.nan)
+    part = fine[k0:k1]
+    # the slice's coarse bins c0 .. c1 (grid positions) and how many fine bins each holds
+    first, last = fine_i0 + k0, fine_i0 + k1 - 1
+    c0, c1 = first // factor - coarse_i0, last // factor - coarse_i0
+    cnt = np.zeros(n_coarse)
+    cnt[c0 : c1 + 1] = factor
+    cnt[c0] -= first % factor
+    cnt[c1] -= factor - 1 - last % factor
+    ci = np.repeat(np.arange(c0, c1 + 1), cnt[c0 : c1 + 1].astype(np.int64))
+    ok = np.isfinite(part)
+    if not ok.all():
+        ci, part = ci[ok], part[ok]
+        cnt = np.bincount(ci, minlength=n_coarse).astype(float)
+    with np.errstate(invalid="ignore"):
+        return np.bincount(ci, weights=part, minlength=n_coarse) / cnt  # 0 / 0 where empty
 
 
 def profile_points(

@@ -316,7 +316,8 @@ class _Block:
         or independent errors), only the rows that changed are taken out and put in: a row is
         the same while its observation and the one before it (the Gauss-Markov innovation's)
         are. The fit's solve refines against the rows themselves (`_least_squares`), so the
-        update's rounding does not reach the solution.
+        update's rounding (of the order of eps |N|) does not reach the solution; the offset's
+        standard error, from N, moves by that rounding only.
         """
         Xw, yw = self.whitened()
         cached = self._normal
@@ -342,7 +343,8 @@ class _Block:
         """The rows (positions among the kept observations) of the whitening of `keep_before`
         that are not in that of `keep`, and of `keep` that were not in the other: a row stays
         while its observation stays and so does the kept one before it (for an AR(1) error;
-        for independent errors its observation alone). None if that is most of them."""
+        for independent errors its observation alone). None if they are a quarter of the
+        rows or more (then a new X^T X is cheaper)."""
 
         def before(kept: np.ndarray) -> np.ndarray:
             # per observation: the kept observation before it (-1 for none), -2 where not kept
