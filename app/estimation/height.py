@@ -648,10 +648,13 @@ def _solve(
     return beta, N, rows
 
 
-# iterative refinement of the normal equations' solution: at most this many corrections, and
-# the last must be below this fraction of the solution (in the equilibrated unknowns)
+# iterative refinement of the normal equations' solution: at most this many corrections, the
+# last below _REFINE_ABS + _REFINE_REL |z| in every equilibrated unknown z (N scaled to a unit
+# diagonal, where every unknown's standard error is 1 or more: 1e-9 of it, or 1e-11 of the
+# unknown itself for the large ones a prior pins)
 _REFINE_STEPS = 3
-_REFINE_TOL = 1e-11
+_REFINE_ABS = 1e-9
+_REFINE_REL = 1e-11
 
 
 def _least_squares(
@@ -685,7 +688,7 @@ def _least_squares(
                     g += X.T @ (y - X @ x)
                 dz = cho_solve(factor, g * scale, check_finite=False)
                 z = z + dz
-                if np.max(np.abs(dz)) <= _REFINE_TOL * max(np.max(np.abs(z)), 1e-300):
+                if np.all(np.abs(dz) <= _REFINE_ABS + _REFINE_REL * np.abs(z)):
                     return z * scale
     X = np.vstack([r[0] for r in rows])
     y = np.concatenate([r[1] for r in rows])
