@@ -94,8 +94,17 @@ def find_stationary(
         return []
 
     def block_moments(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        xb = x[: nb * blk].reshape(nb, blk, 3)
-        return xb.mean(axis=1), (xb * xb).mean(axis=1)
+        """(nb, 3) block means of x and of x^2: the blocks' samples added in turn (strided
+        slices: numpy's mean over a short middle axis is several times slower)."""
+        first = x[0 : nb * blk : blk]
+        s1, s2 = first.copy(), first * first
+        for j in range(1, blk):
+            xj = x[j : nb * blk : blk]
+            s1 += xj
+            s2 += xj * xj
+        s1 /= blk
+        s2 /= blk
+        return s1, s2
 
     win = max(round(params.stationary_window_s * rate_hz / blk), 3)
 

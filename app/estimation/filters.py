@@ -142,20 +142,66 @@ def butter(order: int, wn: float | tuple[float, float], btype: str = "low") -> n
     return sos
 
 
+def _trim(c: np.ndarray) -> np.ndarray:
+    """Coefficients (lowest degree first) without trailing zeros, at least one kept
+    (``numpy.polynomial.polyutils.trimseq``)."""
+    nonzero = np.flatnonzero(c)
+    return c[: nonzero[-1] + 1] if nonzero.size else c[:1]
+
+
+def _poly_mul(c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
+    """Product of two polynomials, lowest degree first (``numpy.polynomial.polynomial.polymul``
+    of trimmed series: one convolution)."""
+    return _trim(np.convolve(_trim(c1), _trim(c2)))
+
+
+def _poly_pow(c: np.ndarray, power: int) -> np.ndarray:
+    """c ** power by repeated convolution (``numpy.polynomial.polynomial.polypow``)."""
+    c = _trim(c)
+    if power == 0:
+        return np.ones(1)
+    out = c
+    for _ in range(power - 1):
+        out = np.convolve(out, c)
+    return out
+
+
+def _poly_add(c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
+    """Sum of two polynomials, lowest degree first (``numpy.polynomial.polynomial.polyadd``)."""
+    long, short = (c1, c2) if c1.size > c2.size else (c2, c1)
+    out = np.array(long, dtype=np.float64)
+    out[: short.size] += short
+    return _trim(out)
+
+
 def bilinear(b_s: ArrayLike, a_s: ArrayLike, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """Digital (b, a), a[0] = 1, of the analog filter b_s(s) / a_s(s) by the bilinear transform
-    at sample rate `fs` (Hz): ``scipy.signal.bilinear``'s polynomial arithmetic."""
+    at sample rate `fs` (Hz): ``scipy.signal.bilinear``'s polynomial arithmetic.
+
+    s = 2 fs (z - 1) / (z + 1): with n the larger degree, the numerator is
+    sum_q b_q (z + 1)^(n - q) (z - 1)^q (b_q the coefficient of s^q) and the denominator
+    likewise, the factor 2 fs split between (z + 1) and (z - 1) (scipy's guard against
+    overflow). Plain coefficient arrays and the same convolutions as ``numpy.polynomial``'s
+    `Polynomial` arithmetic (the same results, without its per-operation overhead).
+    """
     b = np.trim_zeros(np.atleast_1d(np.asarray(b_s, dtype=np.float64)), "f")
     a = np.trim_zeros(np.atleast_1d(np.asarray(a_s, dtype=np.float64)), "f")
-    # the factor 2 fs split between numerator and denominator (scipy's guard against overflow)
     fac = np.sqrt(fs * 2)
-    zp1 = np.polynomial.Polynomial((+1, 1)) / fac
-    zm1 = np.polynomial.Polynomial((-1, 1)) * fac
+    zp1 = np.array([1.0, 1.0]) / fac  # (1 + z) / sqrt(2 fs), lowest degree first
+    zm1 = np.array([-1.0, 1.0]) * fac  # (z - 1) sqrt(2 fs)
     n = max(len(a), len(b)) - 1
-    num = sum(b_ * zp1 ** (n - q) * zm1**q for q, b_ in enumerate(b[::-1]))
-    den = sum(a_ * zp1 ** (n - q) * zm1**q for q, a_ in enumerate(a[::-1]))
-    bz = np.asarray(num.coef[::-1], dtype=np.float64)
-    az = np.trim_zeros(np.asarray(den.coef[::-1], dtype=np.float64), "f")
+    plus = [_poly_pow(zp1, n - q) for q in range(n + 1)]
+    minus = [_poly_pow(zm1, q) for q in range(n + 1)]
+
+    def transformed(coef: np.ndarray) -> np.ndarray:
+        total = np.zeros(1)
+        for q, c in enumerate(coef[::-1]):
+            term = _poly_mul(_poly_mul(np.array([c]), plus[q]), minus[q])
+            total = _poly_add(total, term)
+        return total
+
+    bz = transformed(b)[::-1].copy()
+    az = np.trim_zeros(transformed(a)[::-1], "f")
     return bz / az[0], az / az[0]
 
 
@@ -430,6 +476,46 @@ def _sosfiltfilt_rows(
     return np.ascontiguousarray(np.moveaxis(y, -1, axis))
 
 
+def padded_rows(n_rows: int, n: int, padlen: int) -> np.ndarray:
+    """An uninitialised C-ordered (n_rows, n + 2 padlen) buffer for `sosfiltfilt_padded`: the
+    caller writes its n_rows signals of n samples into ``buf[:, padlen : padlen + n]``."""
+    return np.empty((n_rows, n + 2 * padlen))
+
+
+def sosfiltfilt_padded(sos: np.ndarray, buf: np.ndarray, padlen: int, step: int = 1) -> np.ndarray:
+    """``sosfiltfilt(sos, x, axis=1, padlen=padlen)[:, ::step]`` of the rows x =
+    ``buf[:, padlen:-padlen]`` of a `padded_rows` buffer, computed in that buffer (overwritten).
+
+    The same sums in the same order as `sosfiltfilt` (scipy.signal's odd padding, steady-state
+    initial states), without its copies: the padding is written around the signals in place,
+    the forward pass runs in the buffer, the backward pass in one reversed copy, and only every
+    `step`-th output sample is kept (a zero-phase low-pass that is its own anti-alias filter
+    before decimation). Returns (n_rows, ceil(n / step)), a strided view of that copy.
+
+    sos : (n_sections, 6); buf : (n_rows, n + 2 padlen) float64, C-ordered, n > padlen.
+    """
+    sos = np.ascontiguousarray(sos, dtype=np.float64)
+    n = buf.shape[1] - 2 * padlen
+    if n <= padlen:
+        raise ValueError(
+            f"The length of the input vector x must be greater than padlen, which is {padlen}."
+        )
+    kernel = _sos_kernel()
+    if _signal is not None or kernel is None:
+        x = buf[:, padlen : padlen + n]
+        return sosfiltfilt(sos, x, axis=1, padlen=padlen)[:, ::step]
+    if padlen > 0:  # scipy.signal's "odd" padding, as `_odd_extension`
+        first, last = buf[:, padlen : padlen + 1], buf[:, padlen + n - 1 : padlen + n]
+        buf[:, :padlen] = 2 * first - buf[:, 2 * padlen : padlen : -1]
+        buf[:, padlen + n :] = 2 * last - buf[:, padlen + n - 2 : n - 2 : -1]
+    zi = sosfilt_zi(sos)[None, :, :]  # (1, n_sections, 2): times each row's first value
+    kernel(sos, buf, zi * buf[:, :1, None])
+    rev = buf[:, ::-1].copy()
+    kernel(sos, rev, zi * rev[:, :1, None])
+    # output sample i (time order) sits at rev[:, padlen + n - 1 - i]
+    return rev[:, padlen + n - 1 : padlen - 1 if padlen > 0 else None : -1][:, ::step]
+
+
 def _fast_length(n: int) -> int:
     """The smallest 2^a 3^b 5^c >= n (a fast FFT size)."""
     best = 1 << max(n - 1, 0).bit_length()
@@ -471,10 +557,27 @@ def moving_mean(x: np.ndarray, size: int, axis: int = 0, mode: str = "nearest") 
         padded = np.pad(x, pad, mode="constant")
     else:
         raise ValueError(f"mode must be 'nearest' or 'constant', got {mode!r}")
-    # the window's samples added in turn, each a pass over the whole array (a window axis of
-    # a few dozen samples is a slow inner loop for numpy's reductions)
+    # window sums by doubling: sums of 2^b samples from sums of 2^(b-1), and the window of
+    # `size` samples as the sums of the powers of two its binary digits name (for 25: 16 + 8 +
+    # 1), about log2(size) + popcount(size) passes over the array instead of size - 1
     n = x.shape[0]
-    total = padded[:n].copy()
-    for k in range(1, size):
-        total += padded[k : k + n]
-    return np.moveaxis(total / size, 0, axis)
+    total: np.ndarray | None = None
+    # the powers' sums alternate between the padded copy and one more buffer (no allocation
+    # per pass: on this path a fresh array's first touch costs about as much as two passes)
+    buffers = (padded, np.empty_like(padded) if size > 1 else padded)
+    power, current, width, offset, remaining = padded, 0, 1, 0, size
+    while True:
+        if remaining & 1:
+            part = power[offset : offset + n]
+            total = part.copy() if total is None else np.add(total, part, out=total)
+            offset += width
+        remaining >>= 1
+        if not remaining:
+            break
+        m = power.shape[0] - width
+        current = 1 - current
+        power = np.add(power[:m], power[width : width + m], out=buffers[current][:m])
+        width *= 2
+    assert total is not None
+    total /= size
+    return np.moveaxis(total, 0, axis)

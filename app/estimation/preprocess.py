@@ -124,31 +124,78 @@ def _resample_vector(series: Vector3Series, t: np.ndarray) -> np.ndarray:
 
 
 def _gap_mask(src_t: np.ndarray, t: np.ndarray, max_gap_s: float) -> np.ndarray:
-    """True where the uniform sample lies within a raw-stream interval no longer than max_gap_s."""
+    """True where the sample of `t` (increasing, s) lies within a raw-stream interval of
+    `src_t` no longer than max_gap_s (the samples strictly inside a longer one are False)."""
     gaps = np.flatnonzero(np.diff(src_t) > max_gap_s)
     ok = np.ones(t.size, dtype=bool)
-    for g in gaps:
-        ok[(t > src_t[g]) & (t < src_t[g + 1])] = False
+    lo = np.searchsorted(t, src_t[gaps], side="right")
+    hi = np.searchsorted(t, src_t[gaps + 1], side="left")
+    for a, b in zip(lo.tolist(), hi.tolist(), strict=True):
+        ok[a:b] = False
     return ok
 
 
+def _interp_rows(t: np.ndarray, acc: Vector3Series, gyro: Vector3Series, out: np.ndarray) -> None:
+    """The accelerometer's and the gyroscope's axes linearly interpolated at `t` (n,) s into
+    the rows of `out` (6, n): acc x, y, z, gyro x, y, z.
+
+    Two signals on the same time stamps are interpolated as the real and imaginary parts of
+    one complex signal (`np.interp` searches the time stamps once for both; the same values
+    to an ulp): each stream's x and y, and the two z axes when both streams share their
+    time stamps (as a phone's usually do); else each z on its own.
+    """
+    pairs = [(acc, 0, acc, 1), (gyro, 0, gyro, 1)]
+    if acc.t_s is gyro.t_s or np.array_equal(acc.t_s, gyro.t_s):
+        pairs.append((acc, 2, gyro, 2))
+    else:
+        out[2] = np.interp(t, acc.t_s, acc.xyz[:, 2])
+        out[5] = np.interp(t, gyro.t_s, gyro.xyz[:, 2])
+    for first, i, second, j in pairs:
+        both = np.empty(first.t_s.size, dtype=np.complex128)
+        both.real = first.xyz[:, i]
+        both.imag = second.xyz[:, j]
+        res = np.interp(t, first.t_s, both)
+        out[i if first is acc else 3 + i] = res.real
+        out[j if second is acc else 3 + j] = res.imag
+
+
 def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
-    """Resample accelerometer and gyroscope onto one uniform timeline and low-pass them."""
+    """Resample accelerometer and gyroscope onto one uniform timeline and low-pass them.
+
+    Both streams are interpolated at `rate_hz` into one padded (6, n) buffer (rows: the
+    accelerometer's x, y, z, then the gyroscope's) and low-passed there together, zero phase
+    (`lowpass`'s design and padding, one pass of the compiled loop over six rows); of the
+    result only every `decimation`-th sample is kept: the low-pass is the anti-alias filter.
+    """
     acc, gyro = trip.accelerometer, trip.gyroscope
     t0 = max(acc.t_s[0], gyro.t_s[0])
     t1 = min(acc.t_s[-1], gyro.t_s[-1])
-    dt = 1.0 / params.rate_hz
+    rate_hz = params.rate_hz
+    dt = 1.0 / rate_hz
     t = t0 + np.arange(int(np.floor((t1 - t0) / dt)) + 1) * dt
-    a = _resample_vector(acc, t)
-    g = _resample_vector(gyro, t)
-    valid = _gap_mask(acc.t_s, t, params.max_gap_s) & _gap_mask(gyro.t_s, t, params.max_gap_s)
-    a = lowpass(a, params.lowpass_cutoff_hz, params.rate_hz)
-    g = lowpass(g, params.lowpass_cutoff_hz, params.rate_hz)
     step = params.decimation
-    if step > 1:
-        # the zero-phase low-pass is the anti-alias filter: nothing above ~4 Hz is left to fold
-        t, a, g, valid = t[::step].copy(), a[::step].copy(), g[::step].copy(), valid[::step].copy()
-    return Timeline(t, params.rate_hz / step, a, g, valid, params.rate_hz)
+    n = t.size
+    if n < 16:  # too short to filter (as `lowpass`)
+        a, g = _resample_vector(acc, t)[::step], _resample_vector(gyro, t)[::step]
+    else:
+        cutoff_hz = params.lowpass_cutoff_hz
+        padlen = min(n - 1, int(3 * rate_hz / max(cutoff_hz, 1e-3)))
+        buf = filters.padded_rows(6, n, padlen)
+        _interp_rows(t, acc, gyro, buf[:, padlen : padlen + n])
+        sos = filters.butter(2, min(cutoff_hz / (0.5 * rate_hz), 0.99), "low")
+        low = filters.sosfiltfilt_padded(sos, buf, padlen, step)  # (6, ceil(n / step))
+        a, g = low[:3].T, low[3:].T
+    # the zero-phase low-pass is the anti-alias filter: nothing above ~4 Hz is left to fold
+    t = t[::step]
+    valid = _gap_mask(acc.t_s, t, params.max_gap_s) & _gap_mask(gyro.t_s, t, params.max_gap_s)
+    return Timeline(
+        t.copy(),
+        rate_hz / step,
+        np.ascontiguousarray(a),
+        np.ascontiguousarray(g),
+        valid,
+        rate_hz,
+    )
 
 
 def gps_speed(gps: GpsSeries, params: PreprocessParams) -> tuple[np.ndarray, np.ndarray]:
@@ -208,16 +255,31 @@ def speed_on_timeline(
     return np.clip(np.interp(t, grid, smooth), 0.0, None)
 
 
+# up to this many lags the correlation is summed lag by lag (one dot product each, O(n) per
+# lag); beyond, the whole cross-correlation by FFT
+_DIRECT_MAX_LAGS = 256
+
+
 def _xcorr_lag(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[int, float]:
-    """Lag (in samples) that best aligns b to a: a[i] ~ b[i + lag]. Returns (lag, corr)."""
+    """Lag (in samples) that best aligns b to a: a[i] ~ b[i + lag], |lag| <= max_lag.
+
+    a, b : (n,) the two signals (standardised here). The correlation at a lag is
+    sum_i a[i] b[i + lag] / n over the overlap, computed only at the 2 max_lag + 1 lags
+    searched (by FFT when there are more than `_DIRECT_MAX_LAGS`). Returns (lag, corr).
+    """
     a = (a - a.mean()) / (a.std() + 1e-12)
     b = (b - b.mean()) / (b.std() + 1e-12)
     n = a.size
-    corr = filters.correlate_full(b, a) / n
-    lags = np.arange(-n + 1, n)
-    sel = np.abs(lags) <= max_lag
-    i = int(np.argmax(corr[sel]))
-    return int(lags[sel][i]), float(corr[sel][i])
+    max_lag = max(min(max_lag, n - 1), 0)
+    lags = np.arange(-max_lag, max_lag + 1)
+    if lags.size > _DIRECT_MAX_LAGS:
+        corr = filters.correlate_full(b, a)[lags + n - 1] / n
+    else:
+        corr = np.array([float(np.dot(b[lag:], a[: n - lag])) for lag in lags[lags >= 0]])
+        back = [float(np.dot(b[: n + lag], a[-lag:])) for lag in lags[lags < 0]]
+        corr = np.concatenate((back, corr)) / n
+    i = int(np.argmax(corr))
+    return int(lags[i]), float(corr[i])
 
 
 def estimate_obd_offset_from_gps(

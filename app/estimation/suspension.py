@@ -124,24 +124,26 @@ def _event_fit(
         seg = accel_mps2[c]
         acc[r, : seg.size] = seg
         acc[r, seg.size :] = seg[-1]
-    parts = (np.minimum(acc, 0.0), np.maximum(acc, 0.0))  # braking and accelerating respond apart
-    offsets = [w.start - c.start for w, c in zip(wins, ctx, strict=True)]
-    lengths = [w.stop - w.start for w in wins]
+    # braking and accelerating respond apart: rows [0, R) the braking, [R, 2 R) the accelerating
+    parts = np.concatenate((np.minimum(acc, 0.0), np.maximum(acc, 0.0)))
+    offsets = np.array([w.start - c.start for w, c in zip(wins, ctx, strict=True)])
+    lengths = np.array([w.stop - w.start for w in wins])
+    # each window's samples of its row, windows in turn, as flat indices into `parts`: (2, N)
+    starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    within = np.arange(int(lengths.sum())) - np.repeat(starts, lengths)
+    flat = (np.repeat(np.arange(len(wins)) * width + offsets, lengths) + within)[None, :]
+    flat = flat + np.array([[0], [len(wins) * width]])
     ys = [pitch_deg[w] - pitch_deg[w].mean() for w in wins]
     y = np.concatenate(ys)
     yy = max(float((y * y).sum()), 1e-12)
     for f in params.frequency_grid_hz:
         for z in params.damping_grid:
             b, a, zi = _mode_filter(f, z, rate_hz)
-            cols = []
-            for part in parts:
-                resp = filters.lfilter(b, a, part, axis=1, zi=zi[None, :] * part[:, :1])
-                col = [
-                    resp[r, o : o + n]
-                    for r, (o, n) in enumerate(zip(offsets, lengths, strict=True))
-                ]
-                cols.append(np.concatenate([c_ - c_.mean() for c_ in col]))
-            x = np.column_stack(cols)
+            resp = filters.lfilter(b, a, parts, axis=1, zi=zi[None, :] * parts[:, :1])
+            # (2, N) each part's response in the windows, less each window's mean
+            inside = resp.ravel()[flat]
+            means = np.add.reduceat(inside, starts, axis=1) / lengths
+            x = np.ascontiguousarray((inside - np.repeat(means, lengths, axis=1)).T)
             if not np.isfinite(x).all() or (x * x).sum(axis=0).min() <= 0:
                 continue
             (k_dive, k_squat), *_ = np.linalg.lstsq(x, y, rcond=None)

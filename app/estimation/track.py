@@ -158,9 +158,13 @@ def track_bins(
     grade = np.full(n, np.nan)
     x = (np.arange(n) + 0.5) * step_m
     xa = (np.arange(m) + 0.5) * anchor_step_m
-    for lo, hi in pieces:
-        sel = (x >= lo) & (x < hi)
-        sela = (xa >= lo) & (xa < hi)
+    # both grids increase: a piece [lo, hi) is a slice of each
+    bounds = np.searchsorted(x, np.asarray(pieces, dtype=float).reshape(-1, 2), side="left")
+    bounds_a = np.searchsorted(xa, np.asarray(pieces, dtype=float).reshape(-1, 2), side="left")
+    for (lo, hi), (i0, i1), (j0, j1) in zip(
+        pieces, bounds.tolist(), bounds_a.tolist(), strict=True
+    ):
+        sel, sela = slice(i0, i1), slice(j0, j1)
         out = correct_profile(
             g_bins[sel],
             x[sel],

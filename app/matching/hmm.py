@@ -27,6 +27,7 @@ candidates, the Viterbi chain breaks and a new one starts at the next fix with c
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,57 +137,83 @@ def viterbi(
         transitions), -1 where unmatched.
     """
     n_fix, k = states.seg.shape
-    emission = states.log_emission
+    # The recursion runs on Python floats: with a handful of states per fix a step is a few
+    # dozen additions, and numpy's per-call overhead (about ten calls a step) is most of the
+    # time. The arithmetic is numpy's: delta_i + logp_ij, the first i of the largest sum wins
+    # (argmax), then + emission_j and - the step's top score.
+    emission = states.log_emission.tolist()
+    n_real = np.minimum(states.n_states, k).tolist()
     back = np.full((n_fix, k), -1, dtype=np.int64)
+    back_t: list[int] = []  # the fixes whose row of `back` is set, and the rows
+    back_rows: list[list[int]] = []
     ends: list[tuple[int, int]] = []  # (fix, state) where a chain ends
-    cols = np.arange(k)
-    scores = np.empty((k, k))
-    delta = emission[0].copy() if n_fix else np.zeros(0)
-    alive = bool(n_fix) and bool(np.isfinite(delta).any())
+    ninf = -math.inf
+    delta: list[float] = emission[0] if n_fix else []
+    alive = bool(n_fix) and max(delta, default=ninf) > ninf
     for t0 in range(0, max(n_fix - 1, 0), BLOCK_STEPS):
         t1 = min(t0 + BLOCK_STEPS, n_fix - 1)
         logp = transition_log_prob(network, states, odo_fix_m, t0, t1, model)
         for t in range(t0, t1):
             nxt = emission[t + 1]
             if alive:
-                np.add(delta[:, None], logp[t - t0], out=scores)
-                best = scores.argmax(axis=0)
-                new = scores[best, cols]
-                new += nxt
-                top = new.max()
-                if top > -np.inf:
-                    back[t + 1] = best
-                    new -= top  # keep the scores near 0 over long chains
-                    delta = new
+                # the real states only: padded rows have delta -inf, padded columns logp -inf
+                # (they keep -inf and argmax 0)
+                n_i, n_j = n_real[t], n_real[t + 1]
+                step = logp[t - t0, :n_i, :n_j].tolist()
+                new = [ninf] * k
+                best = [0] * k
+                for i in range(n_i):
+                    d_i = delta[i]
+                    if d_i == ninf:  # -inf + anything: never above the column's start
+                        continue
+                    row = step[i]
+                    for j in range(n_j):
+                        score = d_i + row[j]
+                        if score > new[j]:
+                            new[j] = score
+                            best[j] = i
+                new = [v + e for v, e in zip(new, nxt, strict=True)]
+                top = max(new)
+                if top > ninf:
+                    back_t.append(t + 1)
+                    back_rows.append(best)
+                    delta = [v - top for v in new]  # keep the scores near 0 over long chains
                     continue
-                ends.append((t, int(delta.argmax())))
-            delta = nxt.copy()
-            alive = bool(delta.max() > -np.inf) if k else False
+                ends.append((t, _first_argmax(delta)))
+            delta = nxt
+            alive = max(nxt, default=ninf) > ninf
     if alive:
-        ends.append((n_fix - 1, int(delta.argmax())))
+        ends.append((n_fix - 1, _first_argmax(delta)))
+    if back_t:
+        back[back_t] = back_rows
 
     state = np.full(n_fix, -1, dtype=np.int64)
     chain = np.full(n_fix, -1, dtype=np.int64)
+    rows = dict(zip(back_t, back_rows, strict=True))  # back[t] where set, else all -1
     for t_end, s_end in ends:
         t, s = t_end, s_end
         while True:
             state[t] = s
-            prev = back[t, s]
-            if prev < 0:
+            row = rows.get(t)
+            if row is None:
                 break
-            s = int(prev)
+            s = row[s]
             t -= 1
     _number_chains(state, back, chain)
     return state, chain
 
 
+def _first_argmax(values: list[float]) -> int:
+    """Index of the first largest value (``np.argmax`` of a list without NaN)."""
+    return max(range(len(values)), key=values.__getitem__)
+
+
 def _number_chains(state: np.ndarray, back: np.ndarray, chain: np.ndarray) -> None:
     """Chains in time order: a new chain where the chosen state has no predecessor."""
-    current = -1
-    for t in range(state.size):
-        s = state[t]
-        if s < 0:
-            continue
-        if t == 0 or state[t - 1] < 0 or back[t, s] < 0:
-            current += 1
-        chain[t] = current
+    on = state >= 0
+    if not on.any():
+        return
+    prev_on = np.concatenate(([False], on[:-1]))
+    linked = back[np.arange(state.size), np.maximum(state, 0)] >= 0
+    starts = on & ~(prev_on & linked)
+    chain[on] = (np.cumsum(starts) - 1)[on]
