@@ -66,6 +66,22 @@ def lowpass(
     return filters.sosfiltfilt(sos, x, axis=axis, padlen=padlen)
 
 
+def block_means(x: np.ndarray, factor: int) -> np.ndarray:
+    """(n // factor, ...) means of consecutive blocks of `factor` samples of x (n, ...) along
+    axis 0 (the last n % factor samples dropped).
+
+    The blocks' samples are added in turn from strided slices: numpy's mean over a short axis
+    (``reshape(-1, factor).mean(axis=1)``) is 3-10x slower, and gives the same sums for
+    factor < 8 (its pairwise summation starts at 8).
+    """
+    n = x.shape[0] // factor * factor
+    out = np.array(x[0:n:factor], dtype=np.float64)
+    for j in range(1, factor):
+        out += x[j:n:factor]
+    out /= factor
+    return out
+
+
 def _coarse_rate_hz(cutoff_hz: float) -> float:
     """Rate of the coarse grid a slow low-pass runs on: 20x its cut-off (what a zero-phase
     2nd-order filter needs to be exact to well below a percent), at least 10 Hz."""
@@ -82,8 +98,7 @@ def lowpass_slow(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
     factor = int(rate_hz // _coarse_rate_hz(cutoff_hz))
     if factor < 4 or x.shape[0] < 64 * factor:
         return lowpass(x, cutoff_hz, rate_hz)
-    n = x.shape[0] // factor * factor
-    blocks = x[:n].reshape(n // factor, factor, *x.shape[1:]).mean(axis=1)
+    blocks = block_means(x, factor)
     low = lowpass(blocks, cutoff_hz, rate_hz / factor)
     centres = (np.arange(blocks.shape[0]) + 0.5) * factor - 0.5
     idx = np.arange(x.shape[0])
@@ -106,8 +121,8 @@ def weighted_lowpass_slow(
         num = lowpass(weight * x, cutoff_hz, rate_hz)
         return num / np.maximum(lowpass(weight, cutoff_hz, rate_hz), 1e-3)
     n = x.shape[0] // factor * factor
-    w_blocks = weight[:n].reshape(n // factor, factor).mean(axis=1)
-    wx_blocks = (weight[:n] * x[:n]).reshape(n // factor, factor).mean(axis=1)
+    w_blocks = block_means(weight, factor)
+    wx_blocks = block_means(weight[:n] * x[:n], factor)
     coarse = rate_hz / factor
     low = lowpass(wx_blocks, cutoff_hz, coarse) / np.maximum(
         lowpass(w_blocks, cutoff_hz, coarse), 1e-3
@@ -144,19 +159,21 @@ def _interp_rows(t: np.ndarray, acc: Vector3Series, gyro: Vector3Series, out: np
     to an ulp): each stream's x and y, and the two z axes when both streams share their
     time stamps (as a phone's usually do); else each z on its own.
     """
-    pairs = [(acc, 0, acc, 1), (gyro, 0, gyro, 1)]
+    # (stream, axis, row of out) of the real and of the imaginary part
+    Part = tuple[Vector3Series, int, int]
+    pairs: list[tuple[Part, Part]] = [((acc, 0, 0), (acc, 1, 1)), ((gyro, 0, 3), (gyro, 1, 4))]
     if acc.t_s is gyro.t_s or np.array_equal(acc.t_s, gyro.t_s):
-        pairs.append((acc, 2, gyro, 2))
+        pairs.append(((acc, 2, 2), (gyro, 2, 5)))
     else:
         out[2] = np.interp(t, acc.t_s, acc.xyz[:, 2])
         out[5] = np.interp(t, gyro.t_s, gyro.xyz[:, 2])
-    for first, i, second, j in pairs:
-        both = np.empty(first.t_s.size, dtype=np.complex128)
-        both.real = first.xyz[:, i]
-        both.imag = second.xyz[:, j]
-        res = np.interp(t, first.t_s, both)
-        out[i if first is acc else 3 + i] = res.real
-        out[j if second is acc else 3 + j] = res.imag
+    for (re_stream, re_axis, re_row), (im_stream, im_axis, im_row) in pairs:
+        both = np.empty(re_stream.t_s.size, dtype=np.complex128)
+        both.real = re_stream.xyz[:, re_axis]
+        both.imag = im_stream.xyz[:, im_axis]
+        res = np.interp(t, re_stream.t_s, both)
+        out[re_row] = res.real
+        out[im_row] = res.imag
 
 
 def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
@@ -187,7 +204,9 @@ def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
         a, g = low[:3].T, low[3:].T
     # the zero-phase low-pass is the anti-alias filter: nothing above ~4 Hz is left to fold
     t = t[::step]
-    valid = _gap_mask(acc.t_s, t, params.max_gap_s) & _gap_mask(gyro.t_s, t, params.max_gap_s)
+    valid = _gap_mask(acc.t_s, t, params.max_gap_s)
+    if gyro.t_s is not acc.t_s and not np.array_equal(gyro.t_s, acc.t_s):
+        valid &= _gap_mask(gyro.t_s, t, params.max_gap_s)
     return Timeline(
         t.copy(),
         rate_hz / step,
@@ -336,10 +355,11 @@ def refine_offset_with_accelerometer(
     r = rate_hz / dec
     fwd = forward_acc[::dec]
     v = np.interp(tt, obd_t + coarse_s, obd_v)
-    a_obd = np.gradient(lowpass(v, speed_cutoff_hz, r), 1.0 / r)
-    f = lowpass(fwd, speed_cutoff_hz, r)
+    # OBD speed and forward force low-passed as two rows of one call, OBD speed
+    # differentiated, then both high-passed together (rows are filtered independently)
+    low = lowpass(np.stack((v, np.asarray(fwd, dtype=np.float64))), speed_cutoff_hz, r, axis=1)
+    low[0] = np.gradient(low[0], 1.0 / r)
     sos = filters.butter(2, params.obd_clock_highpass_hz / (0.5 * r), "high")
-    a_obd = filters.sosfiltfilt(sos, a_obd)
-    f = filters.sosfiltfilt(sos, f)
+    a_obd, f = filters.sosfiltfilt(sos, low, axis=1)
     lag, corr = _xcorr_lag(f, a_obd, int(params.obd_clock_refine_s * r))
     return coarse_s - lag / r, corr

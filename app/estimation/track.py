@@ -71,8 +71,12 @@ def supported_span(
     grown = handled
     if handled.any():
         # a window's angle is stamped at its end: grow back over the window and the margin
-        kernel = np.ones(2 * margin + 1)
-        grown = np.convolve(handled.astype(float), kernel, mode="same") > 0
+        # (a sample is grown when a handled one lies within `margin` either side: a running
+        # count of the handled samples, exact in integers)
+        count = np.concatenate(([0], np.cumsum(handled, dtype=np.int64)))
+        idx = np.arange(handled.size)
+        hi = np.minimum(idx + margin + 1, handled.size)
+        grown = count[hi] > count[np.maximum(idx - margin, 0)]
     events = int(np.count_nonzero(np.diff(np.concatenate(([0], handled.astype(np.int8)))) == 1))
     free = ~grown
     d = np.diff(np.concatenate(([0], free.astype(np.int8), [0])))

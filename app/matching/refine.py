@@ -202,6 +202,14 @@ class _Normal:
         self.glob += float(np.sum(weight * glob_coef * glob_coef))
         self.glob_rhs += float(np.sum(weight * glob_coef * target))
 
+    def copy(self) -> _Normal:
+        """An independent copy (the rows added so far, to add more to)."""
+        out = _Normal.__new__(_Normal)
+        out.u = self.u
+        out.band, out.rhs, out.coupling = self.band.copy(), self.rhs.copy(), self.coupling.copy()
+        out.glob, out.glob_rhs = self.glob, self.glob_rhs
+        return out
+
     def solve(self) -> tuple[np.ndarray, float]:
         """Solution of the banded unknowns and of the global one (Schur complement)."""
         chol = cholesky_banded(self.band)
@@ -280,9 +288,11 @@ def fit_chain(
     huber_c = np.ones(n)
     g = np.zeros(n)
     slope = np.ones(n)
+    # the prior rows do not depend on the weights: added once, copied into every iteration
+    prior = _Normal(_PER_FIX * n, u)
+    prior_rows(prior)
     for _ in range(_IRLS_ITERATIONS):
-        eq = _Normal(_PER_FIX * n, u)
-        prior_rows(eq)
+        eq = prior.copy()
         wa = np.where(use, w_white * huber_a, 0.0)
         wc = np.where(use, w_white * huber_c, 0.0)
         eq.add([col_g, col_x, col_y], [1.0, hx, hy], route_m, wa)
