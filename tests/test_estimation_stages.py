@@ -7,12 +7,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 from synthetic import PERFECT_PHONE, straight_path, synthetic_doc
 
+from app.estimation import preprocess
 from app.estimation.alignment import AlignmentError, align, find_stationary
 from app.estimation.drift import correct_profile
 from app.estimation.offset import elevation_offset, similarity
 from app.estimation.params import AlignmentParams, DriftParams, EstimationParams, OffsetParams
 from app.estimation.pipeline import estimate_trip
-from app.estimation.preprocess import lowpass, speed_on_timeline
+from app.estimation.preprocess import block_means, lowpass, speed_on_timeline
 from app.trips import parse_trip
 
 
@@ -34,6 +35,29 @@ def test_lowpass_is_zero_phase() -> None:
     y = lowpass(x, 4.0, rate)
     # a 0.5 Hz sine under a 4 Hz cut-off passes unchanged and unshifted
     assert np.max(np.abs(y[400:-400] - x[400:-400])) < 2e-3
+
+
+@pytest.mark.parametrize("factor", [1, 2, 5, 10])
+def test_block_means_are_the_reshaped_means(factor: int) -> None:
+    x = np.random.default_rng(factor).normal(size=(1003, 3)) + 9.8
+    n = x.shape[0] // factor * factor
+    ref = x[:n].reshape(n // factor, factor, 3).mean(axis=1)
+    out = block_means(x, factor)
+    if factor < 8:  # numpy's pairwise summation starts at 8
+        assert np.array_equal(out, ref)
+    np.testing.assert_allclose(out, ref, rtol=1e-15)
+    np.testing.assert_allclose(block_means(x[:, 0], factor), ref[:, 0], rtol=1e-15)
+
+
+def test_xcorr_lag_lag_by_lag_is_the_fft_correlation(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(3)
+    a = np.convolve(rng.normal(size=5000), np.ones(20) / 20, mode="same")
+    b = np.roll(a, 17) + 0.1 * rng.normal(size=a.size)
+    direct = preprocess._xcorr_lag(a, b, 40)
+    monkeypatch.setattr(preprocess, "_DIRECT_MAX_LAGS", 0)
+    fft = preprocess._xcorr_lag(a, b, 40)
+    assert direct[0] == fft[0] == 17
+    assert abs(direct[1] - fft[1]) < 1e-12
 
 
 def test_speed_on_timeline_interpolates_and_smooths() -> None:

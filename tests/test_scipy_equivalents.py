@@ -98,6 +98,28 @@ def test_sosfiltfilt_along_an_axis_of_a_2d_array() -> None:
     _close(filters.sosfiltfilt(sos, x.T, axis=1), signal.sosfiltfilt(sos, x.T, axis=1))
 
 
+@pytest.mark.parametrize("step", [1, 4])
+@pytest.mark.parametrize(("n", "padlen"), [(3000, 150), (3001, 150), (40, 39), (500, 0)])
+def test_sosfiltfilt_padded_is_sosfiltfilt_and_decimation(step: int, n: int, padlen: int) -> None:
+    """The in-place zero-phase filter of the timeline (`filters.sosfiltfilt_padded`): real
+    rows as scipy.signal.sosfiltfilt then every step-th sample; a complex row's real and
+    imaginary parts each bit for bit as that real row."""
+    sos = signal.butter(2, 0.04, output="sos")
+    x = _signal(n, cols=4, seed=5).T.copy()  # (4, n)
+    ref = signal.sosfiltfilt(sos, x, axis=1, padlen=padlen)[:, ::step]
+    buf = filters.padded_rows(4, n, padlen)
+    buf[:, padlen : padlen + n] = x
+    real = filters.sosfiltfilt_padded(sos, buf, padlen, step)
+    _close(real, ref)
+    pairs = filters.padded_rows(2, n, padlen, np.complex128)
+    pairs[:, padlen : padlen + n].real = x[:2]
+    pairs[:, padlen : padlen + n].imag = x[2:]
+    both = filters.sosfiltfilt_padded(sos, pairs, padlen, step)
+    assert np.array_equal(both.real, real[:2]) and np.array_equal(both.imag, real[2:])
+    with pytest.raises(ValueError):
+        filters.sosfiltfilt_padded(sos, filters.padded_rows(1, 10, 10), 10)
+
+
 def test_sosfiltfilt_refuses_a_signal_shorter_than_its_padding() -> None:
     sos = signal.butter(2, 0.1, output="sos")
     with pytest.raises(ValueError):

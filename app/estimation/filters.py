@@ -145,6 +145,8 @@ def butter(order: int, wn: float | tuple[float, float], btype: str = "low") -> n
 def _trim(c: np.ndarray) -> np.ndarray:
     """Coefficients (lowest degree first) without trailing zeros, at least one kept
     (``numpy.polynomial.polyutils.trimseq``)."""
+    if c.size and c[-1] != 0:
+        return c
     nonzero = np.flatnonzero(c)
     return c[: nonzero[-1] + 1] if nonzero.size else c[:1]
 
@@ -476,10 +478,10 @@ def _sosfiltfilt_rows(
     return np.ascontiguousarray(np.moveaxis(y, -1, axis))
 
 
-def padded_rows(n_rows: int, n: int, padlen: int) -> np.ndarray:
+def padded_rows(n_rows: int, n: int, padlen: int, dtype: type = np.float64) -> np.ndarray:
     """An uninitialised C-ordered (n_rows, n + 2 padlen) buffer for `sosfiltfilt_padded`: the
     caller writes its n_rows signals of n samples into ``buf[:, padlen : padlen + n]``."""
-    return np.empty((n_rows, n + 2 * padlen))
+    return np.empty((n_rows, n + 2 * padlen), dtype=dtype)
 
 
 def sosfiltfilt_padded(sos: np.ndarray, buf: np.ndarray, padlen: int, step: int = 1) -> np.ndarray:
@@ -492,7 +494,13 @@ def sosfiltfilt_padded(sos: np.ndarray, buf: np.ndarray, padlen: int, step: int 
     `step`-th output sample is kept (a zero-phase low-pass that is its own anti-alias filter
     before decimation). Returns (n_rows, ceil(n / step)), a strided view of that copy.
 
-    sos : (n_sections, 6); buf : (n_rows, n + 2 padlen) float64, C-ordered, n > padlen.
+    A complex buffer carries two real signals per row (real and imaginary part): the real
+    filter acts on each part alone, bit for bit as on a real row (the imaginary parts of
+    the coefficients are zero, and x + 0 = x), in one pass of the loop for both: two
+    signals for a little more than the time of one.
+
+    sos : (n_sections, 6) real; buf : (n_rows, n + 2 padlen) float64 or complex128,
+    C-ordered, n > padlen.
     """
     sos = np.ascontiguousarray(sos, dtype=np.float64)
     n = buf.shape[1] - 2 * padlen
@@ -503,17 +511,37 @@ def sosfiltfilt_padded(sos: np.ndarray, buf: np.ndarray, padlen: int, step: int 
     kernel = _sos_kernel()
     if _signal is not None or kernel is None:
         x = buf[:, padlen : padlen + n]
-        return sosfiltfilt(sos, x, axis=1, padlen=padlen)[:, ::step]
+        if not np.iscomplexobj(x):
+            return sosfiltfilt(sos, x, axis=1, padlen=padlen)[:, ::step]
+        parts = sosfiltfilt(sos, np.concatenate((x.real, x.imag)), axis=1, padlen=padlen)
+        out = np.empty((x.shape[0], parts[:, ::step].shape[1]), dtype=x.dtype)
+        out.real, out.imag = parts[: x.shape[0], ::step], parts[x.shape[0] :, ::step]
+        return out
     if padlen > 0:  # scipy.signal's "odd" padding, as `_odd_extension`
         first, last = buf[:, padlen : padlen + 1], buf[:, padlen + n - 1 : padlen + n]
         buf[:, :padlen] = 2 * first - buf[:, 2 * padlen : padlen : -1]
         buf[:, padlen + n :] = 2 * last - buf[:, padlen + n - 2 : n - 2 : -1]
     zi = sosfilt_zi(sos)[None, :, :]  # (1, n_sections, 2): times each row's first value
+    sos = sos.astype(buf.dtype)  # the loop wants one dtype for all three
     kernel(sos, buf, zi * buf[:, :1, None])
-    rev = buf[:, ::-1].copy()
-    kernel(sos, rev, zi * rev[:, :1, None])
-    # output sample i (time order) sits at rev[:, padlen + n - 1 - i]
-    return rev[:, padlen + n - 1 : padlen - 1 if padlen > 0 else None : -1][:, ::step]
+    _reverse_rows(buf)
+    kernel(sos, buf, zi * buf[:, :1, None])
+    # output sample i (time order) sits at buf[:, padlen + n - 1 - i]
+    return buf[:, padlen + n - 1 : padlen - 1 if padlen > 0 else None : -1][:, ::step]
+
+
+def _reverse_rows(buf: np.ndarray, chunk: int = 1 << 13) -> None:
+    """Reverse every row of the C-ordered 2-D `buf` in place, `chunk` samples from each end at
+    a time (a reversed copy of a trip-long buffer is a fresh allocation as large, whose first
+    touch costs more than the copy itself)."""
+    width = buf.shape[1]
+    half = width // 2
+    for a in range(0, half, chunk):
+        b = min(a + chunk, half)
+        left, right = buf[:, a:b], buf[:, width - b : width - a]
+        held = left.copy()
+        left[:] = right[:, ::-1]
+        right[:] = held[:, ::-1]
 
 
 def _fast_length(n: int) -> int:

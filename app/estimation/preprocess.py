@@ -150,39 +150,38 @@ def _gap_mask(src_t: np.ndarray, t: np.ndarray, max_gap_s: float) -> np.ndarray:
     return ok
 
 
-def _interp_rows(t: np.ndarray, acc: Vector3Series, gyro: Vector3Series, out: np.ndarray) -> None:
+def _interp_pairs(t: np.ndarray, acc: Vector3Series, gyro: Vector3Series, out: np.ndarray) -> None:
     """The accelerometer's and the gyroscope's axes linearly interpolated at `t` (n,) s into
-    the rows of `out` (6, n): acc x, y, z, gyro x, y, z.
+    the three complex rows of `out` (3, n) as real + 1j imaginary part: acc x + 1j acc y,
+    gyro x + 1j gyro y, acc z + 1j gyro z.
 
-    Two signals on the same time stamps are interpolated as the real and imaginary parts of
-    one complex signal (`np.interp` searches the time stamps once for both; the same values
-    to an ulp): each stream's x and y, and the two z axes when both streams share their
-    time stamps (as a phone's usually do); else each z on its own.
+    Two signals on the same time stamps are interpolated as one complex signal (`np.interp`
+    searches the time stamps once for both; the same values to an ulp): each stream's x and
+    y, and the two z axes when both streams share their time stamps (as a phone's usually
+    do); else each z on its own.
     """
-    # (stream, axis, row of out) of the real and of the imaginary part
-    Part = tuple[Vector3Series, int, int]
-    pairs: list[tuple[Part, Part]] = [((acc, 0, 0), (acc, 1, 1)), ((gyro, 0, 3), (gyro, 1, 4))]
+    for row, (stream, i) in enumerate(((acc, 0), (gyro, 0))):
+        both = np.empty(stream.t_s.size, dtype=np.complex128)
+        both.real, both.imag = stream.xyz[:, i], stream.xyz[:, i + 1]
+        out[row] = np.interp(t, stream.t_s, both)
     if acc.t_s is gyro.t_s or np.array_equal(acc.t_s, gyro.t_s):
-        pairs.append(((acc, 2, 2), (gyro, 2, 5)))
+        both = np.empty(acc.t_s.size, dtype=np.complex128)
+        both.real, both.imag = acc.xyz[:, 2], gyro.xyz[:, 2]
+        out[2] = np.interp(t, acc.t_s, both)
     else:
-        out[2] = np.interp(t, acc.t_s, acc.xyz[:, 2])
-        out[5] = np.interp(t, gyro.t_s, gyro.xyz[:, 2])
-    for (re_stream, re_axis, re_row), (im_stream, im_axis, im_row) in pairs:
-        both = np.empty(re_stream.t_s.size, dtype=np.complex128)
-        both.real = re_stream.xyz[:, re_axis]
-        both.imag = im_stream.xyz[:, im_axis]
-        res = np.interp(t, re_stream.t_s, both)
-        out[re_row] = res.real
-        out[im_row] = res.imag
+        out[2].real = np.interp(t, acc.t_s, acc.xyz[:, 2])
+        out[2].imag = np.interp(t, gyro.t_s, gyro.xyz[:, 2])
 
 
 def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
     """Resample accelerometer and gyroscope onto one uniform timeline and low-pass them.
 
-    Both streams are interpolated at `rate_hz` into one padded (6, n) buffer (rows: the
-    accelerometer's x, y, z, then the gyroscope's) and low-passed there together, zero phase
-    (`lowpass`'s design and padding, one pass of the compiled loop over six rows); of the
-    result only every `decimation`-th sample is kept: the low-pass is the anti-alias filter.
+    Both streams are interpolated at `rate_hz` into one padded (3, n) complex buffer (rows:
+    acc x + 1j acc y, gyro x + 1j gyro y, acc z + 1j gyro z; `_interp_pairs`) and low-passed
+    there together, zero phase (`lowpass`'s design and padding; one pass of the compiled loop
+    filters a row's real and imaginary parts apart, as two real rows, bit for bit:
+    `filters.sosfiltfilt_padded`); of the result only every `decimation`-th sample is kept:
+    the low-pass is the anti-alias filter.
     """
     acc, gyro = trip.accelerometer, trip.gyroscope
     t0 = max(acc.t_s[0], gyro.t_s[0])
@@ -197,11 +196,12 @@ def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
     else:
         cutoff_hz = params.lowpass_cutoff_hz
         padlen = min(n - 1, int(3 * rate_hz / max(cutoff_hz, 1e-3)))
-        buf = filters.padded_rows(6, n, padlen)
-        _interp_rows(t, acc, gyro, buf[:, padlen : padlen + n])
+        buf = filters.padded_rows(3, n, padlen, np.complex128)
+        _interp_pairs(t, acc, gyro, buf[:, padlen : padlen + n])
         sos = filters.butter(2, min(cutoff_hz / (0.5 * rate_hz), 0.99), "low")
-        low = filters.sosfiltfilt_padded(sos, buf, padlen, step)  # (6, ceil(n / step))
-        a, g = low[:3].T, low[3:].T
+        low = filters.sosfiltfilt_padded(sos, buf, padlen, step)  # (3, ceil(n / step))
+        a = np.stack((low[0].real, low[0].imag, low[2].real), axis=1)
+        g = np.stack((low[1].real, low[1].imag, low[2].imag), axis=1)
     # the zero-phase low-pass is the anti-alias filter: nothing above ~4 Hz is left to fold
     t = t[::step]
     valid = _gap_mask(acc.t_s, t, params.max_gap_s)

@@ -146,7 +146,9 @@ def _event_fit(
             x = np.ascontiguousarray((inside - np.repeat(means, lengths, axis=1)).T)
             if not np.isfinite(x).all() or (x * x).sum(axis=0).min() <= 0:
                 continue
-            (k_dive, k_squat), *_ = np.linalg.lstsq(x, y, rcond=None)
+            # least squares by the 2 x 2 normal equations (the two columns, braking and
+            # accelerating, hardly overlap: well conditioned; lstsq's SVD took 10x as long)
+            k_dive, k_squat = np.linalg.solve(x.T @ x, x.T @ y)
             score = 1.0 - float(((y - x @ np.array([k_dive, k_squat])) ** 2).sum()) / yy
             if score > best_score:
                 best_score = score
