@@ -142,6 +142,14 @@ def butter(order: int, wn: float | tuple[float, float], btype: str = "low") -> n
     return sos
 
 
+def _trim_front(c: np.ndarray) -> np.ndarray:
+    """c (1-D) without its leading zeros (``np.trim_zeros(c, "f")``, a fifth of its time)."""
+    if c.size and c[0] != 0:
+        return c
+    nonzero = np.flatnonzero(c)
+    return c[nonzero[0] :] if nonzero.size else c[:0]
+
+
 def _trim(c: np.ndarray) -> np.ndarray:
     """Coefficients (lowest degree first) without trailing zeros, at least one kept
     (``numpy.polynomial.polyutils.trimseq``)."""
@@ -186,8 +194,8 @@ def bilinear(b_s: ArrayLike, a_s: ArrayLike, fs: float) -> tuple[np.ndarray, np.
     overflow). Plain coefficient arrays and the same convolutions as ``numpy.polynomial``'s
     `Polynomial` arithmetic (the same results, without its per-operation overhead).
     """
-    b = np.trim_zeros(np.atleast_1d(np.asarray(b_s, dtype=np.float64)), "f")
-    a = np.trim_zeros(np.atleast_1d(np.asarray(a_s, dtype=np.float64)), "f")
+    b = _trim_front(np.atleast_1d(np.asarray(b_s, dtype=np.float64)))
+    a = _trim_front(np.atleast_1d(np.asarray(a_s, dtype=np.float64)))
     fac = np.sqrt(fs * 2)
     zp1 = np.array([1.0, 1.0]) / fac  # (1 + z) / sqrt(2 fs), lowest degree first
     zm1 = np.array([-1.0, 1.0]) * fac  # (z - 1) sqrt(2 fs)
@@ -203,7 +211,7 @@ def bilinear(b_s: ArrayLike, a_s: ArrayLike, fs: float) -> tuple[np.ndarray, np.
         return total
 
     bz = transformed(b)[::-1].copy()
-    az = np.trim_zeros(transformed(a)[::-1], "f")
+    az = _trim_front(transformed(a)[::-1])
     return bz / az[0], az / az[0]
 
 
@@ -211,7 +219,7 @@ def lfilter_zi(num: ArrayLike, den: ArrayLike) -> np.ndarray:
     """Initial state of the transposed direct form for the step response's steady state
     (``scipy.signal.lfilter_zi``): solves zi = A zi + B with A the companion matrix."""
     b = np.atleast_1d(np.asarray(num, dtype=np.float64))
-    a = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=np.float64)), "f")
+    a = _trim_front(np.atleast_1d(np.asarray(den, dtype=np.float64)))
     if a[0] != 1.0:
         b, a = b / a[0], a / a[0]
     n = max(a.size, b.size)
@@ -341,7 +349,7 @@ def _from_columns(y: np.ndarray, shape: tuple[int, ...], axis: int) -> np.ndarra
 
 def _normalised(num: ArrayLike, den: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     b = np.atleast_1d(np.asarray(num, dtype=np.float64))
-    a = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=np.float64)), "f")
+    a = _trim_front(np.atleast_1d(np.asarray(den, dtype=np.float64)))
     n = max(a.size, b.size)
     b = np.concatenate((b, np.zeros(n - b.size))) / a[0]
     a = np.concatenate((a, np.zeros(n - a.size))) / a[0]
@@ -365,11 +373,25 @@ def lfilter(
             return np.asarray(_signal.lfilter(b, a, x, axis=axis))
         state = np.broadcast_to(zi, _state_shape(x.shape, axis, a.size - 1))
         return np.asarray(_signal.lfilter(b, a, x, axis=axis, zi=state)[0])
+    x = np.asarray(x, dtype=np.float64)
+    p = a.size - 1
+    kernel = _sos_kernel() if 1 < a.size <= 3 else None
+    if kernel is not None and x.ndim and x.size and axis % x.ndim == x.ndim - 1:
+        # along the last axis: the rows copied once, C-ordered, and filtered in place there
+        # as one second-order section (`_cascade`'s sums without its transposes)
+        section = np.zeros((1, 6))
+        section[0, : b.size], section[0, 3 : 3 + a.size] = b, a
+        rows = np.array(x, order="C").reshape(-1, x.shape[-1])
+        states = np.zeros((rows.shape[0], 1, 2))
+        if zi is not None:
+            states[:, 0, :p] = np.broadcast_to(zi, _state_shape(x.shape, axis, p)).reshape(-1, p)
+        kernel(section, rows, states)
+        return rows.reshape(x.shape)
     cols, shape = _as_columns(x, axis)
     z = None
     if zi is not None:
-        z, _ = _as_columns(np.broadcast_to(zi, _state_shape(x.shape, axis, a.size - 1)), axis)
-    if 1 < a.size <= 3 and _sos_kernel() is not None:
+        z, _ = _as_columns(np.broadcast_to(zi, _state_shape(x.shape, axis, p)), axis)
+    if kernel is not None:
         # one second-order section (a first-order filter has zero second coefficients)
         section = np.zeros((1, 6))
         section[0, : b.size], section[0, 3 : 3 + a.size] = b, a
