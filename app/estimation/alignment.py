@@ -48,8 +48,11 @@ class Alignment:
         """(n, 3) the same bias in vehicle axes (rotating k stop values, not n samples)."""
         rotated = self.bias_rps @ self.rotation.T
         out = np.empty((t_s.size, 3))
-        for k in range(3):
-            out[:, k] = np.interp(t_s, self.bias_t_s, rotated[:, k])
+        # x and y as one complex signal (one search of the knots for both; the same values
+        # to an ulp)
+        both = np.interp(t_s, self.bias_t_s, rotated[:, 0] + 1j * rotated[:, 1])
+        out[:, 0], out[:, 1] = both.real, both.imag
+        out[:, 2] = np.interp(t_s, self.bias_t_s, rotated[:, 2])
         return out
 
     def stationary_mask(self, n: int) -> np.ndarray:

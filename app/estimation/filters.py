@@ -382,10 +382,12 @@ def lfilter(
         section = np.zeros((1, 6))
         section[0, : b.size], section[0, 3 : 3 + a.size] = b, a
         rows = np.array(x, order="C").reshape(-1, x.shape[-1])
-        states = np.zeros((rows.shape[0], 1, 2))
+        row_states = np.zeros((rows.shape[0], 1, 2))
         if zi is not None:
-            states[:, 0, :p] = np.broadcast_to(zi, _state_shape(x.shape, axis, p)).reshape(-1, p)
-        kernel(section, rows, states)
+            row_states[:, 0, :p] = np.broadcast_to(zi, _state_shape(x.shape, axis, p)).reshape(
+                -1, p
+            )
+        kernel(section, rows, row_states)
         return rows.reshape(x.shape)
     cols, shape = _as_columns(x, axis)
     z = None

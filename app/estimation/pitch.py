@@ -121,7 +121,12 @@ def accel_pitch(sig: VehicleSignals) -> np.ndarray:
     gx = sig.f[:, 0] - sig.lateral_mps2
     gy = sig.f[:, 1] - sig.accel_mps2
     gz = sig.f[:, 2]
-    return np.degrees(np.arctan2(gy, np.hypot(gx, gz)))
+    # |(gx, gz)| as sqrt(gx^2 + gz^2): np.hypot's overflow-safe libm call is 4x slower, and
+    # specific forces of ~10 m/s^2 are far from overflow (the same to an ulp)
+    across = gx * gx
+    across += gz * gz
+    np.sqrt(across, out=across)
+    return np.degrees(np.arctan2(gy, across, out=across), out=across)
 
 
 def fused_acceleration(

@@ -65,7 +65,8 @@ def supported_span(
     turned = np.zeros(speed_mps.size)
     if angle.shape[0] > win:
         d = angle[win:] - angle[:-win]
-        turned[win:] = np.degrees(np.hypot(d[:, 0], d[:, 1]))
+        # the angle's norm as sqrt(x^2 + y^2) (np.hypot's overflow-safe libm call: 4x slower)
+        turned[win:] = np.degrees(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))
     handled = turned > params.handling_angle_deg
     margin = round(params.handling_margin_s * rate_hz) + win
     grown = handled
