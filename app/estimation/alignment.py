@@ -48,8 +48,11 @@ class Alignment:
         """(n, 3) the same bias in vehicle axes (rotating k stop values, not n samples)."""
         rotated = self.bias_rps @ self.rotation.T
         out = np.empty((t_s.size, 3))
-        for k in range(3):
-            out[:, k] = np.interp(t_s, self.bias_t_s, rotated[:, k])
+        # x and y as one complex signal (one search of the knots for both; the same values
+        # to an ulp)
+        both = np.interp(t_s, self.bias_t_s, rotated[:, 0] + 1j * rotated[:, 1])
+        out[:, 0], out[:, 1] = both.real, both.imag
+        out[:, 2] = np.interp(t_s, self.bias_t_s, rotated[:, 2])
         return out
 
     def stationary_mask(self, n: int) -> np.ndarray:
@@ -94,8 +97,17 @@ def find_stationary(
         return []
 
     def block_moments(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        xb = x[: nb * blk].reshape(nb, blk, 3)
-        return xb.mean(axis=1), (xb * xb).mean(axis=1)
+        """(nb, 3) block means of x and of x^2: the blocks' samples added in turn (strided
+        slices: numpy's mean over a short middle axis is several times slower)."""
+        first = x[0 : nb * blk : blk]
+        s1, s2 = first.copy(), first * first
+        for j in range(1, blk):
+            xj = x[j : nb * blk : blk]
+            s1 += xj
+            s2 += xj * xj
+        s1 /= blk
+        s2 /= blk
+        return s1, s2
 
     win = max(round(params.stationary_window_s * rate_hz / blk), 3)
 

@@ -66,6 +66,22 @@ def lowpass(
     return filters.sosfiltfilt(sos, x, axis=axis, padlen=padlen)
 
 
+def block_means(x: np.ndarray, factor: int) -> np.ndarray:
+    """(n // factor, ...) means of consecutive blocks of `factor` samples of x (n, ...) along
+    axis 0 (the last n % factor samples dropped).
+
+    The blocks' samples are added in turn from strided slices: numpy's mean over a short axis
+    (``reshape(-1, factor).mean(axis=1)``) is 3-10x slower, and gives the same sums for
+    factor < 8 (its pairwise summation starts at 8).
+    """
+    n = x.shape[0] // factor * factor
+    out = np.array(x[0:n:factor], dtype=np.float64)
+    for j in range(1, factor):
+        out += x[j:n:factor]
+    out /= factor
+    return out
+
+
 def _coarse_rate_hz(cutoff_hz: float) -> float:
     """Rate of the coarse grid a slow low-pass runs on: 20x its cut-off (what a zero-phase
     2nd-order filter needs to be exact to well below a percent), at least 10 Hz."""
@@ -82,8 +98,7 @@ def lowpass_slow(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
     factor = int(rate_hz // _coarse_rate_hz(cutoff_hz))
     if factor < 4 or x.shape[0] < 64 * factor:
         return lowpass(x, cutoff_hz, rate_hz)
-    n = x.shape[0] // factor * factor
-    blocks = x[:n].reshape(n // factor, factor, *x.shape[1:]).mean(axis=1)
+    blocks = block_means(x, factor)
     low = lowpass(blocks, cutoff_hz, rate_hz / factor)
     centres = (np.arange(blocks.shape[0]) + 0.5) * factor - 0.5
     idx = np.arange(x.shape[0])
@@ -106,8 +121,8 @@ def weighted_lowpass_slow(
         num = lowpass(weight * x, cutoff_hz, rate_hz)
         return num / np.maximum(lowpass(weight, cutoff_hz, rate_hz), 1e-3)
     n = x.shape[0] // factor * factor
-    w_blocks = weight[:n].reshape(n // factor, factor).mean(axis=1)
-    wx_blocks = (weight[:n] * x[:n]).reshape(n // factor, factor).mean(axis=1)
+    w_blocks = block_means(weight, factor)
+    wx_blocks = block_means(weight[:n] * x[:n], factor)
     coarse = rate_hz / factor
     low = lowpass(wx_blocks, cutoff_hz, coarse) / np.maximum(
         lowpass(w_blocks, cutoff_hz, coarse), 1e-3
@@ -124,31 +139,82 @@ def _resample_vector(series: Vector3Series, t: np.ndarray) -> np.ndarray:
 
 
 def _gap_mask(src_t: np.ndarray, t: np.ndarray, max_gap_s: float) -> np.ndarray:
-    """True where the uniform sample lies within a raw-stream interval no longer than max_gap_s."""
+    """True where the sample of `t` (increasing, s) lies within a raw-stream interval of
+    `src_t` no longer than max_gap_s (the samples strictly inside a longer one are False)."""
     gaps = np.flatnonzero(np.diff(src_t) > max_gap_s)
     ok = np.ones(t.size, dtype=bool)
-    for g in gaps:
-        ok[(t > src_t[g]) & (t < src_t[g + 1])] = False
+    lo = np.searchsorted(t, src_t[gaps], side="right")
+    hi = np.searchsorted(t, src_t[gaps + 1], side="left")
+    for a, b in zip(lo.tolist(), hi.tolist(), strict=True):
+        ok[a:b] = False
     return ok
 
 
+def _interp_pairs(t: np.ndarray, acc: Vector3Series, gyro: Vector3Series, out: np.ndarray) -> None:
+    """The accelerometer's and the gyroscope's axes linearly interpolated at `t` (n,) s into
+    the three complex rows of `out` (3, n) as real + 1j imaginary part: acc x + 1j acc y,
+    gyro x + 1j gyro y, acc z + 1j gyro z.
+
+    Two signals on the same time stamps are interpolated as one complex signal (`np.interp`
+    searches the time stamps once for both; the same values to an ulp): each stream's x and
+    y, and the two z axes when both streams share their time stamps (as a phone's usually
+    do); else each z on its own.
+    """
+    for row, (stream, i) in enumerate(((acc, 0), (gyro, 0))):
+        both = np.empty(stream.t_s.size, dtype=np.complex128)
+        both.real, both.imag = stream.xyz[:, i], stream.xyz[:, i + 1]
+        out[row] = np.interp(t, stream.t_s, both)
+    if acc.t_s is gyro.t_s or np.array_equal(acc.t_s, gyro.t_s):
+        both = np.empty(acc.t_s.size, dtype=np.complex128)
+        both.real, both.imag = acc.xyz[:, 2], gyro.xyz[:, 2]
+        out[2] = np.interp(t, acc.t_s, both)
+    else:
+        out[2].real = np.interp(t, acc.t_s, acc.xyz[:, 2])
+        out[2].imag = np.interp(t, gyro.t_s, gyro.xyz[:, 2])
+
+
 def build_timeline(trip: Trip, params: PreprocessParams) -> Timeline:
-    """Resample accelerometer and gyroscope onto one uniform timeline and low-pass them."""
+    """Resample accelerometer and gyroscope onto one uniform timeline and low-pass them.
+
+    Both streams are interpolated at `rate_hz` into one padded (3, n) complex buffer (rows:
+    acc x + 1j acc y, gyro x + 1j gyro y, acc z + 1j gyro z; `_interp_pairs`) and low-passed
+    there together, zero phase (`lowpass`'s design and padding; one pass of the compiled loop
+    filters a row's real and imaginary parts apart, as two real rows, bit for bit:
+    `filters.sosfiltfilt_padded`); of the result only every `decimation`-th sample is kept:
+    the low-pass is the anti-alias filter.
+    """
     acc, gyro = trip.accelerometer, trip.gyroscope
     t0 = max(acc.t_s[0], gyro.t_s[0])
     t1 = min(acc.t_s[-1], gyro.t_s[-1])
-    dt = 1.0 / params.rate_hz
+    rate_hz = params.rate_hz
+    dt = 1.0 / rate_hz
     t = t0 + np.arange(int(np.floor((t1 - t0) / dt)) + 1) * dt
-    a = _resample_vector(acc, t)
-    g = _resample_vector(gyro, t)
-    valid = _gap_mask(acc.t_s, t, params.max_gap_s) & _gap_mask(gyro.t_s, t, params.max_gap_s)
-    a = lowpass(a, params.lowpass_cutoff_hz, params.rate_hz)
-    g = lowpass(g, params.lowpass_cutoff_hz, params.rate_hz)
     step = params.decimation
-    if step > 1:
-        # the zero-phase low-pass is the anti-alias filter: nothing above ~4 Hz is left to fold
-        t, a, g, valid = t[::step].copy(), a[::step].copy(), g[::step].copy(), valid[::step].copy()
-    return Timeline(t, params.rate_hz / step, a, g, valid, params.rate_hz)
+    n = t.size
+    if n < 16:  # too short to filter (as `lowpass`)
+        a, g = _resample_vector(acc, t)[::step], _resample_vector(gyro, t)[::step]
+    else:
+        cutoff_hz = params.lowpass_cutoff_hz
+        padlen = min(n - 1, int(3 * rate_hz / max(cutoff_hz, 1e-3)))
+        buf = filters.padded_rows(3, n, padlen, np.complex128)
+        _interp_pairs(t, acc, gyro, buf[:, padlen : padlen + n])
+        sos = filters.butter(2, min(cutoff_hz / (0.5 * rate_hz), 0.99), "low")
+        low = filters.sosfiltfilt_padded(sos, buf, padlen, step)  # (3, ceil(n / step))
+        a = np.stack((low[0].real, low[0].imag, low[2].real), axis=1)
+        g = np.stack((low[1].real, low[1].imag, low[2].imag), axis=1)
+    # the zero-phase low-pass is the anti-alias filter: nothing above ~4 Hz is left to fold
+    t = t[::step]
+    valid = _gap_mask(acc.t_s, t, params.max_gap_s)
+    if gyro.t_s is not acc.t_s and not np.array_equal(gyro.t_s, acc.t_s):
+        valid &= _gap_mask(gyro.t_s, t, params.max_gap_s)
+    return Timeline(
+        t.copy(),
+        rate_hz / step,
+        np.ascontiguousarray(a),
+        np.ascontiguousarray(g),
+        valid,
+        rate_hz,
+    )
 
 
 def gps_speed(gps: GpsSeries, params: PreprocessParams) -> tuple[np.ndarray, np.ndarray]:
@@ -208,16 +274,31 @@ def speed_on_timeline(
     return np.clip(np.interp(t, grid, smooth), 0.0, None)
 
 
+# up to this many lags the correlation is summed lag by lag (one dot product each, O(n) per
+# lag); beyond, the whole cross-correlation by FFT
+_DIRECT_MAX_LAGS = 256
+
+
 def _xcorr_lag(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[int, float]:
-    """Lag (in samples) that best aligns b to a: a[i] ~ b[i + lag]. Returns (lag, corr)."""
+    """Lag (in samples) that best aligns b to a: a[i] ~ b[i + lag], |lag| <= max_lag.
+
+    a, b : (n,) the two signals (standardised here). The correlation at a lag is
+    sum_i a[i] b[i + lag] / n over the overlap, computed only at the 2 max_lag + 1 lags
+    searched (by FFT when there are more than `_DIRECT_MAX_LAGS`). Returns (lag, corr).
+    """
     a = (a - a.mean()) / (a.std() + 1e-12)
     b = (b - b.mean()) / (b.std() + 1e-12)
     n = a.size
-    corr = filters.correlate_full(b, a) / n
-    lags = np.arange(-n + 1, n)
-    sel = np.abs(lags) <= max_lag
-    i = int(np.argmax(corr[sel]))
-    return int(lags[sel][i]), float(corr[sel][i])
+    max_lag = max(min(max_lag, n - 1), 0)
+    lags = np.arange(-max_lag, max_lag + 1)
+    if lags.size > _DIRECT_MAX_LAGS:
+        corr = filters.correlate_full(b, a)[lags + n - 1] / n
+    else:
+        corr = np.array([float(np.dot(b[lag:], a[: n - lag])) for lag in lags[lags >= 0]])
+        back = [float(np.dot(b[: n + lag], a[-lag:])) for lag in lags[lags < 0]]
+        corr = np.concatenate((back, corr)) / n
+    i = int(np.argmax(corr))
+    return int(lags[i]), float(corr[i])
 
 
 def estimate_obd_offset_from_gps(
@@ -274,10 +355,11 @@ def refine_offset_with_accelerometer(
     r = rate_hz / dec
     fwd = forward_acc[::dec]
     v = np.interp(tt, obd_t + coarse_s, obd_v)
-    a_obd = np.gradient(lowpass(v, speed_cutoff_hz, r), 1.0 / r)
-    f = lowpass(fwd, speed_cutoff_hz, r)
+    # OBD speed and forward force low-passed as two rows of one call, OBD speed
+    # differentiated, then both high-passed together (rows are filtered independently)
+    low = lowpass(np.stack((v, np.asarray(fwd, dtype=np.float64))), speed_cutoff_hz, r, axis=1)
+    low[0] = np.gradient(low[0], 1.0 / r)
     sos = filters.butter(2, params.obd_clock_highpass_hz / (0.5 * r), "high")
-    a_obd = filters.sosfiltfilt(sos, a_obd)
-    f = filters.sosfiltfilt(sos, f)
+    a_obd, f = filters.sosfiltfilt(sos, low, axis=1)
     lag, corr = _xcorr_lag(f, a_obd, int(params.obd_clock_refine_s * r))
     return coarse_s - lag / r, corr

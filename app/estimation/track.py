@@ -65,14 +65,19 @@ def supported_span(
     turned = np.zeros(speed_mps.size)
     if angle.shape[0] > win:
         d = angle[win:] - angle[:-win]
-        turned[win:] = np.degrees(np.hypot(d[:, 0], d[:, 1]))
+        # the angle's norm as sqrt(x^2 + y^2) (np.hypot's overflow-safe libm call: 4x slower)
+        turned[win:] = np.degrees(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))
     handled = turned > params.handling_angle_deg
     margin = round(params.handling_margin_s * rate_hz) + win
     grown = handled
     if handled.any():
         # a window's angle is stamped at its end: grow back over the window and the margin
-        kernel = np.ones(2 * margin + 1)
-        grown = np.convolve(handled.astype(float), kernel, mode="same") > 0
+        # (a sample is grown when a handled one lies within `margin` either side: a running
+        # count of the handled samples, exact in integers)
+        count = np.concatenate(([0], np.cumsum(handled, dtype=np.int64)))
+        idx = np.arange(handled.size)
+        hi = np.minimum(idx + margin + 1, handled.size)
+        grown = count[hi] > count[np.maximum(idx - margin, 0)]
     events = int(np.count_nonzero(np.diff(np.concatenate(([0], handled.astype(np.int8)))) == 1))
     free = ~grown
     d = np.diff(np.concatenate(([0], free.astype(np.int8), [0])))
@@ -158,9 +163,13 @@ def track_bins(
     grade = np.full(n, np.nan)
     x = (np.arange(n) + 0.5) * step_m
     xa = (np.arange(m) + 0.5) * anchor_step_m
-    for lo, hi in pieces:
-        sel = (x >= lo) & (x < hi)
-        sela = (xa >= lo) & (xa < hi)
+    # both grids increase: a piece [lo, hi) is a slice of each
+    bounds = np.searchsorted(x, np.asarray(pieces, dtype=float).reshape(-1, 2), side="left")
+    bounds_a = np.searchsorted(xa, np.asarray(pieces, dtype=float).reshape(-1, 2), side="left")
+    for (lo, hi), (i0, i1), (j0, j1) in zip(
+        pieces, bounds.tolist(), bounds_a.tolist(), strict=True
+    ):
+        sel, sela = slice(i0, i1), slice(j0, j1)
         out = correct_profile(
             g_bins[sel],
             x[sel],
