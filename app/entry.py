@@ -9,6 +9,7 @@ is started here (`app.trips.reader.start_early`: before numpy too), for the trip
 when its own list of trips is the same (`TripPrefetch.adopt`), else it is stopped and the
 command starts its own. Anything this reading does not expect (another command, `--help`, an
 unknown or a short option): no early reader, the command line goes on as it would have.
+For the same calls glibc's malloc is told to keep freed memory (`keep_freed_memory`).
 """
 
 from __future__ import annotations
@@ -53,10 +54,32 @@ def estimate_trip_args(argv: list[str]) -> list[str] | None:
     return trips or None
 
 
+# glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+
+def keep_freed_memory() -> bool:
+    """Ask glibc's malloc to serve blocks up to 256 MiB from its heap and to keep up to 1 GiB
+    of freed memory (`mallopt`), for a short batch process: an hour of 200 Hz samples makes
+    and frees thousands of arrays of 1-30 MB, which malloc otherwise maps fresh from the
+    kernel each time (and the kernel zeroes each page on its first touch), 5 % of
+    `roadgrade estimate`'s time. False where the C library has no mallopt (not glibc)."""
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (AttributeError, OSError):
+        return False
+    ok = mallopt(_M_MMAP_THRESHOLD, 256 << 20) == 1
+    return mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1 and ok
+
+
 def _start_estimate_reader(argv: list[str]) -> None:
     trips = estimate_trip_args(argv)
     if trips is None:
         return
+    keep_freed_memory()  # before the fork: the reader too
     from app.trips.reader import start_early  # nothing heavy: it forks before numpy imports
 
     start_early(trips)

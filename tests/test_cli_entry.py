@@ -156,3 +156,12 @@ def test_the_early_reader_forks_before_numpy_is_imported() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_malloc_keeps_freed_memory_for_estimate() -> None:
+    """`roadgrade estimate` asks glibc to keep freed blocks (app.entry.keep_freed_memory);
+    in a fresh interpreter, as the console script does before its fork."""
+    check = "from app.entry import keep_freed_memory; print(keep_freed_memory())"
+    proc = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert proc.stdout.strip() == "True", proc.stderr
