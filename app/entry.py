@@ -9,13 +9,18 @@ is started here (`app.trips.reader.start_early`: before numpy too), for the trip
 when its own list of trips is the same (`TripPrefetch.adopt`), else it is stopped and the
 command starts its own. Anything this reading does not expect (another command, `--help`, an
 unknown or a short option): no early reader, the command line goes on as it would have.
-For the same calls glibc's malloc is told to keep freed memory (`keep_freed_memory`).
+For the same calls glibc's malloc is told to keep freed memory (`keep_freed_memory`), and the
+reader computes each trip's timeline, the estimation's first step, as well
+(`timeline_preparer`), while this process is still importing.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 # `roadgrade estimate`'s options that take a value, and the root command's flags (before the
 # command's name). tests/test_cli_entry.py checks them against the commands' definitions.
@@ -25,10 +30,25 @@ ESTIMATE_VALUE_OPTIONS = frozenset(
 ROOT_FLAGS = frozenset({"--debug"})
 
 
-def estimate_trip_args(argv: list[str]) -> list[str] | None:
-    """The trip files `roadgrade estimate` will get from `argv` (without the program's name),
-    as the command sees them (``str(Path(arg))``); None where `argv` is not a plain `estimate`
-    call with at least one trip."""
+@dataclass(frozen=True)
+class EstimateCall:
+    """A plain `roadgrade estimate` call as the command will read it: its trip files
+    (``str(Path(arg))``, in order) and what decides its parameters."""
+
+    trips: list[str]
+    config: str | None = None
+    params: tuple[str, ...] = ()
+    method: str | None = None
+
+    def overrides(self) -> list[str]:
+        """The parameter overrides, as `roadgrade estimate` builds them."""
+        extra = [f"aggregation.method={self.method}"] if self.method else []
+        return [*self.params, *extra]
+
+
+def parse_estimate_call(argv: list[str]) -> EstimateCall | None:
+    """`argv` (without the program's name) read as `roadgrade estimate` reads it; None where
+    it is not a plain `estimate` call with at least one trip."""
     i = 0
     while i < len(argv) and argv[i] in ROOT_FLAGS:
         i += 1
@@ -36,6 +56,7 @@ def estimate_trip_args(argv: list[str]) -> list[str] | None:
         return None
     rest = argv[i + 1 :]
     trips: list[str] = []
+    values: dict[str, list[str]] = {}
     j = 0
     only_arguments = False
     while j < len(rest):
@@ -48,10 +69,43 @@ def estimate_trip_args(argv: list[str]) -> list[str] | None:
             j += 1  # the option's value
             if j >= len(rest):
                 return None
-        elif not (arg.startswith("--") and arg.split("=", 1)[0] in ESTIMATE_VALUE_OPTIONS):
+            values.setdefault(arg, []).append(rest[j])
+        elif arg.startswith("--") and arg.split("=", 1)[0] in ESTIMATE_VALUE_OPTIONS:
+            name, value = arg.split("=", 1)
+            values.setdefault(name, []).append(value)
+        else:
             return None  # --help, an unknown or a short option: the command line decides
         j += 1
-    return trips or None
+    if not trips:
+        return None
+    # a single-valued option given twice: click keeps the last
+    config = values.get("--config", [None])[-1]
+    method = values.get("--method", [None])[-1]
+    return EstimateCall(trips, config, tuple(values.get("--param", [])), method)
+
+
+def estimate_trip_args(argv: list[str]) -> list[str] | None:
+    """The trip files `roadgrade estimate` will get from `argv`, or None (`parse_estimate_call`)."""
+    call = parse_estimate_call(argv)
+    return call.trips if call is not None else None
+
+
+def timeline_preparer(call: EstimateCall) -> Callable[[Any], Any]:
+    """For the trip reader process: each trip's timeline (`build_timeline`, the estimation's
+    first step) computed there, beside this process's imports, as ``(PreprocessParams,
+    Timeline)``; `run_batch` uses it where the command's parameters are the same. The
+    estimation's modules are imported in the reader only when it gets there (numpy and the
+    filters: no scipy)."""
+
+    def prepare(trip: Any) -> Any:
+        from app.estimation.config import load_params
+        from app.estimation.preprocess import build_timeline
+
+        config = Path(call.config) if call.config is not None else None
+        preprocess = load_params(config, call.overrides()).preprocess
+        return preprocess, build_timeline(trip, preprocess)
+
+    return prepare
 
 
 # glibc's mallopt parameters (malloc.h)
@@ -76,13 +130,13 @@ def keep_freed_memory() -> bool:
 
 
 def _start_estimate_reader(argv: list[str]) -> None:
-    trips = estimate_trip_args(argv)
-    if trips is None:
+    call = parse_estimate_call(argv)
+    if call is None:
         return
     keep_freed_memory()  # before the fork: the reader too
     from app.trips.reader import start_early  # nothing heavy: it forks before numpy imports
 
-    start_early(trips)
+    start_early(call.trips, prepare=timeline_preparer(call))
 
 
 def main() -> None:

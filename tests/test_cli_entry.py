@@ -165,3 +165,69 @@ def test_malloc_keeps_freed_memory_for_estimate() -> None:
     check = "from app.entry import keep_freed_memory; print(keep_freed_memory())"
     proc = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
     assert proc.stdout.strip() == "True", proc.stderr
+
+
+def test_the_call_keeps_what_decides_the_parameters() -> None:
+    from app.entry import EstimateCall, parse_estimate_call
+
+    argv = ["estimate", "--config", "a.toml", "--param", "x.y=1", "--param=z.w=2"]
+    argv += ["--method", "mean", "--config=b.toml", "--out", "o", "t.json"]
+    call = parse_estimate_call(argv)
+    assert call == EstimateCall(["t.json"], "b.toml", ("x.y=1", "z.w=2"), "mean")
+    assert call.overrides() == ["x.y=1", "z.w=2", "aggregation.method=mean"]
+
+
+# In a fresh interpreter (a fork needs a process with no other thread): the reader's timelines
+# are the ones the batch would compute, they are used, and not where the parameters differ.
+_TIMELINE_CHECK = r"""
+import sys
+from pathlib import Path
+import numpy as np
+import app.estimation.batch as batch
+from app.entry import EstimateCall, timeline_preparer
+from app.estimation.config import load_params
+from app.roads import build_network, read_roads
+from app.trips.prefetch import TripPrefetch
+
+world = Path(sys.argv[1])
+paths = sorted((world / "trips").glob("*.json.gz"))[:3]
+net = build_network(read_roads(world / "roads.geojson"))
+params = load_params(None)
+given = []
+estimate = batch.estimate_trip
+def spy(*args, timeline=None, **kwargs):
+    given.append(timeline is not None)
+    return estimate(*args, timeline=timeline, **kwargs)
+batch.estimate_trip = spy
+
+def run(call):
+    files = TripPrefetch(paths, parse=True, prepare=timeline_preparer(call) if call else None)
+    assert files.in_process
+    return batch.run_batch(paths, net, None, params, prefetch=files)
+
+plain = run(None)
+assert given == [False] * len(paths)
+given.clear()
+ahead = run(EstimateCall([str(p) for p in paths]))
+assert given == [True] * len(paths), given
+given.clear()
+other = run(EstimateCall([str(p) for p in paths], params=("preprocess.lowpass_cutoff_hz=3",)))
+assert given == [False] * len(paths), given  # the reader's parameters were not the batch's
+for r in (ahead, other):
+    assert [t.offset_deg for t in r.trips] == [t.offset_deg for t in plain.trips]
+    assert sorted(r.estimates) == sorted(plain.estimates) and plain.estimates
+    for sid, est in plain.estimates.items():
+        assert np.array_equal(r.estimates[sid].grade_deg, est.grade_deg, equal_nan=True)
+print("ok")
+"""
+
+
+def test_the_readers_timelines_are_used_only_for_the_same_parameters(small_world) -> None:
+    _, world = small_world
+    proc = subprocess.run(
+        [sys.executable, "-c", _TIMELINE_CHECK, str(world)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr

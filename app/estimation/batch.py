@@ -11,6 +11,7 @@ from app.aggregation.segment import aggregate_segment
 from app.estimation.params import EstimationParams
 from app.estimation.passes import DemSegmentCache
 from app.estimation.pipeline import estimate_trip
+from app.estimation.preprocess import Timeline
 from app.estimation.products import PassProduct, SegmentEstimate, TripResult
 from app.trips import Trip, TripError, parse_trip_bytes
 from app.trips.prefetch import TripPrefetch
@@ -38,7 +39,10 @@ def run_batch(
     """Process every trip file, then aggregate every segment that got passes.
 
     The files are read ahead in a thread (`TripPrefetch`): pass one started earlier (over the
-    same `trip_paths`) to overlap the first file's reading with the caller's own work.
+    same `trip_paths`) to overlap the first file's reading with the caller's own work. A
+    reader process may send each trip's timeline along with it, as ``(PreprocessParams,
+    Timeline)`` (`build_timeline`'s inputs and product, app.entry): used where its
+    parameters are `params.preprocess`, else computed here.
     """
     out = BatchResult()
     cache = DemSegmentCache.for_params(dem, params) if dem is not None else None
@@ -54,7 +58,8 @@ def run_batch(
                     on_trip(name, None, str(exc))
                 continue
             del data  # the document's bytes, before the estimation's arrays
-            res = estimate_trip(trip, network, dem, params, dem_cache=cache)
+            timeline = _given_timeline(files.take_prepared(), params)
+            res = estimate_trip(trip, network, dem, params, dem_cache=cache, timeline=timeline)
             out.trips.append(res)
             if on_trip:
                 on_trip(name, res, res.reason)
@@ -69,3 +74,14 @@ def run_batch(
             if est is not None and est.coverage > 0:
                 out.estimates[sid] = est
     return out
+
+
+def _given_timeline(prepared: object, params: EstimationParams) -> Timeline | None:
+    if (
+        isinstance(prepared, tuple)
+        and len(prepared) == 2
+        and prepared[0] == params.preprocess
+        and isinstance(prepared[1], Timeline)
+    ):
+        return prepared[1]
+    return None

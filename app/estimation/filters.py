@@ -33,7 +33,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg.lapack import dtbtrs
 
 # scipy.signal, once `use_compiled_filters` has imported it; None: the LAPACK recursions
 _signal: Any = None
@@ -266,6 +265,10 @@ def _recursion(b: np.ndarray, a: np.ndarray, x: np.ndarray, zi: np.ndarray | Non
     # it (a C-ordered band would be transposed into a copy on every call: twice the time)
     band = np.empty((p + 1, n), order="F")
     band[:] = a[:, None]
+    # imported here: scipy.linalg's package import (~0.3 s, scipy 1.17) is not paid where the
+    # recursions run in the compiled loop, e.g. by `roadgrade estimate`'s trip reader
+    from scipy.linalg.lapack import dtbtrs
+
     y, info = dtbtrs(band, r, uplo="L", overwrite_b=1)
     if info != 0:  # pragma: no cover - the diagonal is a[0] = 1
         raise np.linalg.LinAlgError(f"dtbtrs failed (info {info})")

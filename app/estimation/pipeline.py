@@ -118,6 +118,8 @@ class TripState:
     dem_cache: DemSegmentCache | None = None
     notes: list[str] = field(default_factory=list)
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    # `build_timeline(trip, params.preprocess)` computed elsewhere, or None (estimate_trip)
+    given_timeline: Timeline | None = None
     # resample
     timeline: Timeline = field(init=False)
     # measure_speed (speed and acceleration updated by refine_obd_clock)
@@ -171,7 +173,10 @@ def resample(s: TripState) -> TripState:
     rad/s in phone axes, low-passed at `preprocess.lowpass_cutoff_hz` (zero phase); valid (n,)
     False inside raw-stream gaps longer than `preprocess.max_gap_s`.
     """
-    s.timeline = build_timeline(s.trip, s.params.preprocess)
+    if s.given_timeline is not None:
+        s.timeline = s.given_timeline
+    else:
+        s.timeline = build_timeline(s.trip, s.params.preprocess)
     return s
 
 
@@ -622,6 +627,7 @@ def estimate_trip(
     params: EstimationParams | None = None,
     dem_cache: DemSegmentCache | None = None,
     keep_signals: bool = False,
+    timeline: Timeline | None = None,
 ) -> TripResult:
     """Run the per-trip stage (`PIPELINE`). Returns a processed or a rejected `TripResult`.
 
@@ -631,8 +637,11 @@ def estimate_trip(
     dem : DEM for the offset (Sec. 4.2) and the passes' DEM grade; None: no offset.
     dem_cache : DEM grades per segment shared across trips (see `DemSegmentCache.for_params`).
     keep_signals : attach the per-sample `TripSignals` as `TripResult.signals`.
+    timeline : ``build_timeline(trip, params.preprocess)`` computed elsewhere (by the CLI's
+        trip reader process, beside this one's work), the `resample` step's product.
     """
     state = TripState(trip, params or EstimationParams(), network, dem, dem_cache, list(trip.notes))
+    state.given_timeline = timeline
     try:
         run_steps(state)
     except (AlignmentError, TripDataError) as exc:

@@ -58,6 +58,8 @@ class TripPrefetch:
         (and with ``parse=False``) the documents' bytes, read and gunzipped by a thread, for
         the caller to parse.
     ahead : documents the thread may hold ready (the process is one ahead).
+    prepare : computed by the reader process from each trip it parsed, sent along with it
+        (`take_prepared`); not run without a reader process.
 
     Iterate once. `close()` (or leaving a ``with`` block) stops the reader.
 
@@ -72,12 +74,13 @@ class TripPrefetch:
         limits: TripLimits = DEFAULT_LIMITS,
         ahead: int = 1,
         parse: bool = False,
+        prepare: reader.Prepare | None = None,
     ) -> None:
         self._sock: socket.socket | None
         self._thread: threading.Thread | None
         self._attach(paths, limits, 0, None)
         if parse and fork_available() and self.paths:
-            self._pid, self._sock = reader.start(self.paths, limits)
+            self._pid, self._sock = reader.start(self.paths, limits, prepare)
         else:
             self._queue: queue.Queue[object] = queue.Queue(maxsize=max(1, ahead))
             self._stop = threading.Event()
@@ -117,6 +120,13 @@ class TripPrefetch:
         self._next = 0  # index of the next path expected from the reader process
         self._finished = False
         self._thread = None
+        self._prepared: object = None
+
+    def take_prepared(self) -> object:
+        """What the reader process computed from the trip just handed out (its `prepare`),
+        once; None when nothing was."""
+        got, self._prepared = self._prepared, None
+        return got
 
     @property
     def in_process(self) -> bool:
@@ -191,6 +201,7 @@ class TripPrefetch:
             return name, TripError(str(message[2]), str(message[3]))
         trip = message[2]
         assert isinstance(trip, Trip)
+        self._prepared = message[3]
         return name, trip
 
     def _reap(self) -> str:

@@ -26,11 +26,15 @@ import socket
 import struct
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from app.trips.files import DEFAULT_LIMITS, TripError, TripLimits, read_trip_file
+
+# What a reader may compute from each `Trip` it parsed, to send along with it (e.g. the
+# estimation's timeline, app.entry); its failure sends None instead.
+Prepare = Callable[[Any], Any]
 
 HEADER = struct.Struct("<QIB")
 
@@ -49,9 +53,12 @@ def _memfd() -> int:
         return -1
 
 
-def start(paths: Sequence[str], limits: TripLimits = DEFAULT_LIMITS) -> tuple[int, socket.socket]:
+def start(
+    paths: Sequence[str], limits: TripLimits = DEFAULT_LIMITS, prepare: Prepare | None = None
+) -> tuple[int, socket.socket]:
     """Fork the reader for `paths` (call only where `fork_available()`); the child's pid and
-    this end of its socket."""
+    this end of its socket. `prepare`: computed in the child from each parsed trip and sent
+    with it."""
     parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
     sys.stdout.flush()
     sys.stderr.flush()
@@ -61,7 +68,7 @@ def start(paths: Sequence[str], limits: TripLimits = DEFAULT_LIMITS) -> tuple[in
         try:
             parent.close()
             signal.signal(signal.SIGINT, signal.SIG_DFL)
-            _serve(child, list(paths), limits)
+            _serve(child, list(paths), limits, prepare)
             code = 0
         finally:
             os._exit(code)
@@ -92,7 +99,18 @@ def _parse(data: bytes | TripError, path: str, limits: TripLimits) -> Any:
         return TripError("file", f"cannot read {path}: {exc}")
 
 
-def _serve(sock: socket.socket, paths: list[str], limits: TripLimits) -> None:
+def _prepared(prepare: Prepare | None, trip: Any) -> Any:
+    if prepare is None:
+        return None
+    try:
+        return prepare(trip)
+    except Exception:  # the parent computes it itself
+        return None
+
+
+def _serve(
+    sock: socket.socket, paths: list[str], limits: TripLimits, prepare: Prepare | None = None
+) -> None:
     """The reader's loop (in the child)."""
     importer = threading.Thread(
         target=importlib.import_module, args=("app.trips.parse",), name="trip-parser-import"
@@ -108,7 +126,7 @@ def _serve(sock: socket.socket, paths: list[str], limits: TripLimits) -> None:
             if isinstance(got, TripError):
                 message: tuple[object, ...] = ("error", path, got.field, got.message)
             else:
-                message = ("trip", path, got)
+                message = ("trip", path, got, _prepared(prepare, got))
             _send(sock, message)
 
 
@@ -140,14 +158,14 @@ def _send(sock: socket.socket, message: tuple[object, ...]) -> None:
 _early: tuple[list[str], int, socket.socket] | None = None
 
 
-def start_early(paths: Sequence[str | Path]) -> None:
+def start_early(paths: Sequence[str | Path], prepare: Prepare | None = None) -> None:
     """Fork a reader for `paths` now, for `take_early` to hand over later; nothing where no
     reader can be forked. One never taken is stopped at exit."""
     global _early
     if _early is not None or not paths or not fork_available():
         return
     names = [str(p) for p in paths]
-    pid, sock = start(names)
+    pid, sock = start(names, prepare=prepare)
     _early = (names, pid, sock)
     atexit.register(_drop_early)
 

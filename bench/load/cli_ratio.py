@@ -8,9 +8,10 @@ and with ISA-L and the big arrays read straight into numpy (`app.trips.document`
 The trip is the longest of the scenario's simulated fleet (`hour`: one hour at 200 Hz, written
 to out/bench/ once, as bench/bench_pipeline.py does). Each process is started fresh; medians of
 `--repeat` runs, wall and CPU time (the CPU of `roadgrade estimate` includes its trip reader
-process, which parses on the second core). Also `roadgrade --help` and `roadgrade estimate
---help`. Results:
-out/load/cli_ratio.json.
+process, which parses on the second core); then `--repeat` pairs of `roadgrade estimate` and the
+load-only process started in turns, the median (min, max) of their per-pair ratios, which
+holds when the machine's speed drifts between the blocks of runs. Also `roadgrade --help` and
+`roadgrade estimate --help`. Results: out/load/cli_ratio.json.
 """
 
 from __future__ import annotations
@@ -73,6 +74,13 @@ def wall_s(cmd: list[str], repeat: int) -> float:
     return timed(cmd, repeat)[0]
 
 
+def paired_ratio(cmd_a: list[str], cmd_b: list[str], pairs: int) -> tuple[float, float, float]:
+    """A and B started in turns (A B A B ...), `pairs` times: the median, min and max of the
+    per-pair wall-time ratios A / B (a pair shares the machine's speed of the moment)."""
+    ratios = [timed(cmd_a, 1)[0] / timed(cmd_b, 1)[0] for _ in range(pairs)]
+    return statistics.median(ratios), min(ratios), max(ratios)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--scenario", default="hour")
@@ -113,6 +121,9 @@ def main() -> None:
     estimate_s, estimate_cpu_s = timed(estimate, args.repeat)
     load_isal_s, _ = timed([sys.executable, "-c", LOAD_ONLY_ISAL, str(trip)], args.repeat)
     load_fast_s, _ = timed([sys.executable, "-c", LOAD_ONLY_FAST, str(trip)], args.repeat)
+    paired, paired_lo, paired_hi = paired_ratio(
+        estimate, [sys.executable, "-c", LOAD_ONLY, str(trip)], args.repeat
+    )
     help_s = wall_s([ROADGRADE, "--help"], args.repeat)
     estimate_help_s = wall_s([ROADGRADE, "estimate", "--help"], args.repeat)
     result = {
@@ -121,6 +132,11 @@ def main() -> None:
         "load_only_s": round(load_s, 2),
         "estimate_s": round(estimate_s, 2),
         "estimate_over_load_only": round(estimate_s / load_s, 2),
+        "estimate_over_load_only_paired": [
+            round(paired, 2),
+            round(paired_lo, 2),
+            round(paired_hi, 2),
+        ],
         "load_only_isal_s": round(load_isal_s, 2),
         "estimate_over_load_only_isal": round(estimate_s / load_isal_s, 2),
         "load_only_isal_simdjson_s": round(load_fast_s, 2),
