@@ -205,3 +205,38 @@ def test_a_batch_gives_the_same_estimates_from_the_process_and_the_thread(small_
         timeout=600,
     )
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+_AHEAD_CHECK = r"""
+import socket, sys, time
+from pathlib import Path
+from app.trips.prefetch import TripPrefetch
+
+world = Path(sys.argv[1])
+good = sorted((world / "trips").glob("*.json.gz"))[:2]
+files = TripPrefetch(good * 4, parse=True)
+next(files)
+time.sleep(2.0)  # the reader has parsed the second trip by now, and must not send it unasked
+try:
+    waiting = len(files._sock.recv(1 << 16, socket.MSG_PEEK | socket.MSG_DONTWAIT))
+except BlockingIOError:
+    waiting = 0
+assert waiting == 0, f"{waiting} bytes of trips sent ahead, unasked"
+assert [n for n, _ in files] == [str(p) for p in (good * 4)[1:]]  # the rest, in order
+print("ok")
+"""
+
+
+def test_the_reader_process_is_one_trip_ahead_not_more(small_world) -> None:
+    """A batch's trips must not pile up in memory files faster than they are estimated."""
+    import subprocess
+    import sys
+
+    _, world = small_world
+    proc = subprocess.run(
+        [sys.executable, "-c", _AHEAD_CHECK, str(world)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr

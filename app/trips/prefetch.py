@@ -8,7 +8,7 @@ Two ways, the same iteration:
   pickled, its arrays in a memory file. JSON parsing holds the GIL, so only
   another process can parse while this one works: before the first trip, while the estimation
   modules import; after it, the next trip while this one is estimated (a batch keeps both
-  cores busy). The pipe holds one message, so the reader is at most one trip ahead.
+  cores busy). The reader waits for each message to be taken, so it is one trip ahead.
 - **A reader thread** (otherwise): the file read and the gunzip, which release the GIL, run
   in a daemon thread; the caller parses the bytes.
 
@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from app.trips import reader
-from app.trips.files import DEFAULT_LIMITS, TripError, TripLimits, read_trip_file
+from app.trips.files import DEFAULT_LIMITS, TripError, TripLimits
 from app.trips.model import Trip
 from app.trips.reader import fork_available
 
@@ -40,15 +40,6 @@ __all__ = ["TripPrefetch", "fork_available"]
 _DONE = object()
 
 Item = tuple[str, bytes | Trip | TripError]
-
-
-def _read_bytes(path: str, limits: TripLimits) -> bytes | TripError:
-    try:
-        return read_trip_file(path, limits)
-    except TripError as exc:
-        return exc
-    except Exception as exc:  # reported in the trip's place
-        return TripError("file", f"cannot read {path}: {exc}")
 
 
 class TripPrefetch:
@@ -63,9 +54,9 @@ class TripPrefetch:
 
     Iterate once. `close()` (or leaving a ``with`` block) stops the reader.
 
-    `start_early` starts one before the caller knows it will want it (the console script,
-    `app.entry`, before the command line's imports); `adopt` hands it to the caller that asks
-    for the same files.
+    `adopt` hands over the reader `app.trips.reader.start_early` started before the caller
+    knew it would want one (the console script, `app.entry`, before the command line's
+    imports) to the caller that asks for the same files.
     """
 
     def __init__(
@@ -88,12 +79,6 @@ class TripPrefetch:
                 target=self._run, args=(limits,), name="trip-prefetch", daemon=True
             )
             self._thread.start()
-
-    @classmethod
-    def start_early(cls, paths: Sequence[str | Path]) -> None:
-        """Fork a parsing reader for `paths` now (`app.trips.reader.start_early`), for `adopt`
-        to hand over; nothing where no reader process can be forked."""
-        reader.start_early(paths)
 
     @classmethod
     def adopt(cls, paths: Sequence[str | Path]) -> TripPrefetch | None:
@@ -150,6 +135,12 @@ class TripPrefetch:
     def _receive(self) -> tuple[object, ...] | None:
         """One message from the reader, its arrays mapped from the memory file it sent; None
         when the reader is gone."""
+        try:
+            return self._receive_message()
+        except (ConnectionError, EOFError):  # a reader killed with our word unread: a reset
+            return None
+
+    def _receive_message(self) -> tuple[object, ...] | None:
         assert self._sock is not None
         first, fds, _, _ = socket.recv_fds(self._sock, reader.HEADER.size, 1)
         if not first:
@@ -191,7 +182,7 @@ class TripPrefetch:
             self._reap()
             raise StopIteration
         path = self.paths[self._next]
-        message = self._receive()
+        message = self._ask() if self._next > 0 else self._receive()
         if message is None:
             status = self._reap()
             raise RuntimeError(f"the trip reader process ended early ({status}) on {path}")
@@ -203,6 +194,15 @@ class TripPrefetch:
         assert isinstance(trip, Trip)
         self._prepared = message[3]
         return name, trip
+
+    def _ask(self) -> tuple[object, ...] | None:
+        """The next message, asked for (`reader.GO`: done with the one before)."""
+        assert self._sock is not None
+        try:
+            self._sock.sendall(reader.GO)
+        except OSError:  # the reader is gone
+            return None
+        return self._receive()
 
     def _reap(self) -> str:
         if self._pid <= 0:
@@ -223,7 +223,7 @@ class TripPrefetch:
         for path in self.paths:
             if self._stop.is_set():
                 return
-            if not self._put((path, _read_bytes(path, limits))):
+            if not self._put((path, reader.read_or_error(path, limits))):
                 return
         self._put(_DONE)
 

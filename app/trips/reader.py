@@ -7,11 +7,12 @@ This module imports nothing heavy, so that it can fork before the parent imports
 (both release the GIL) while a thread imports the parser's modules (numpy, the validation),
 where a child forked after those imports would do one after the other.
 
-A message: the header (`HEADER`: the pickle's length, the number of out-of-band buffers,
-whether they come in a memory file), the buffers' sizes, the pickle (protocol 5, its arrays'
-buffers out of band), then the buffers: in an anonymous memory file (memfd) whose descriptor
-goes along with the header (SCM_RIGHTS), which the parent maps instead of copying, or in the
-stream where there is no memfd.
+The reader sends each message after the parent has asked for it (`GO`, from the second on), so
+it holds at most the one trip it parsed ahead. A message: the header (`HEADER`: the pickle's
+length, the number of out-of-band buffers, whether they come in a memory file), the buffers'
+sizes, the pickle (protocol 5, its arrays' buffers out of band), then the buffers: in an
+anonymous memory file (memfd) whose descriptor goes along with the header (SCM_RIGHTS), which
+the parent maps instead of copying, or in the stream where there is no memfd.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ from app.trips.files import DEFAULT_LIMITS, TripError, TripLimits, read_trip_fil
 Prepare = Callable[[Any], Any]
 
 HEADER = struct.Struct("<QIB")
+# the parent's word for "send the next one"
+GO = b"\x01"
 
 
 def fork_available() -> bool:
@@ -76,7 +79,8 @@ def start(
     return pid, parent
 
 
-def _read(path: str, limits: TripLimits) -> bytes | TripError:
+def read_or_error(path: str, limits: TripLimits) -> bytes | TripError:
+    """A trip file's document bytes (`read_trip_file`), or the `TripError` in their place."""
     try:
         return read_trip_file(path, limits)
     except TripError as exc:
@@ -118,7 +122,7 @@ def _serve(
     importer.start()  # while the first file is read and gunzipped
     with sock:
         for i, path in enumerate(paths):
-            data = _read(path, limits)
+            data = read_or_error(path, limits)
             if i == 0:
                 importer.join()
             got = _parse(data, path, limits)
@@ -127,6 +131,11 @@ def _serve(
                 message: tuple[object, ...] = ("error", path, got.field, got.message)
             else:
                 message = ("trip", path, got, _prepared(prepare, got))
+            # one trip ahead: the next is sent once the parent is done with the one before
+            # (its `GO`), else a batch's trips would pile up in memory files faster than they
+            # are estimated
+            if i > 0 and sock.recv(1) != GO:
+                return  # the parent is gone
             _send(sock, message)
 
 
