@@ -5,7 +5,7 @@ gunzips and parses them while this process imports the estimation modules. Start
 command's body, the reader would first wait for the command line's own imports and argument
 parsing (typer, click and every command's module: ~0.2 s of an hour-long trip's 2-3 s). So it
 is started here (`app.trips.reader.start_early`: before numpy too), for the trip files
-`estimate_trip_args` reads from the arguments the way the command will; the command adopts it
+`parse_estimate_call` reads from the arguments the way the command will; the command adopts it
 when its own list of trips is the same (`TripPrefetch.adopt`), else it is stopped and the
 command starts its own. Anything this reading does not expect (another command, `--help`, an
 unknown or a short option): no early reader, the command line goes on as it would have.
