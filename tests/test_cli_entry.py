@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from fresh_interpreter import assert_check_passes
 
 from app.entry import ESTIMATE_VALUE_OPTIONS, ROOT_FLAGS, estimate_trip_args
 
@@ -110,13 +111,7 @@ print("ok")
 
 def test_the_command_adopts_the_early_reader_only_for_its_own_trips(small_world) -> None:
     _, world = small_world
-    proc = subprocess.run(
-        [sys.executable, "-c", _ADOPT_CHECK, str(world)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert_check_passes(_ADOPT_CHECK, str(world))
 
 
 def test_a_usage_error_leaves_no_reader_behind(small_world, tmp_path: Path) -> None:
@@ -154,8 +149,7 @@ def test_the_early_reader_forks_before_numpy_is_imported() -> None:
         "assert not heavy, heavy\n"
         "print('ok')\n"
     )
-    proc = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
-    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert_check_passes(check)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
@@ -224,10 +218,4 @@ print("ok")
 
 def test_the_readers_timelines_are_used_only_for_the_same_parameters(small_world) -> None:
     _, world = small_world
-    proc = subprocess.run(
-        [sys.executable, "-c", _TIMELINE_CHECK, str(world)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert_check_passes(_TIMELINE_CHECK, str(world), timeout_s=600)

@@ -8,6 +8,7 @@ import threading
 from pathlib import Path
 
 import pytest
+from fresh_interpreter import assert_check_passes
 
 from app.trips import TripError
 from app.trips.parse import TripLimits, read_trip_file
@@ -152,17 +153,8 @@ print("ok")
 
 
 def test_the_reader_process_parses_in_order_and_fails_loudly(small_world, tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
     _, world = small_world
-    proc = subprocess.run(
-        [sys.executable, "-c", _PROCESS_CHECKS, str(world), str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert_check_passes(_PROCESS_CHECKS, str(world), str(tmp_path))
 
 
 _BATCH_CHECK = r"""
@@ -194,17 +186,8 @@ print("ok")
 
 
 def test_a_batch_gives_the_same_estimates_from_the_process_and_the_thread(small_world) -> None:
-    import subprocess
-    import sys
-
     _, world = small_world
-    proc = subprocess.run(
-        [sys.executable, "-c", _BATCH_CHECK, str(world)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert_check_passes(_BATCH_CHECK, str(world), timeout_s=600)
 
 
 _AHEAD_CHECK = r"""
@@ -229,14 +212,5 @@ print("ok")
 
 def test_the_reader_process_is_one_trip_ahead_not_more(small_world) -> None:
     """A batch's trips must not pile up in memory files faster than they are estimated."""
-    import subprocess
-    import sys
-
     _, world = small_world
-    proc = subprocess.run(
-        [sys.executable, "-c", _AHEAD_CHECK, str(world)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert_check_passes(_AHEAD_CHECK, str(world))

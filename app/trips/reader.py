@@ -79,28 +79,33 @@ def start(
     return pid, parent
 
 
-def read_or_error(path: str, limits: TripLimits) -> bytes | TripError:
-    """A trip file's document bytes (`read_trip_file`), or the `TripError` in their place."""
+def _in_place(path: str, work: Callable[[], Any]) -> Any:
+    """`work()`, or the `TripError` reported in the trip's place when it fails."""
     try:
-        return read_trip_file(path, limits)
+        return work()
     except TripError as exc:
         return exc
     except Exception as exc:  # reported in the trip's place
         return TripError("file", f"cannot read {path}: {exc}")
+
+
+def read_or_error(path: str, limits: TripLimits) -> bytes | TripError:
+    """A trip file's document bytes (`read_trip_file`), or the `TripError` in their place."""
+    result: bytes | TripError = _in_place(path, lambda: read_trip_file(path, limits))
+    return result
+
+
+def _parse_bytes(data: bytes, limits: TripLimits) -> Any:
+    from app.trips.parse import parse_trip_bytes
+
+    return parse_trip_bytes(data, limits)
 
 
 def _parse(data: bytes | TripError, path: str, limits: TripLimits) -> Any:
     """The `Trip` of a document's bytes, or the `TripError` that rejects it."""
     if isinstance(data, TripError):
         return data
-    try:
-        from app.trips.parse import parse_trip_bytes
-
-        return parse_trip_bytes(data, limits)
-    except TripError as exc:
-        return exc
-    except Exception as exc:  # reported in the trip's place
-        return TripError("file", f"cannot read {path}: {exc}")
+    return _in_place(path, lambda: _parse_bytes(data, limits))
 
 
 def _prepared(prepare: Prepare | None, trip: Any) -> Any:
